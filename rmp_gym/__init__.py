@@ -1,0 +1,1 @@
+"""rmp_gym: provably stable, learnable multi-objective robot control."""

@@ -1,0 +1,27 @@
+"""Batched RMPflow / RMPflow-CLF algebra: maps, leaves, the CLF leaf, nominals and the tree."""
+
+from .clf import ClfDiagnostics, ClfLeaf, project_halfspace
+from .leaves import (
+    CollisionAvoidance,
+    CollisionAvoidanceParams,
+    Damper,
+    DamperParams,
+    DistancePreservation,
+    DistancePreservationParams,
+    Geometry,
+    GoalAttractor,
+    GoalAttractorParams,
+    Leaf,
+    LeafEval,
+)
+from .maps import CircleDistance, Compose, Offset, PairwiseDistance, Select, TaskMap
+from .nominal import NOMINALS
+from .tree import Node, RMPTree, SingularMetricError, TreeEval, resolve
+
+__all__ = [
+    "CircleDistance", "ClfDiagnostics", "ClfLeaf", "CollisionAvoidance",
+    "CollisionAvoidanceParams", "Compose", "Damper", "DamperParams", "DistancePreservation",
+    "DistancePreservationParams", "Geometry", "GoalAttractor", "GoalAttractorParams", "Leaf",
+    "LeafEval", "NOMINALS", "Node", "Offset", "PairwiseDistance", "RMPTree", "Select",
+    "SingularMetricError", "TaskMap", "TreeEval", "project_halfspace", "resolve",
+]

@@ -1,0 +1,277 @@
+"""GDS leaf RMPs (reference sheet §2), batched over B and over K identical blocks.
+
+A leaf lives on a task coordinate ``z`` of shape ``(B, K, d)``: K independent copies of a
+``d``-dimensional leaf (one goal per robot, one distance per pair, ...), each with its own
+metric block.  A GDS leaf has a metric ``G(z, ż)``, damping ``B = η G`` and potential
+``Φ(z)``; its natural form is ``M = G + Ξ_G`` and ``f = −∇Φ − B ż − ξ_G``.  Its Lyapunov
+term is ``V = ½ żᵀ G ż + Φ`` and, under RMPflow, ``ż ᵀ(f + ξ + ∇Φ) = −żᵀ B ż``.
+
+``geometry(z, zd)`` returns the terms a CLF leaf needs too; ``evaluate`` returns the GDS RMP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+# Gauss–Legendre rule on [0, 1] for the goal attractor's potential (smooth integrand).
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(64)
+_GL_X, _GL_W = 0.5 * (_GL_X + 1.0), 0.5 * _GL_W
+
+
+class Geometry(NamedTuple):
+    """A leaf's geometric terms at ``(z, ż)``; every array has the leaf's block shape.
+
+    M (B, K, d, d): inertia ``G + Ξ_G``; xi (B, K, d): curvature ``ξ_G``;
+    grad_phi (B, K, d): ``∇Φ``; energy (B, K): ``żᵀ G ż``; damping (B, K, d): ``B ż``.
+    """
+
+    M: np.ndarray
+    xi: np.ndarray
+    grad_phi: np.ndarray
+    energy: np.ndarray
+    damping: np.ndarray
+
+
+@dataclass
+class LeafEval:
+    """A leaf's RMP and certificate terms at one state.
+
+    f (B, K, d): natural-form force; M (B, K, d, d): inertia blocks; geometry: the GDS terms;
+    vdot (B,): ``Σ_k ż_kᵀ(f_k + ξ_k + ∇Φ_k)``; bound (B,): the leaf's guaranteed rate
+    (``−Σ α_k`` for a CLF leaf, ``−Σ żᵀBż`` for a GDS leaf); clf: projection diagnostics.
+    """
+
+    f: np.ndarray
+    M: np.ndarray
+    geometry: Geometry
+    vdot: np.ndarray
+    bound: np.ndarray
+    clf: object = None
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Inner product over the last axis."""
+    return np.einsum("...i,...i->...", a, b)
+
+
+class Leaf:
+    """Base class of a leaf RMP with block dimension ``dim``, named in its tree by ``name``."""
+
+    dim: int
+    name: str
+
+    def geometry(self, z: np.ndarray, zd: np.ndarray) -> Geometry:
+        raise NotImplementedError
+
+    def metric(self, z: np.ndarray, zd: np.ndarray) -> np.ndarray:
+        """``G(z, ż)``, shape ``(B, K, d, d)``."""
+        raise NotImplementedError
+
+    def potential(self, z: np.ndarray) -> np.ndarray:
+        """``Φ(z)``, shape ``(B, K)``."""
+        raise NotImplementedError
+
+    def lyapunov(self, z: np.ndarray, zd: np.ndarray) -> np.ndarray:
+        """``V = Σ_k ½ ż_kᵀ G ż_k + Φ_k``, shape ``(B,)``."""
+        G = self.metric(z, zd)
+        kinetic = 0.5 * np.einsum("bki,bkij,bkj->bk", zd, G, zd)
+        return (kinetic + self.potential(z)).sum(axis=1)
+
+    def evaluate(self, z, zd, t=0.0, action=None) -> LeafEval:
+        """The GDS RMP ``f = −∇Φ − Bż − ξ``, ``M = G + Ξ`` and its certificate terms."""
+        if action is not None:
+            raise ValueError(f"leaf '{self.name}' is a GDS leaf and takes no action")
+        g = self.geometry(z, zd)
+        f = -g.grad_phi - g.damping - g.xi
+        dissipation = -_dot(zd, g.damping).sum(axis=1)
+        return LeafEval(f, g.M, g, dissipation, dissipation)
+
+
+@dataclass(frozen=True)
+class GoalAttractorParams:
+    """RMPflow's GoalAttractorUni: metric ``w(z) I``, potential gradient ``gain·w·tanh(α‖z‖)ẑ``."""
+
+    w_u: float = 10.0
+    w_l: float = 1.0
+    sigma: float = 1.0
+    alpha: float = 1.0
+    eta: float = 2.0
+    gain: float = 1.0
+
+    def __post_init__(self):
+        if not (self.w_u >= self.w_l > 0 and self.sigma > 0 and self.alpha > 0):
+            raise ValueError(f"GoalAttractorParams: need w_u ≥ w_l > 0, σ > 0, α > 0: {self}")
+        if self.eta < 0 or self.gain <= 0:
+            raise ValueError(f"GoalAttractorParams: need η ≥ 0 and gain > 0: {self}")
+
+
+class GoalAttractor(Leaf):
+    """Goal attractor on ``z = y − goal`` (reference §2.1), blocks of dimension ``dim``."""
+
+    def __init__(self, params: GoalAttractorParams = GoalAttractorParams(), name="goal", dim=2):
+        self.params, self.name, self.dim = params, name, dim
+
+    def _weight(self, z):
+        p = self.params
+        r2 = np.einsum("bki,bki->bk", z, z)
+        e = (p.w_u - p.w_l) * np.exp(-0.5 * r2 / p.sigma**2)
+        return r2, e + p.w_l, e
+
+    def metric(self, z, zd):
+        _, w, _ = self._weight(z)
+        return w[..., None, None] * np.eye(self.dim)
+
+    def geometry(self, z, zd):
+        p = self.params
+        r2, w, e = self._weight(z)
+        r = np.sqrt(r2)
+        safe = np.where(r > 1e-12, r, 1.0)
+        ratio = np.where(r > 1e-12, np.tanh(p.alpha * r) / safe, p.alpha)  # tanh(αr)/r
+        grad_phi = (p.gain * w * ratio)[..., None] * z
+        grad_w = (-e / p.sigma**2)[..., None] * z
+        speed2 = np.einsum("bki,bki->bk", zd, zd)
+        xi = zd * _dot(grad_w, zd)[..., None] - 0.5 * speed2[..., None] * grad_w
+        M = w[..., None, None] * np.eye(self.dim)
+        return Geometry(M, xi, grad_phi, w * speed2, (p.eta * w)[..., None] * zd)
+
+    def potential(self, z):
+        """``Φ(r) = gain ∫₀^r w(ρ) tanh(αρ) dρ``: closed form for ``w_l``, quadrature for the rest."""
+        p = self.params
+        r = np.sqrt(np.einsum("bki,bki->bk", z, z))
+        ar = p.alpha * r
+        logcosh = ar + np.log1p(np.exp(-2.0 * ar)) - np.log(2.0)
+        upper = np.minimum(r, 10.0 * p.sigma)  # beyond 10σ the Gaussian part is below 1e-21
+        rho = upper[..., None] * _GL_X
+        integrand = np.exp(-0.5 * rho**2 / p.sigma**2) * np.tanh(p.alpha * rho)
+        gauss = upper * (integrand @ _GL_W)
+        return p.gain * (p.w_l / p.alpha * logcosh + (p.w_u - p.w_l) * gauss)
+
+
+@dataclass(frozen=True)
+class CollisionAvoidanceParams:
+    """RMPflow's CollisionAvoidance on ``s = d/R − 1``: ``w = s⁻⁴``, gated metric ``g = w u(ṡ)``.
+
+    ``gate`` is ``"quadratic"`` (``u = ε + min(0, ṡ) ṡ``, the default) or ``"exponential"``
+    (``u = ε + 1 − exp(−ṡ²/(2σ²))`` when approaching, ``σ = gate_sigma``).
+    """
+
+    epsilon: float = 0.2
+    alpha_b: float = 1e-5
+    eta: float = 0.0
+    gate: str = "quadratic"
+    gate_sigma: float = 1.0
+
+    def __post_init__(self):
+        if self.epsilon <= 0 or self.alpha_b <= 0 or self.eta < 0 or self.gate_sigma <= 0:
+            raise ValueError(f"CollisionAvoidanceParams: need ε, α_b, σ > 0 and η ≥ 0: {self}")
+        if self.gate not in ("quadratic", "exponential"):
+            raise ValueError(f"CollisionAvoidanceParams: unknown gate {self.gate!r}")
+
+
+class CollisionAvoidance(Leaf):
+    """Barrier leaf on a normalised distance ``s > 0`` (obstacles §2.2, robot pairs §2.3)."""
+
+    dim = 1
+
+    def __init__(self, params: CollisionAvoidanceParams = CollisionAvoidanceParams(),
+                 name="collision"):
+        self.params, self.name = params, name
+
+    def _gate(self, sd):
+        """``u(ṡ)`` and ``u'(ṡ)``."""
+        p = self.params
+        approach = np.minimum(sd, 0.0)
+        if p.gate == "quadratic":
+            return p.epsilon + approach * sd, 2.0 * approach
+        e = np.exp(-0.5 * approach**2 / p.gate_sigma**2)
+        return p.epsilon + 1.0 - e, approach / p.gate_sigma**2 * e
+
+    def metric(self, z, zd):
+        s, sd = z[..., 0], zd[..., 0]
+        u, _ = self._gate(sd)
+        return (s**-4 * u)[..., None, None]
+
+    def geometry(self, z, zd):
+        p = self.params
+        s, sd = z[..., 0], zd[..., 0]
+        w = s**-4
+        dw = -4.0 * w / s
+        u, du = self._gate(sd)
+        g = w * u
+        M = (g + 0.5 * sd * w * du)[..., None, None]
+        xi = (0.5 * sd**2 * u * dw)[..., None]
+        grad_phi = (p.alpha_b * w * dw)[..., None]
+        return Geometry(M, xi, grad_phi, g * sd**2, (p.eta * g * sd)[..., None])
+
+    def potential(self, z):
+        return 0.5 * self.params.alpha_b * z[..., 0] ** -8
+
+
+@dataclass(frozen=True)
+class DistancePreservationParams:
+    """Formation leaf on ``s = ‖y_i − y_j‖ − d_ij``: constant metric ``w``, ``Φ = ½ gain w s²``."""
+
+    gain: float = 1.0
+    eta: float = 2.0
+    w: float = 1.0
+
+    def __post_init__(self):
+        if self.gain <= 0 or self.eta < 0 or self.w <= 0:
+            raise ValueError(f"DistancePreservationParams: need gain, w > 0 and η ≥ 0: {self}")
+
+
+class DistancePreservation(Leaf):
+    """Formation distance leaf (reference §2.4)."""
+
+    dim = 1
+
+    def __init__(self, params: DistancePreservationParams = DistancePreservationParams(),
+                 name="formation"):
+        self.params, self.name = params, name
+
+    def metric(self, z, zd):
+        return np.full(z.shape + (1,), self.params.w)
+
+    def geometry(self, z, zd):
+        p = self.params
+        M = np.full(z.shape + (1,), p.w)
+        grad_phi = p.gain * p.w * z
+        sd = zd[..., 0]
+        return Geometry(M, np.zeros_like(z), grad_phi, p.w * sd**2, p.eta * p.w * zd)
+
+    def potential(self, z):
+        return 0.5 * self.params.gain * self.params.w * z[..., 0] ** 2
+
+
+@dataclass(frozen=True)
+class DamperParams:
+    """Damper: ``M = w I``, ``f = −η w ẏ``, no potential."""
+
+    w: float = 0.01
+    eta: float = 1.0
+
+    def __post_init__(self):
+        if self.w <= 0 or self.eta < 0:
+            raise ValueError(f"DamperParams: need w > 0 and η ≥ 0: {self}")
+
+
+class Damper(Leaf):
+    """Damper leaf on a robot's own coordinates (reference §2.5), blocks of dimension ``dim``."""
+
+    def __init__(self, params: DamperParams = DamperParams(), name="damper", dim=2):
+        self.params, self.name, self.dim = params, name, dim
+
+    def metric(self, z, zd):
+        return np.broadcast_to(self.params.w * np.eye(self.dim), z.shape + (self.dim,))
+
+    def geometry(self, z, zd):
+        p = self.params
+        M = np.broadcast_to(p.w * np.eye(self.dim), z.shape + (self.dim,))
+        zero = np.zeros_like(z)
+        return Geometry(M, zero, zero, p.w * np.einsum("bki,bki->bk", zd, zd), p.eta * p.w * zd)
+
+    def potential(self, z):
+        return np.zeros(z.shape[:2])

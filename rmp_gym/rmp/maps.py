@@ -1,0 +1,322 @@
+"""Task maps: the edges of an RMP-tree, batched over a leading axis B.
+
+A map ``ψ`` sends a parent coordinate ``x`` of shape ``(B, n)`` to a child coordinate
+``y = ψ(x)`` of shape ``(B, m)``.  Every map offers
+
+* ``forward(x, xd) -> (y, yd, cache)``: the pushforward ``(ψ(x), J ẋ)`` plus what the pullback
+  needs (the curvature term ``J̇ ẋ`` among it);
+* ``pullback(cache, f, M) -> (f_x, M_x)``: the natural-form pullback
+  ``f_x = Jᵀ (f − M J̇ ẋ)``, ``M_x = Jᵀ M J`` for a child metric given as diagonal blocks
+  ``M`` of shape ``(B, K, d, d)`` with ``K·d = m`` (a dense child metric is ``K = 1``);
+  the result is dense, ``f_x (B, n)`` and ``M_x (B, n, n)``;
+* ``jacobian(x) -> (B, m, n)`` and ``jdot_xd(x, xd) -> (B, m)`` in dense form, for tests and
+  for the generic pullback.
+
+Structured maps (offsets, selections, distances) pull back with scatter and sum operations;
+``Compose`` chains two maps exactly (it is an intermediate node of the tree).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+def blocks_to_dense(M: np.ndarray) -> np.ndarray:
+    """Block-diagonal metric ``(B, K, d, d)`` as a dense ``(B, K·d, K·d)`` matrix."""
+    B, K, d, _ = M.shape
+    if K == 1:
+        return M[:, 0]
+    out = np.zeros((B, K, K, d, d))
+    k = np.arange(K)
+    out[:, k, k] = M
+    return out.transpose(0, 1, 3, 2, 4).reshape(B, K * d, K * d)
+
+
+@dataclass
+class MapCache:
+    """What a forward pass keeps for the pullback: the inputs, ``J̇ẋ`` and map-specific data."""
+
+    x: np.ndarray
+    xd: np.ndarray
+    jdot_xd: np.ndarray
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+class TaskMap:
+    """Base class of a task map ``y = ψ(x)`` from ``in_dim`` to ``out_dim`` coordinates."""
+
+    in_dim: int
+    out_dim: int
+
+    def forward(self, x: np.ndarray, xd: np.ndarray) -> tuple[np.ndarray, np.ndarray, MapCache]:
+        """Pushforward: ``(y, ẏ, cache)`` with ``y = ψ(x)``, ``ẏ = J(x) ẋ``, shapes ``(B, m)``."""
+        J = self.jacobian(x)
+        jd = self.jdot_xd(x, xd)
+        y = self.value(x)
+        yd = np.einsum("bmn,bn->bm", J, xd)
+        return y, yd, MapCache(x, xd, jd, {"J": J})
+
+    def value(self, x: np.ndarray) -> np.ndarray:
+        """``ψ(x)``, shape ``(B, m)``."""
+        raise NotImplementedError
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """Dense Jacobian ``∂ψ/∂x``, shape ``(B, m, n)``."""
+        raise NotImplementedError
+
+    def jdot_xd(self, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
+        """Curvature term ``J̇(x, ẋ) ẋ``, shape ``(B, m)``."""
+        raise NotImplementedError
+
+    def pullback(self, cache: MapCache, f: np.ndarray, M: np.ndarray):
+        """Generic dense pullback ``(Jᵀ(f − M J̇ẋ), Jᵀ M J)``; structured maps override it."""
+        J = cache.data["J"] if "J" in cache.data else self.jacobian(cache.x)
+        Md = blocks_to_dense(M)
+        h = f - np.einsum("bij,bj->bi", Md, cache.jdot_xd)
+        f_x = np.einsum("bmn,bm->bn", J, h)
+        M_x = np.einsum("bmi,bmk,bkj->bij", J, Md, J, optimize=True)
+        return f_x, M_x
+
+
+class Offset(TaskMap):
+    """``z = y − goal`` (J = I, J̇ = 0); ``goal`` broadcasts to ``(B, dim)``."""
+
+    def __init__(self, goal: np.ndarray):
+        self.goal = np.asarray(goal, dtype=float)
+        self.in_dim = self.out_dim = self.goal.shape[-1]
+
+    def value(self, x):
+        return x - self.goal
+
+    def jacobian(self, x):
+        return np.broadcast_to(np.eye(self.in_dim), (x.shape[0], self.in_dim, self.in_dim))
+
+    def jdot_xd(self, x, xd):
+        return np.zeros_like(x)
+
+    def forward(self, x, xd):
+        return x - self.goal, xd, MapCache(x, xd, None)
+
+    def pullback(self, cache, f, M):
+        return f, blocks_to_dense(M)
+
+
+class Select(TaskMap):
+    """The coordinates ``x[:, indices]`` of a stacked configuration (one robot's block, say)."""
+
+    def __init__(self, in_dim: int, indices):
+        self.indices = np.asarray(indices, dtype=int)
+        if self.indices.ndim != 1 or len(np.unique(self.indices)) != len(self.indices):
+            raise ValueError("Select: indices must be a 1-D array of distinct coordinates")
+        if self.indices.min() < 0 or self.indices.max() >= in_dim:
+            raise ValueError(f"Select: indices must lie in [0, {in_dim})")
+        self.in_dim, self.out_dim = in_dim, len(self.indices)
+
+    def value(self, x):
+        return x[:, self.indices]
+
+    def jacobian(self, x):
+        J = np.zeros((x.shape[0], self.out_dim, self.in_dim))
+        J[:, np.arange(self.out_dim), self.indices] = 1.0
+        return J
+
+    def jdot_xd(self, x, xd):
+        return np.zeros((x.shape[0], self.out_dim))
+
+    def forward(self, x, xd):
+        return x[:, self.indices], xd[:, self.indices], MapCache(x, xd, None)
+
+    def pullback(self, cache, f, M):
+        B, idx = f.shape[0], self.indices
+        f_x = np.zeros((B, self.in_dim))
+        f_x[:, idx] = f
+        M_x = np.zeros((B, self.in_dim, self.in_dim))
+        M_x[:, idx[:, None], idx[None, :]] = blocks_to_dense(M)
+        return f_x, M_x
+
+
+class CircleDistance(TaskMap):
+    """Normalised distance of K points to a circle: ``s_k = ‖y_k − c‖ / R − 1``.
+
+    ``x`` stacks K points of dimension ``dim`` (shape ``(B, K·dim)``); ``s`` has shape
+    ``(B, K)``. ``center`` broadcasts to ``(B, dim)``, ``radius`` R > 0.
+    """
+
+    def __init__(self, center, radius: float, num_points: int = 1, dim: int = 2):
+        if radius <= 0:
+            raise ValueError(f"CircleDistance: radius must be positive, got {radius}")
+        self.center = np.asarray(center, dtype=float)
+        self.radius, self.K, self.dim = float(radius), num_points, dim
+        self.in_dim, self.out_dim = num_points * dim, num_points
+
+    def _geometry(self, x):
+        delta = x.reshape(x.shape[0], self.K, self.dim) - self.center[..., None, :]
+        r = np.sqrt(np.einsum("bki,bki->bk", delta, delta))
+        return delta, r
+
+    def value(self, x):
+        _, r = self._geometry(x)
+        return r / self.radius - 1.0
+
+    def jacobian(self, x):
+        delta, r = self._geometry(x)
+        B = x.shape[0]
+        J = np.zeros((B, self.K, self.K, self.dim))
+        k = np.arange(self.K)
+        J[:, k, k] = delta / (r[..., None] * self.radius)
+        return J.reshape(B, self.K, self.in_dim)
+
+    def jdot_xd(self, x, xd):
+        delta, r = self._geometry(x)
+        v = xd.reshape(delta.shape)
+        vn = np.einsum("bki,bki->bk", v, delta) / r
+        return (np.einsum("bki,bki->bk", v, v) - vn**2) / (r * self.radius)
+
+    def forward(self, x, xd):
+        delta, r = self._geometry(x)
+        n = delta / r[..., None]
+        v = xd.reshape(delta.shape)
+        vn = np.einsum("bki,bki->bk", v, n)
+        jd = (np.einsum("bki,bki->bk", v, v) - vn**2) / (r * self.radius)
+        return r / self.radius - 1.0, vn / self.radius, MapCache(x, xd, jd, {"n": n})
+
+    def pullback(self, cache, f, M):
+        n, R, B = cache.data["n"], self.radius, f.shape[0]
+        if M.shape[-1] != 1:
+            return super().pullback(cache, f, M)
+        m = M[..., 0, 0]  # (B, K)
+        h = (f - m * cache.jdot_xd) / R
+        f_x = (h[..., None] * n).reshape(B, self.in_dim)
+        blocks = (m / R**2)[..., None, None] * n[..., :, None] * n[..., None, :]
+        return f_x, blocks_to_dense(blocks)
+
+
+class PairwiseDistance(TaskMap):
+    """Distances of P point pairs as one vectorized map: ``s_p = (‖y_i − y_j‖ − d_p) / R``.
+
+    ``x`` stacks N points of dimension ``dim`` (shape ``(B, N·dim)``); ``pairs`` is ``(P, 2)``
+    of distinct, unordered, non-repeated index pairs.  Collision avoidance uses ``offset = R``,
+    ``scale = R`` (``s = d/R − 1``); distance preservation uses ``offset = d_ij``,
+    ``scale = 1``.  The pullback scatters through the pairs' signed incidence matrix, so the
+    root metric is assembled as a graph Laplacian of 2×2 blocks, never as a dense product per
+    pair.
+    """
+
+    def __init__(self, num_points: int, pairs, offset=0.0, scale: float = 1.0, dim: int = 2):
+        pairs = np.asarray(pairs, dtype=int).reshape(-1, 2)
+        if num_points < 2:
+            raise ValueError("PairwiseDistance: needs at least two points")
+        if pairs.size == 0 or pairs.min() < 0 or pairs.max() >= num_points:
+            raise ValueError(f"PairwiseDistance: pair indices must lie in [0, {num_points})")
+        if np.any(pairs[:, 0] == pairs[:, 1]):
+            raise ValueError("PairwiseDistance: a pair joins a point to itself")
+        key = np.sort(pairs, axis=1)
+        if len(np.unique(key, axis=0)) != len(key):
+            raise ValueError("PairwiseDistance: a pair is listed twice")
+        if scale <= 0:
+            raise ValueError(f"PairwiseDistance: scale must be positive, got {scale}")
+        self.pairs, self.N, self.dim, self.scale = pairs, num_points, dim, float(scale)
+        self.offset = np.broadcast_to(np.asarray(offset, dtype=float), (len(pairs),)).copy()
+        self.in_dim, self.out_dim = num_points * dim, len(pairs)
+        P = len(pairs)
+        self.incidence = np.zeros((num_points, P))
+        self.incidence[pairs[:, 0], np.arange(P)] = 1.0
+        self.incidence[pairs[:, 1], np.arange(P)] = -1.0
+        self.abs_incidence = np.abs(self.incidence)
+        comp = np.arange(dim)
+        self._rows = (dim * pairs[:, 0])[:, None, None] + comp[None, :, None]
+        self._cols = (dim * pairs[:, 1])[:, None, None] + comp[None, None, :]
+
+    def _geometry(self, x):
+        p = x.reshape(x.shape[0], self.N, self.dim)
+        delta = p[:, self.pairs[:, 0]] - p[:, self.pairs[:, 1]]
+        d = np.sqrt(np.einsum("bpi,bpi->bp", delta, delta))
+        return delta, d
+
+    def value(self, x):
+        _, d = self._geometry(x)
+        return (d - self.offset) / self.scale
+
+    def jacobian(self, x):
+        delta, d = self._geometry(x)
+        n = delta / (d[..., None] * self.scale)
+        B, P = d.shape
+        J = np.zeros((B, P, self.N, self.dim))
+        p = np.arange(P)
+        J[:, p, self.pairs[:, 0]] = n
+        J[:, p, self.pairs[:, 1]] = -n
+        return J.reshape(B, P, self.in_dim)
+
+    def jdot_xd(self, x, xd):
+        return self.forward(x, xd)[2].jdot_xd
+
+    def forward(self, x, xd):
+        delta, d = self._geometry(x)
+        n = delta / d[..., None]
+        v = xd.reshape(x.shape[0], self.N, self.dim)
+        dv = v[:, self.pairs[:, 0]] - v[:, self.pairs[:, 1]]
+        vn = np.einsum("bpi,bpi->bp", dv, n)
+        jd = (np.einsum("bpi,bpi->bp", dv, dv) - vn**2) / (d * self.scale)
+        s = (d - self.offset) / self.scale
+        return s, vn / self.scale, MapCache(x, xd, jd, {"n": n})
+
+    def _scatter(self, D: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """``Σ_p D[i, p] g[b, p, ...]`` for every point i: ``(B, P, ...) -> (B, N, ...)``."""
+        B, P = g.shape[:2]
+        rest = g.shape[2:]
+        flat = g.reshape(B, P, -1).transpose(1, 0, 2).reshape(P, -1)
+        out = (D @ flat).reshape(self.N, B, -1).transpose(1, 0, 2)
+        return out.reshape((B, self.N) + rest)
+
+    def pullback(self, cache, f, M):
+        if M.shape[-1] != 1:
+            return super().pullback(cache, f, M)
+        n, R, B = cache.data["n"], self.scale, f.shape[0]
+        m = M[..., 0, 0]  # (B, P)
+        h = (f - m * cache.jdot_xd) / R
+        f_x = self._scatter(self.incidence, h[..., None] * n).reshape(B, self.in_dim)
+        W = (m / R**2)[..., None, None] * n[..., :, None] * n[..., None, :]  # (B, P, dim, dim)
+        M_x = np.zeros((B, self.in_dim, self.in_dim))
+        M_x[:, self._rows, self._cols] = -W
+        M_x[:, self._cols.transpose(0, 2, 1), self._rows.transpose(0, 2, 1)] = -W
+        diag = self._scatter(self.abs_incidence, W)  # (B, N, dim, dim)
+        k = np.arange(self.N)
+        Mv = M_x.reshape(B, self.N, self.dim, self.N, self.dim)
+        Mv[:, k, :, k, :] = diag.transpose(1, 0, 2, 3)
+        return f_x, M_x
+
+
+class Compose(TaskMap):
+    """``ψ₂ ∘ ψ₁``: an intermediate node of the tree, pulled back through both maps exactly."""
+
+    def __init__(self, first: TaskMap, second: TaskMap):
+        if first.out_dim != second.in_dim:
+            raise ValueError(
+                f"Compose: first map outputs {first.out_dim} coordinates, "
+                f"second expects {second.in_dim}"
+            )
+        self.first, self.second = first, second
+        self.in_dim, self.out_dim = first.in_dim, second.out_dim
+
+    def value(self, x):
+        return self.second.value(self.first.value(x))
+
+    def jacobian(self, x):
+        return self.second.jacobian(self.first.value(x)) @ self.first.jacobian(x)
+
+    def jdot_xd(self, x, xd):
+        y, yd, _ = self.first.forward(x, xd)
+        inner = np.einsum("bmn,bn->bm", self.second.jacobian(y), self.first.jdot_xd(x, xd))
+        return inner + self.second.jdot_xd(y, yd)
+
+    def forward(self, x, xd):
+        y, yd, c1 = self.first.forward(x, xd)
+        z, zd, c2 = self.second.forward(y, yd)
+        return z, zd, MapCache(x, xd, None, {"first": c1, "second": c2})
+
+    def pullback(self, cache, f, M):
+        f1, M1 = self.second.pullback(cache.data["second"], f, M)
+        return self.first.pullback(cache.data["first"], f1, M1[:, None])

@@ -1,0 +1,60 @@
+"""Nominal controllers of a goal leaf (paper §V) and the learnable form (reference §5).
+
+A nominal is a natural-form force ``f_d(z, ż, t)`` of shape ``(B, K, d)`` computed from the
+leaf's geometry (``Geometry``).  All four equal ``−∇Φ`` at rest (``ż = 0``), the condition
+under which RMPflow-CLF converges to critical points of the root potential.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .leaves import Geometry
+
+
+def _time(t, ndim: int) -> np.ndarray:
+    """Time ``t`` (scalar or ``(B,)``) shaped to broadcast against ``(B, K)`` arrays."""
+    t = np.asarray(t, dtype=float)
+    return t.reshape(t.shape + (1,) * (ndim - t.ndim)) if t.ndim else t
+
+
+def _swirl(g: Geometry, zd: np.ndarray) -> np.ndarray:
+    """``‖ż‖ v`` with ``v = −R(π/2) ∇Φ`` (the potential force turned by a right angle)."""
+    if zd.shape[-1] != 2:
+        raise ValueError("spiral and sinusoidal nominals need planar (d = 2) goal leaves")
+    v = np.stack([g.grad_phi[..., 1], -g.grad_phi[..., 0]], axis=-1)
+    return np.sqrt(np.einsum("bki,bki->bk", zd, zd))[..., None] * v
+
+
+def potential(g: Geometry, zd, t):
+    """``f = −∇Φ``."""
+    return -g.grad_phi
+
+
+def spiral(g: Geometry, zd, t):
+    """``f = −∇Φ + ‖ż‖ v``."""
+    return -g.grad_phi + _swirl(g, zd)
+
+
+def sinusoidal(g: Geometry, zd, t):
+    """``f = −∇Φ + sin(t/4) ‖ż‖ v`` (time dependent, t in seconds)."""
+    return -g.grad_phi + np.sin(_time(t, 2) / 4.0)[..., None] * _swirl(g, zd)
+
+
+def gds(g: Geometry, zd, t):
+    """The GDS force of the leaf's own geometry, ``f = −∇Φ − Bż − ξ``."""
+    return -g.grad_phi - g.damping - g.xi
+
+
+NOMINALS = {"potential": potential, "spiral": spiral, "sinusoidal": sinusoidal, "gds": gds}
+
+
+def speed_gate(zd: np.ndarray, v_ref: float) -> np.ndarray:
+    """Lipschitz gate ``γ(‖ż‖) = min(‖ż‖ / v_ref, 1)``, shape ``(B, K)``."""
+    return np.minimum(np.sqrt(np.einsum("bki,bki->bk", zd, zd)) / v_ref, 1.0)
+
+
+def learnable(base: np.ndarray, g: Geometry, zd, action, scale: float, v_ref: float):
+    """``f_d = f_base + γ(‖ż‖) · M · (scale · a)``; ``action`` of shape ``(B, K, d)``."""
+    accel = (scale * speed_gate(zd, v_ref))[..., None] * action
+    return base + np.einsum("bkij,bkj->bki", g.M, accel)

@@ -1,0 +1,175 @@
+"""The RMP-tree: pushforward → leaf evaluation → pullback → resolve, and its certificate.
+
+A tree is a root ``Node`` of dimension n whose edges carry task maps to child nodes or leaves.
+``RMPTree.evaluate(q, qd, t, actions)`` runs RMPflow on a batch ``q, qd`` of shape ``(B, n)``
+and returns the root acceleration ``a = M⁻¹ f`` with the certificate of the paper:
+``V = Σ_k V_k``, the analytic ``V̇ = Σ_k ż_kᵀ(f_k + ξ_k + ∇Φ_k)`` and its bound
+``Σ_k bound_k`` (``−α_k`` for CLF leaves, ``−żᵀBż`` for GDS leaves).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .leaves import Leaf, LeafEval
+from .maps import TaskMap
+
+
+class SingularMetricError(ValueError):
+    """The root metric is singular or indefinite: RMPflow's resolve is undefined there."""
+
+
+@dataclass
+class Node:
+    """An inner node: a list of ``(map, child)`` edges, ``child`` a ``Node`` or a ``Leaf``."""
+
+    edges: list[tuple[TaskMap, Node | Leaf]] = field(default_factory=list)
+
+    def add(self, task_map: TaskMap, child: Node | Leaf) -> Node | Leaf:
+        """Attach ``child`` through ``task_map``; returns the child."""
+        self.edges.append((task_map, child))
+        return child
+
+
+@dataclass
+class TreeEval:
+    """Result of one evaluation: root ``a, f (B, n)``, ``M (B, n, n)``, per-leaf ``LeafEval``,
+    ``vdot (B,)`` and ``bound (B,)`` (the certificate ``V̇ ≤ bound``)."""
+
+    a: np.ndarray
+    f: np.ndarray
+    M: np.ndarray
+    leaves: dict[str, LeafEval]
+    vdot: np.ndarray
+    bound: np.ndarray
+
+
+def resolve(f: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``a = M⁻¹ f`` for a positive definite root metric; raises ``SingularMetricError``."""
+    n = f.shape[1]
+    if n == 2:
+        m00, m01, m10, m11 = M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1]
+        det = m00 * m11 - m01 * m10
+        if not (np.all(m00 > 0) and np.all(det > 0)):
+            bad = int(np.flatnonzero(~((m00 > 0) & (det > 0)))[0])
+            raise SingularMetricError(
+                f"root metric of instance {bad} is singular or indefinite: {M[bad].tolist()}"
+            )
+        a = np.empty_like(f)
+        a[:, 0] = (m11 * f[:, 0] - m01 * f[:, 1]) / det
+        a[:, 1] = (m00 * f[:, 1] - m10 * f[:, 0]) / det
+        return a
+    try:
+        np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        eig = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1))).min(axis=1)
+        bad = int(np.argmin(eig))
+        raise SingularMetricError(
+            f"root metric of instance {bad} is singular or indefinite "
+            f"(smallest eigenvalue {eig[bad]:.3g}); every robot needs a leaf with a "
+            "positive metric (a goal or a damper)"
+        ) from None
+    return np.linalg.solve(M, f[..., None])[..., 0]
+
+
+class RMPTree:
+    """An RMP-tree over a root configuration of dimension ``dim``."""
+
+    def __init__(self, root: Node, dim: int):
+        self.root, self.dim = root, int(dim)
+        self.leaves: dict[str, Leaf] = {}
+        self._collect(root, dim)
+
+    def _collect(self, node: Node, dim: int):
+        for task_map, child in node.edges:
+            if task_map.in_dim != dim:
+                raise ValueError(
+                    f"a map of type {type(task_map).__name__} expects {task_map.in_dim} "
+                    f"coordinates but its parent node has {dim}"
+                )
+            if isinstance(child, Node):
+                self._collect(child, task_map.out_dim)
+                continue
+            if task_map.out_dim % child.dim:
+                raise ValueError(
+                    f"leaf '{child.name}' has blocks of dimension {child.dim}, which do not "
+                    f"divide its map's {task_map.out_dim} coordinates"
+                )
+            if child.name in self.leaves:
+                raise ValueError(f"two leaves are named '{child.name}'")
+            self.leaves[child.name] = child
+
+    def _check(self, q, qd):
+        q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+        if q.ndim != 2 or q.shape[1] != self.dim or qd.shape != q.shape:
+            raise ValueError(
+                f"q and qd must both have shape (B, {self.dim}); got {q.shape} and {qd.shape}"
+            )
+        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+            raise ValueError("q and qd must be finite")
+        return q, qd
+
+    def evaluate(self, q, qd, t=0.0, actions: dict | None = None) -> TreeEval:
+        """Run RMPflow at ``(q, qd)`` (``(B, n)``, time ``t`` scalar or ``(B,)``).
+
+        ``actions`` maps CLF leaf names to their actions, ``(B, K, d)`` or ``(B, K·d)``.
+        """
+        q, qd = self._check(q, qd)
+        actions = actions or {}
+        unknown = set(actions) - set(self.leaves)
+        if unknown:
+            raise ValueError(f"actions name unknown leaves {sorted(unknown)}")
+        out: dict[str, LeafEval] = {}
+        f, M = self._pull(self.root, q, qd, t, actions, out)
+        evals = list(out.values())
+        vdot = sum(e.vdot for e in evals)
+        bound = sum(e.bound for e in evals)
+        return TreeEval(resolve(f, M), f, M, out, vdot, bound)
+
+    def _pull(self, node, x, xd, t, actions, out):
+        f = M = None
+        B = x.shape[0]
+        for task_map, child in node.edges:
+            y, yd, cache = task_map.forward(x, xd)
+            if isinstance(child, Node):
+                fc, Mc = self._pull(child, y, yd, t, actions, out)
+                Mc = Mc[:, None]
+            else:
+                shape = (B, -1, child.dim)
+                ev = child.evaluate(y.reshape(shape), yd.reshape(shape), t,
+                                    actions.get(child.name))
+                out[child.name] = ev
+                fc, Mc = ev.f.reshape(B, -1), ev.M
+            fp, Mp = task_map.pullback(cache, fc, Mc)
+            if f is None:
+                f, M = fp, Mp
+            else:
+                f, M = f + fp, M + Mp
+        return f, M
+
+    def leaf_states(self, q, qd) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Every leaf's pushed-forward ``(z, ż)``, each of shape ``(B, K, d)``."""
+        q, qd = self._check(q, qd)
+        states: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._push(self.root, q, qd, states)
+        return states
+
+    def _push(self, node, x, xd, states):
+        for task_map, child in node.edges:
+            y, yd, _ = task_map.forward(x, xd)
+            if isinstance(child, Node):
+                self._push(child, y, yd, states)
+            else:
+                shape = (x.shape[0], -1, child.dim)
+                states[child.name] = (y.reshape(shape), yd.reshape(shape))
+
+    def lyapunov(self, q, qd, per_leaf: bool = False):
+        """Root Lyapunov function ``V = Σ_k ½ ż_kᵀ G_k ż_k + Φ_k``, shape ``(B,)``.
+
+        With ``per_leaf=True`` returns a dict of each leaf's ``V_k`` instead.
+        """
+        terms = {name: self.leaves[name].lyapunov(z, zd)
+                 for name, (z, zd) in self.leaf_states(q, qd).items()}
+        return terms if per_leaf else sum(terms.values())
