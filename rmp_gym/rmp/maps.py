@@ -71,6 +71,11 @@ class TaskMap:
         """Curvature term ``J̇(x, ẋ) ẋ``, shape ``(B, m)``."""
         raise NotImplementedError
 
+    def take(self, index: np.ndarray) -> TaskMap:
+        """The map restricted to the batch instances ``index`` (maps with per-instance
+        parameters, such as goals, slice them; others are shared)."""
+        return self
+
     def pullback(self, cache: MapCache, f: np.ndarray, M: np.ndarray):
         """Generic dense pullback ``(Jᵀ(f − M J̇ẋ), Jᵀ M J)``; structured maps override it."""
         J = cache.data["J"] if "J" in cache.data else self.jacobian(cache.x)
@@ -90,6 +95,9 @@ class Offset(TaskMap):
 
     def value(self, x):
         return x - self.goal
+
+    def take(self, index):
+        return self if self.goal.ndim == 1 else Offset(self.goal[index])
 
     def jacobian(self, x):
         return np.broadcast_to(np.eye(self.in_dim), (x.shape[0], self.in_dim, self.in_dim))
@@ -151,6 +159,11 @@ class CircleDistance(TaskMap):
         self.center = np.asarray(center, dtype=float)
         self.radius, self.K, self.dim = float(radius), num_points, dim
         self.in_dim, self.out_dim = num_points * dim, num_points
+
+    def take(self, index):
+        if self.center.ndim == 1:
+            return self
+        return CircleDistance(self.center[index], self.radius, self.K, self.dim)
 
     def _geometry(self, x):
         delta = x.reshape(x.shape[0], self.K, self.dim) - self.center[..., None, :]
@@ -303,6 +316,9 @@ class Compose(TaskMap):
 
     def value(self, x):
         return self.second.value(self.first.value(x))
+
+    def take(self, index):
+        return Compose(self.first.take(index), self.second.take(index))
 
     def jacobian(self, x):
         return self.second.jacobian(self.first.value(x)) @ self.first.jacobian(x)

@@ -32,6 +32,11 @@ class Node:
         self.edges.append((task_map, child))
         return child
 
+    def take(self, index: np.ndarray) -> Node:
+        """The subtree restricted to the batch instances ``index`` (leaves are shared)."""
+        return Node([(m.take(index), c.take(index) if isinstance(c, Node) else c)
+                     for m, c in self.edges])
+
 
 @dataclass
 class TreeEval:
@@ -81,6 +86,10 @@ class RMPTree:
         self.root, self.dim = root, int(dim)
         self.leaves: dict[str, Leaf] = {}
         self._collect(root, dim)
+
+    def take(self, index: np.ndarray) -> RMPTree:
+        """The tree restricted to the batch instances ``index`` (for per-instance goals)."""
+        return RMPTree(self.root.take(index), self.dim)
 
     def _collect(self, node: Node, dim: int):
         for task_map, child in node.edges:
