@@ -1,0 +1,194 @@
+"""What every task shares: the goal leaf, the simulator, start checks and goal bookkeeping.
+
+A task owns a batch of B instances of one RMP-tree.  Its per-instance goals live in
+``task.goal`` (shape ``(B, G, 2)``, G goal leaves' blocks), which the tree's goal map reads in
+place, so ``set_goals`` changes the goals of a running batch.  The goal leaf is named
+``"goal"`` and takes actions of shape ``(B, G, 2)`` in ``[-1, 1]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..rmp import NOMINALS, ClfLeaf, GoalAttractor, GoalAttractorParams, RMPTree
+from ..sim import Simulator, StepResult
+
+
+@dataclass(frozen=True)
+class ControlParams:
+    """How the goal leaf is controlled.
+
+    dt: control period (s); action_scale: acceleration per unit action above ``v_ref``
+    (task units/s²); v_ref: speed scale of the action gate (task units/s); max_depth: step
+    control's most halvings of one period.
+    """
+
+    dt: float = 0.05
+    action_scale: float = 5.0
+    v_ref: float = 1.0
+    max_depth: int = 8
+
+    def __post_init__(self):
+        for key in ("dt", "action_scale", "v_ref"):
+            value = getattr(self, key)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{key} must be a positive number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    """Per-step reward ``progress · Δ(goal distance) − time_cost − formation_cost · e_form +
+    success_bonus · success`` (goal distance averaged over goal blocks, task units)."""
+
+    progress: float = 1.0
+    time_cost: float = 0.01
+    success_bonus: float = 5.0
+    formation_cost: float = 0.0
+
+
+def pairwise_distances(points: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """``‖p_i − p_j‖`` for each pair: points ``(B, N, 2)``, pairs ``(P, 2)`` → ``(B, P)``."""
+    delta = points[:, pairs[:, 0]] - points[:, pairs[:, 1]]
+    return np.sqrt(np.einsum("bpi,bpi->bp", delta, delta))
+
+
+def all_pairs(n: int) -> np.ndarray:
+    """All unordered pairs ``i < j`` of n robots, shape ``(n(n−1)/2, 2)``."""
+    i, j = np.triu_indices(n, 1)
+    return np.stack([i, j], axis=1)
+
+
+class Task:
+    """Base class: subclasses define ``num_robots``, ``num_goals``, ``_build`` and the rest.
+
+    batch: number of instances B; nominal: the goal leaf's base nominal (``"potential"``,
+    ``"spiral"``, ``"sinusoidal"``, ``"gds"``), or ``None`` for a plain GDS goal attractor
+    (RMPflow-GDS, no CLF leaf); projection: project the nominal onto the CLF half-space
+    (``False`` is the unfiltered baseline); weight, rate: the CLF leaf's P and α options.
+    """
+
+    num_robots: int
+    num_goals: int
+    params: object
+
+    def __init__(self, batch: int = 1, nominal: str | None = "potential",
+                 projection: bool = True, weight: str = "identity", rate: str = "metric"):
+        if int(batch) != batch or batch < 1:
+            raise ValueError(f"batch must be a positive integer, got {batch!r}")
+        if nominal is not None and nominal not in NOMINALS:
+            raise ValueError(f"unknown nominal {nominal!r}; choose one of {sorted(NOMINALS)}")
+        self.batch, self.nominal, self.projection = int(batch), nominal, bool(projection)
+        self.weight, self.rate = weight, rate
+        self.dim = 2 * self.num_robots
+        self.goal = np.zeros((self.batch, self.num_goals, 2))
+        self.goal[:] = self.default_goal()
+        self.tree = RMPTree(self._build(), self.dim)
+        c = self.params.control
+        self.simulator = Simulator(self.tree, c.dt, self.clearance, max_depth=c.max_depth)
+
+    # -- to be defined by each task -------------------------------------------------------
+    def _build(self):
+        raise NotImplementedError
+
+    def default_goal(self) -> np.ndarray:
+        """The reference goal(s), ``(G, 2)``."""
+        raise NotImplementedError
+
+    def clearance(self, q: np.ndarray) -> np.ndarray:
+        """Smallest distance minus safety distance, ``(B,)``."""
+        raise NotImplementedError
+
+    def success(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Whether each instance reached its goal(s), ``(B,)`` bool."""
+        raise NotImplementedError
+
+    # -- shared ---------------------------------------------------------------------------
+    def goal_leaf(self, params: GoalAttractorParams) -> ClfLeaf | GoalAttractor:
+        """The goal leaf: a CLF leaf over the nominal, or the GDS attractor itself."""
+        geometry = GoalAttractor(params, name="goal")
+        if self.nominal is None:
+            return geometry
+        c = self.params.control
+        return ClfLeaf(geometry, nominal=self.nominal, rate=self.rate, weight=self.weight,
+                       action_scale=c.action_scale, v_ref=c.v_ref, projection=self.projection)
+
+    def goal_view(self) -> np.ndarray:
+        """``task.goal`` as the flat ``(B, 2G)`` array the goal map reads (a view)."""
+        return self.goal.reshape(self.batch, 2 * self.num_goals)
+
+    def positions(self, q: np.ndarray) -> np.ndarray:
+        """Robot positions ``(B, N, 2)`` from a configuration ``(B, 2N)``."""
+        return q.reshape(q.shape[0], self.num_robots, 2)
+
+    def goal_error(self, q: np.ndarray) -> np.ndarray:
+        """Goal-leaf coordinates ``z = y − goal`` per goal block, ``(B, G, 2)``."""
+        raise NotImplementedError
+
+    def set_goals(self, goals, index=None):
+        """Set the goals ``(B, G, 2)`` (or ``(G, 2)`` broadcast) of instances ``index``."""
+        goals = np.asarray(goals, dtype=float)
+        index = slice(None) if index is None else index
+        target = self.goal[index]
+        try:
+            goals = np.broadcast_to(goals, target.shape)
+        except ValueError:
+            raise ValueError(
+                f"goal must have shape {target.shape[1:]} per instance, got {goals.shape}"
+            ) from None
+        if not np.isfinite(goals).all():
+            raise ValueError("goal must be finite")
+        self.check_goal(goals.reshape(-1, self.num_goals, 2))
+        self.goal[index] = goals
+
+    def check_goal(self, goals: np.ndarray):
+        """Raise ``ValueError`` for goals no robot may reach (inside an obstacle, say)."""
+
+    def check_start(self, q: np.ndarray, qd: np.ndarray):
+        """Raise ``ValueError`` naming the problem for an infeasible start ``(B, 2N)``."""
+        q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+        if q.shape[1:] != (self.dim,) or qd.shape != q.shape:
+            raise ValueError(
+                f"start and start_velocity must have {self.num_robots} positions (2 each)"
+            )
+        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+            raise ValueError("start and start_velocity must be finite")
+        if np.any(self.clearance(q) <= 0.0):
+            raise ValueError(self.collision_message())
+
+    def collision_message(self) -> str:
+        return "start state collides"
+
+    def goal_distance(self, q: np.ndarray) -> np.ndarray:
+        """Mean distance of the goal blocks to their goals, ``(B,)``."""
+        return np.linalg.norm(self.goal_error(q), axis=2).mean(axis=1)
+
+    def formation_error(self, q: np.ndarray) -> np.ndarray:
+        """Formation error ``(B,)``; zero for tasks without a formation."""
+        return np.zeros(q.shape[0])
+
+    def reward(self, q_prev: np.ndarray, q: np.ndarray, success: np.ndarray) -> np.ndarray:
+        """The per-step reward of ``RewardParams`` for a step from ``q_prev`` to ``q``, ``(B,)``."""
+        r = self.params.reward
+        progress = self.goal_distance(q_prev) - self.goal_distance(q)
+        return (r.progress * progress - r.time_cost - r.formation_cost * self.formation_error(q)
+                + r.success_bonus * success)
+
+    def step(self, q, qd, t, action=None) -> StepResult:
+        """One control period of every instance; ``action`` ``(B, G, 2)`` held over it."""
+        actions = None if action is None or self.nominal is None else {"goal": action}
+        return self.simulator.step(q, qd, t, actions)
+
+
+def rejection_sample(rng: np.random.Generator, n: int, draw, accept, tries: int = 1000):
+    """Draw ``n`` samples with ``draw(rng, m) -> arrays`` until ``accept(*arrays)`` holds."""
+    out = None
+    for _ in range(tries):
+        cand = draw(rng, n)
+        ok = accept(*cand)
+        kept = tuple(c[ok] for c in cand)
+        out = kept if out is None else tuple(np.concatenate([a, b]) for a, b in zip(out, kept))
+        if len(out[0]) >= n:
+            return tuple(a[:n] for a in out)
+    raise RuntimeError("could not sample feasible starts; the task's parameters are too tight")
