@@ -1,0 +1,13 @@
+"""Nominal-controller agents: one batched policy interface for scripted and trained agents.
+
+An agent maps a batch of observations ``(B, obs_dim)`` to actions ``(B, *action_shape)`` in
+``[-1, 1]`` and names the environment keyword arguments it needs (``env_kwargs``): a scripted
+agent is a built-in nominal with zero action, a trained agent is an SB3 policy with the
+``VecNormalize`` statistics it was trained with.
+"""
+
+from .base import Agent, RandomAgent, ScriptedAgent, scripted
+from .sb3 import SB3Agent, load_agent, pretrained_path
+
+__all__ = ["Agent", "RandomAgent", "SB3Agent", "ScriptedAgent", "load_agent", "pretrained_path",
+           "scripted"]

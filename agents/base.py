@@ -1,0 +1,52 @@
+"""The agent interface and the scripted agents."""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+NOMINAL_NAMES = ("gds", "potential", "spiral", "sinusoidal")
+
+
+class Agent:
+    """A batched policy over an rmp_gym environment.
+
+    name: label in evaluation tables; env_kwargs: keyword arguments the environment must be
+    made with (``nominal``, ``projection``, ...).
+    """
+
+    name: str = "agent"
+    env_kwargs: dict = {}
+
+    def act(self, obs: np.ndarray, action_space: spaces.Box) -> np.ndarray:
+        """Actions for a batch of observations ``(B, obs_dim)``: ``(B, *action_shape)``."""
+        raise NotImplementedError
+
+
+class ScriptedAgent(Agent):
+    """Zero action over a built-in nominal: exactly the paper's controller of that name."""
+
+    def __init__(self, nominal: str):
+        if nominal not in NOMINAL_NAMES:
+            raise ValueError(f"unknown nominal {nominal!r}; choose one of {NOMINAL_NAMES}")
+        self.name, self.env_kwargs = nominal, {"nominal": nominal}
+
+    def act(self, obs, action_space):
+        return np.zeros((obs.shape[0],) + action_space.shape, dtype=np.float32)
+
+
+class RandomAgent(Agent):
+    """Uniform random actions in ``[-1, 1]`` over the potential nominal (seeded)."""
+
+    def __init__(self, seed: int = 0, nominal: str = "potential"):
+        self.name, self.env_kwargs = "random", {"nominal": nominal}
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, obs, action_space):
+        shape = (obs.shape[0],) + action_space.shape
+        return self.rng.uniform(-1.0, 1.0, shape).astype(np.float32)
+
+
+def scripted(name: str, seed: int = 0) -> Agent:
+    """A scripted agent by name: one of the nominals or ``"random"``."""
+    return RandomAgent(seed) if name == "random" else ScriptedAgent(name)

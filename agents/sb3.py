@@ -1,0 +1,74 @@
+"""Trained SB3 agents: a PPO model plus its VecNormalize statistics and its run record.
+
+A saved agent is a folder with ``model.zip`` (SB3), ``vecnormalize.pkl`` (observation
+statistics) and ``agent.json`` (environment id and keyword arguments, training seed and
+config).  Loading a model file unpickles parts of it and can run arbitrary code: load only
+agents you trust (the shipped ones in ``agents/pretrained/`` are produced by
+``python -m train.ppo``).
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from .base import Agent
+
+PRETRAINED = Path(__file__).parent / "pretrained"
+PRETRAINED_NAMES = {
+    "rmp_gym/GoalReaching2D-v0": "goal_reaching_2d",
+    "rmp_gym/MultiRobotGoalReaching-v0": "multi_robot",
+    "rmp_gym/FormationPreservation-v0": "formation",
+}
+
+
+def pretrained_path(env_id: str, unfiltered: bool = False) -> Path:
+    """Folder of the shipped agent for ``env_id`` (``unfiltered``: the no-projection one)."""
+    if env_id not in PRETRAINED_NAMES:
+        raise ValueError(f"no pretrained agent for {env_id!r}; known: {sorted(PRETRAINED_NAMES)}")
+    return PRETRAINED / (PRETRAINED_NAMES[env_id] + ("_unfiltered" if unfiltered else ""))
+
+
+class SB3Agent(Agent):
+    """A deterministic SB3 policy; observations are normalized with the saved statistics."""
+
+    def __init__(self, model, obs_rms=None, clip_obs: float = 10.0, epsilon: float = 1e-8,
+                 env_id: str | None = None, env_kwargs: dict | None = None, name: str = "ppo"):
+        self.model, self.obs_rms, self.clip_obs, self.epsilon = model, obs_rms, clip_obs, epsilon
+        self.env_id, self.env_kwargs, self.name = env_id, dict(env_kwargs or {}), name
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        if self.obs_rms is None:
+            return obs
+        z = (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
+        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def act(self, obs, action_space):
+        action, _ = self.model.predict(self.normalize(np.asarray(obs)), deterministic=True)
+        return np.asarray(action, dtype=np.float32).reshape((obs.shape[0],) + action_space.shape)
+
+
+def load_agent(path, name: str | None = None) -> SB3Agent:
+    """Load a saved agent folder (or a ``model.zip`` inside one).  Runs pickled code."""
+    from stable_baselines3 import PPO
+
+    path = Path(path)
+    folder = path.parent if path.suffix == ".zip" else path
+    model_file = path if path.suffix == ".zip" else folder / "model.zip"
+    if not model_file.exists():
+        raise FileNotFoundError(f"no model at {model_file}")
+    record = {}
+    if (folder / "agent.json").exists():
+        record = json.loads((folder / "agent.json").read_text())
+    obs_rms, clip = None, 10.0
+    norm_file = folder / "vecnormalize.pkl"
+    if norm_file.exists():
+        with open(norm_file, "rb") as fh:
+            vecnorm = pickle.load(fh)
+        obs_rms, clip = vecnorm.obs_rms, vecnorm.clip_obs
+    model = PPO.load(model_file, device="cpu")
+    return SB3Agent(model, obs_rms, clip, env_id=record.get("env"),
+                    env_kwargs=record.get("env_kwargs", {}), name=name or folder.name)

@@ -1,0 +1,139 @@
+"""QP-CLF baselines: every leaf's CLF constraint as a constraint on the root acceleration.
+
+These are the controllers the paper compares RMPflow-CLF with.  For each leaf block k with
+Lyapunov term ``V_k = ½ żᵀ G ż + Φ``, along any root acceleration ``u``
+
+    V̇_k = ż_kᵀ (M_k (J_k u + J̇_k q̇) + ξ_k + ∇Φ_k),
+
+and the CLF constraint ``V̇_k ≤ −α_k`` is linear in u (``α_k`` is the CLF leaf's rate, or
+``żᵀBż`` for a GDS leaf).
+
+* ``qp-clf`` (Morris et al.): ``min ½‖u − a_nom‖²`` under every constraint, hard.  Where the
+  constraints conflict the QP is infeasible; the controller then applies ``a_nom`` (the
+  unfiltered nominal resolved by RMPflow) and reports the instance in ``infeasible``.
+* ``qp-clf-slack`` (Ames et al.): ``min ½‖u − a_nom‖² + ½ ρ Σ δ_k²`` under
+  ``V̇_k ≤ −α_k + δ_k``: always feasible, with no guarantee on ``V``.
+
+``a_nom`` is the root acceleration of the tree evaluated without projection.  QPs are solved
+per instance with DAQP (a dual active-set solver; ``pip install daqp``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .rmp import ClfLeaf, Node, RMPTree, TreeEval
+
+QP_CONTROLLERS = ("qp-clf", "qp-clf-slack")
+
+
+@dataclass
+class QpEval(TreeEval):
+    """A ``TreeEval`` whose ``a`` is the QP's solution; ``infeasible (B,)`` marks instances
+    where the hard QP had no solution (``qp-clf`` only)."""
+
+    infeasible: np.ndarray = None
+
+
+def leaf_jacobians(tree: RMPTree, q, qd) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each leaf's root Jacobian ``(B, m, n)`` and curvature ``J̇ q̇`` ``(B, m)``."""
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def walk(node: Node, x, xd, J, jd):
+        for task_map, child in node.edges:
+            Jm = task_map.jacobian(x)
+            y, yd, _ = task_map.forward(x, xd)
+            J_c = Jm @ J
+            jd_c = np.einsum("bmn,bn->bm", Jm, jd) + task_map.jdot_xd(x, xd)
+            if isinstance(child, Node):
+                walk(child, y, yd, J_c, jd_c)
+            else:
+                out[child.name] = (J_c, jd_c)
+
+    B, n = q.shape
+    walk(tree.root, q, qd, np.broadcast_to(np.eye(n), (B, n, n)), np.zeros((B, n)))
+    return out
+
+
+class QpClfTree:
+    """Drop-in for an ``RMPTree`` in the ``Simulator`` whose acceleration solves a QP-CLF.
+
+    tree: the task's tree built with ``projection=False`` (so it resolves ``a_nom``);
+    kind: ``"qp-clf"`` or ``"qp-clf-slack"``; slack_weight: ρ of the relaxation.
+    """
+
+    def __init__(self, tree: RMPTree, kind: str = "qp-clf", slack_weight: float = 1e3):
+        if kind not in QP_CONTROLLERS:
+            raise ValueError(f"unknown QP controller {kind!r}; choose one of {QP_CONTROLLERS}")
+        if any(isinstance(leaf, ClfLeaf) and leaf.projection for leaf in tree.leaves.values()):
+            raise ValueError("QpClfTree needs a tree built with projection=False")
+        import daqp  # noqa: F401  (fail early with a clear ImportError)
+
+        self.tree, self.kind, self.slack_weight = tree, kind, float(slack_weight)
+        self.dim = tree.dim
+
+    def take(self, index) -> QpClfTree:
+        return QpClfTree(self.tree.take(index), self.kind, self.slack_weight)
+
+    def lyapunov(self, q, qd, per_leaf: bool = False):
+        return self.tree.lyapunov(q, qd, per_leaf)
+
+    def constraints(self, ev: TreeEval, q, qd):
+        """Rows ``A (B, C, n)`` and bounds ``b (B, C)`` of ``V̇_k ≤ −α_k``, plus ``α (B, C)``
+        and the offsets ``c (B, C)`` such that ``V̇_k = A_k u + c_k``."""
+        jac = leaf_jacobians(self.tree, q, qd)
+        states = self.tree.leaf_states(q, qd)
+        rows, offsets, alphas = [], [], []
+        for name, leaf in self.tree.leaves.items():
+            e, (J, jd), (_, zd) = ev.leaves[name], jac[name], states[name]
+            B, K, d = zd.shape
+            g = e.geometry
+            Mz = np.einsum("bkij,bkj->bki", g.M, zd)  # M_k ż_k
+            rows.append(np.einsum("bki,bkin->bkn", Mz, J.reshape(B, K, d, -1)))
+            offsets.append(np.einsum("bki,bki->bk", Mz, jd.reshape(B, K, d))
+                           + np.einsum("bki,bki->bk", zd, g.xi + g.grad_phi))
+            if isinstance(leaf, ClfLeaf):
+                alphas.append(leaf.alpha(g, zd))
+            else:
+                alphas.append(np.einsum("bki,bki->bk", zd, g.damping))
+        A, c, alpha = (np.concatenate(x, axis=1) for x in (rows, offsets, alphas))
+        return A, -alpha - c, alpha, c
+
+    def evaluate(self, q, qd, t=0.0, actions=None) -> QpEval:
+        ev = self.tree.evaluate(q, qd, t, actions)
+        A, b, alpha, c = self.constraints(ev, q, qd)
+        u = ev.a.copy()
+        infeasible = np.zeros(len(u), dtype=bool)
+        for i in range(len(u)):
+            sol = solve_qp(ev.a[i], A[i], b[i], self.kind, self.slack_weight)
+            if sol is None:
+                infeasible[i] = True
+            else:
+                u[i] = sol
+        vdot = np.einsum("bcn,bn->b", A, u) + c.sum(axis=1)
+        return QpEval(u, ev.f, ev.M, ev.leaves, vdot, -alpha.sum(axis=1), infeasible)
+
+
+def solve_qp(a_nom: np.ndarray, A: np.ndarray, b: np.ndarray, kind: str = "qp-clf",
+             slack_weight: float = 1e3) -> np.ndarray | None:
+    """``argmin ½‖u − a_nom‖²`` s.t. ``A u ≤ b`` (``"qp-clf"``; ``None`` if infeasible), or
+    with slacks ``A u ≤ b + δ`` and cost ``½ ρ ‖δ‖²`` (``"qp-clf-slack"``).
+
+    a_nom (n,), A (C, n), b (C,).
+    """
+    import daqp
+
+    n, C = len(a_nom), len(b)
+    scale = 1.0 / np.maximum(np.linalg.norm(A, axis=1), 1e-12)  # unit rows: tolerance = distance
+    A, b, lower = A * scale[:, None], b * scale, np.full(C, -1e30)
+    if kind == "qp-clf":
+        x, _, flag, _ = daqp.solve(np.eye(n), -a_nom, np.ascontiguousarray(A), b, lower,
+                                   primal_tol=1e-10)
+    else:
+        H = np.diag(np.r_[np.ones(n), np.full(C, slack_weight)])
+        Aa = np.hstack([A, -np.diag(scale)])
+        x, _, flag, _ = daqp.solve(H, np.r_[-a_nom, np.zeros(C)], Aa, b, lower,
+                                   primal_tol=1e-10)
+    return np.asarray(x)[:n].copy() if flag >= 1 else None

@@ -1,0 +1,96 @@
+"""QP-CLF baselines: known QP instances, and the constraints' algebra on a real tree."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("daqp")
+
+from rmp_gym.qp_clf import QpClfTree, leaf_jacobians, solve_qp  # noqa: E402
+from rmp_gym.tasks import GoalReaching2D, MultiRobotGoalReaching  # noqa: E402
+
+
+def test_feasible_instance_is_the_projection():
+    # min ½‖u‖² s.t. u₀ ≤ −1 → u = (−1, 0)
+    u = solve_qp(np.zeros(2), np.array([[1.0, 0.0]]), np.array([-1.0]))
+    np.testing.assert_allclose(u, [-1.0, 0.0], atol=1e-12)
+
+
+def test_feasible_nominal_is_kept():
+    u = solve_qp(np.array([3.0, 1.0]), np.array([[1.0, 1.0]]), np.array([10.0]))
+    np.testing.assert_allclose(u, [3.0, 1.0], atol=1e-12)
+
+
+def test_infeasible_instance_is_reported():
+    # u₀ ≤ −1 and −u₀ ≤ −1 cannot both hold.
+    A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0])
+    assert solve_qp(np.zeros(2), A, b) is None
+
+
+def test_slack_relaxation_splits_the_conflict():
+    # ½u² + ½ρ(δ₁² + δ₂²), u − δ₁ ≤ −1, −u − δ₂ ≤ −1: by symmetry u = 0, δ = (1, 1).
+    A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0])
+    u = solve_qp(np.zeros(2), A, b, "qp-clf-slack", slack_weight=1.0)
+    np.testing.assert_allclose(u, [0.0, 0.0], atol=1e-9)
+    # a heavier slack weight pulls u toward neither side either, but a nominal breaks the tie
+    u = solve_qp(np.array([4.0, 0.0]), A, b, "qp-clf-slack", slack_weight=1.0)
+    assert 0.0 < u[0] < 4.0
+
+
+def _random_states(task, rng, n):
+    q, qd, goal = task.sample(rng, n)
+    task.set_goals(goal)
+    return q, qd
+
+
+@pytest.mark.parametrize("Task", [GoalReaching2D, MultiRobotGoalReaching])
+def test_constraint_rows_give_the_true_lyapunov_rate(Task):
+    """V̇_k = A_k u + c_k along any acceleration u: compare Σ_k with a finite difference."""
+    rng = np.random.default_rng(0)
+    task = Task(batch=4, nominal="spiral", projection=False)
+    q, qd = _random_states(task, rng, 4)
+    qd = qd + rng.normal(size=qd.shape)
+    qp = QpClfTree(task.tree, "qp-clf-slack")
+    ev = task.tree.evaluate(q, qd)
+    A, b, alpha, c = qp.constraints(ev, q, qd)
+    u = rng.normal(size=q.shape)
+    h = 1e-5
+    V = task.tree.lyapunov
+    fd = (V(q + h * qd + 0.5 * h**2 * u, qd + h * u) - V(q - h * qd + 0.5 * h**2 * u, qd - h * u))
+    fd /= 2 * h
+    analytic = np.einsum("bcn,bn->b", A, u) + c.sum(axis=1)
+    np.testing.assert_allclose(analytic, fd, rtol=1e-5, atol=1e-6)
+
+
+def test_hard_qp_satisfies_every_constraint_when_feasible():
+    rng = np.random.default_rng(1)
+    task = MultiRobotGoalReaching(batch=6, nominal="potential", projection=False)
+    q, qd = _random_states(task, rng, 6)
+    qd = qd + rng.normal(size=qd.shape)
+    qp = QpClfTree(task.tree, "qp-clf")
+    out = qp.evaluate(q, qd)
+    A, b, _, _ = qp.constraints(task.tree.evaluate(q, qd), q, qd)
+    for i in np.flatnonzero(~out.infeasible):
+        assert np.all(A[i] @ out.a[i] <= b[i] + 1e-6 * (1 + np.abs(b[i])))
+        assert out.vdot[i] <= out.bound[i] + 1e-6 * (1 + abs(out.bound[i]))
+
+
+def test_leaf_jacobians_match_finite_differences():
+    rng = np.random.default_rng(2)
+    task = MultiRobotGoalReaching(batch=2, nominal="potential", projection=False)
+    q, qd = _random_states(task, rng, 2)
+    jac = leaf_jacobians(task.tree, q, qd)
+    h = 1e-6
+    states = task.tree.leaf_states
+    for name, (J, _) in jac.items():
+        zp = states(q + h * qd, qd)[name][0].reshape(2, -1)
+        zm = states(q - h * qd, qd)[name][0].reshape(2, -1)
+        np.testing.assert_allclose(np.einsum("bmn,bn->bm", J, qd), (zp - zm) / (2 * h),
+                                   rtol=1e-6, atol=1e-7)
+
+
+def test_needs_an_unprojected_tree():
+    task = GoalReaching2D(nominal="potential", projection=True)
+    with pytest.raises(ValueError, match="projection=False"):
+        QpClfTree(task.tree)
+    with pytest.raises(ValueError, match="unknown QP controller"):
+        QpClfTree(GoalReaching2D(nominal="potential", projection=False).tree, "lqr")

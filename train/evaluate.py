@@ -1,0 +1,125 @@
+"""Evaluate controllers side by side on the same seeded starts, with the safety metrics.
+
+    python -m train.evaluate --env rmp_gym/GoalReaching2D-v0 \\
+        --controllers pretrained,gds,potential,spiral,random,ppo-unfiltered,qp-clf,qp-clf-slack \\
+        --episodes 50 --seed 1000 --json results.json --md results.md
+
+Controllers: ``pretrained`` (the shipped PPO agent), ``gds``, ``potential``, ``spiral``,
+``sinusoidal`` (zero action over that nominal: the paper's controllers), ``random`` (uniform
+actions over the potential nominal, projected), ``ppo-unfiltered`` (the shipped PPO agent
+trained and run with ``projection=False``), ``qp-clf`` and ``qp-clf-slack`` (every leaf's CLF
+constraint on the root acceleration, hard or relaxed; see ``rmp_gym.qp_clf``), or a path to a
+saved agent folder.  Loading a saved agent runs pickled code: load only agents you trust.
+Every controller meets the same starts: one episode per environment of a vector env of
+``episodes`` environments reset with ``seed``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import rmp_gym  # noqa: F401  (registers the environments)
+from agents import load_agent, pretrained_path, scripted
+from rmp_gym.evaluation import rollout, summarize
+from rmp_gym.qp_clf import QP_CONTROLLERS
+
+SCRIPTED = ("gds", "potential", "spiral", "sinusoidal", "random")
+CONTROLLERS = ("pretrained",) + SCRIPTED + ("ppo-unfiltered",) + QP_CONTROLLERS
+COLUMNS = ("controller", "projection", "success_rate", "collision_rate", "lyapunov_violations",
+           "mean_return", "mean_time_to_goal", "min_clearance", "projection_rate",
+           "infeasible_steps")
+
+
+def resolve_controller(name: str, env_id: str, seed: int):
+    """``(agent, env_kwargs, qp_kind)`` for a controller name or a saved agent's path."""
+    if name in SCRIPTED:
+        agent = scripted(name, seed)
+        return agent, dict(agent.env_kwargs, projection=True), None
+    if name in QP_CONTROLLERS:
+        return scripted("potential"), {"nominal": "potential", "projection": False}, name
+    if name in ("pretrained", "ppo-unfiltered"):
+        path = pretrained_path(env_id, unfiltered=name == "ppo-unfiltered")
+        agent = load_agent(path, name=name)
+    else:
+        agent = load_agent(name)
+        if agent.env_id and agent.env_id != env_id:
+            raise ValueError(f"agent {name} was trained on {agent.env_id}, not {env_id}")
+    return agent, dict(agent.env_kwargs), None
+
+
+def evaluate_controller(name: str, env_id: str, episodes: int, seed: int,
+                        extra_kwargs: dict | None = None) -> dict:
+    """Run ``episodes`` seeded episodes of one controller; the result row of the table."""
+    agent, kwargs, qp_kind = resolve_controller(name, env_id, seed)
+    kwargs.update(extra_kwargs or {})
+    env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point",
+                       **kwargs)
+    if qp_kind is not None:
+        env.use_qp_controller(qp_kind)
+    space = env.single_action_space
+    metrics = rollout(env, lambda obs: agent.act(obs, space), seed)
+    env.close()
+    row = {"controller": name, "env": env_id, "projection": bool(kwargs.get("projection", True))
+           and qp_kind is None}
+    row.update(summarize(metrics))
+    return row
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The results as a markdown table (means ± standard deviations)."""
+    def cell(row, key):
+        value = row.get(key)
+        if value is None:
+            return "–"
+        if isinstance(value, bool) or isinstance(value, str):
+            return str(value)
+        if isinstance(value, int):
+            return str(value)
+        std = row.get(key + "_std")
+        return f"{value:.3g} ± {std:.2g}" if std is not None else f"{value:.3g}"
+
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(cell(r, k) for k in COLUMNS) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--env", required=True, help="environment id, e.g. rmp_gym/GoalReaching2D-v0")
+    ap.add_argument("--controllers", required=True,
+                    help=f"comma-separated names from {', '.join(CONTROLLERS)} or agent paths")
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--json", required=True, help="where to write the results JSON")
+    ap.add_argument("--md", default=None, help="where to write a markdown table")
+    ap.add_argument("--num-robots", type=int, default=None,
+                    help="robots of the multi-robot environment")
+    args = ap.parse_args(argv)
+    if args.episodes < 1:
+        ap.error("--episodes must be at least 1")
+    extra = {} if args.num_robots is None else {"num_robots": args.num_robots}
+    rows = []
+    for name in [c.strip() for c in args.controllers.split(",") if c.strip()]:
+        row = evaluate_controller(name, args.env, args.episodes, args.seed, extra)
+        print(f"{name:>15}: success {row['success_rate']:.2f}  collisions "
+              f"{row['collision_rate']:.2f}  V violations {row['lyapunov_violations']}",
+              flush=True)
+        rows.append(row)
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps({"results": rows}, indent=2))
+    table = markdown_table(rows)
+    if args.md:
+        Path(args.md).write_text(f"# {args.env}: {args.episodes} episodes, seed {args.seed}\n\n"
+                                 + table)
+    print(table)
+    return rows
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()

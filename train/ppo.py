@@ -1,0 +1,181 @@
+"""Train SB3 PPO on an rmp_gym environment, on the CPU.
+
+    python -m train.ppo --config train/configs/goal_reaching_2d.toml --seed 0 --out runs/gr2d
+
+One TOML file holds every hyperparameter (``train/configs/``).  The run trains on the native
+vector environment through the SB3 adapter, normalizes observations and rewards
+(``VecNormalize``), evaluates the deterministic policy every ``eval.freq`` steps with the
+safety metrics (success, collisions, V violations) through ``EvalCallback``, checkpoints every
+``checkpoint.freq`` steps, logs to TensorBoard (``OUT/tb``) and shows a progress bar.  Run the
+same command again after an interruption and it resumes from the last checkpoint.
+``--no-projection`` trains the unfiltered baseline (the nominal enters the tree unprojected).
+
+OUT receives ``model.zip``, ``vecnormalize.pkl`` and ``agent.json`` (env id and kwargs, seed,
+config): the folder loads with ``agents.load_agent``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+
+def load_config(path) -> dict:
+    """Read a training config (TOML)."""
+    with open(path, "rb") as fh:
+        return tomllib.load(fh)
+
+
+def make_vec(env_id: str, num_envs: int, env_kwargs: dict, seed: int):
+    """The native vector env behind the SB3 adapter."""
+    import gymnasium as gym
+
+    import rmp_gym  # noqa: F401  (registers the environments)
+    from rmp_gym.wrappers.sb3 import SB3VecEnv
+
+    venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
+                        **env_kwargs)
+    return SB3VecEnv(venv, seed=seed)
+
+
+def latest_checkpoint(folder: Path):
+    """The newest ``rl_model_<steps>_steps.zip`` in ``folder`` and its VecNormalize file."""
+    best, best_steps = None, -1
+    for path in folder.glob("rl_model_*_steps.zip"):
+        steps = int(re.search(r"_(\d+)_steps", path.name).group(1))
+        if steps > best_steps:
+            best, best_steps = path, steps
+    if best is None:
+        return None, None
+    norm = folder / f"rl_model_vecnormalize_{best_steps}_steps.pkl"
+    return best, norm if norm.exists() else None
+
+
+def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Path, n_envs: int):
+    """EvalCallback with the safety metrics, and CheckpointCallback (steps ÷ n_envs)."""
+    from stable_baselines3.common.callbacks import (
+        BaseCallback,
+        CallbackList,
+        CheckpointCallback,
+        EvalCallback,
+    )
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from train.safety import SafetyMonitor
+
+    ev = cfg.get("eval", {})
+    episodes = int(ev.get("episodes", 32))
+    eval_env = SafetyMonitor(make_vec(env_id, min(episodes, 16), env_kwargs, seed + 10_000))
+    eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
+                            clip_obs=cfg.get("normalize", {}).get("clip_obs", 10.0))
+
+    class LogSafety(BaseCallback):
+        """After each evaluation: log and print the safety tallies of the eval episodes."""
+
+        def _on_step(self) -> bool:
+            stats = eval_env.venv.pop_stats()
+            for key, value in stats.items():
+                self.logger.record(f"eval/{key}", value)
+            parent = self.parent
+            print(f"[eval] steps={self.num_timesteps} reward={parent.last_mean_reward:.2f} "
+                  f"success={stats['success_rate']:.2f} collisions={stats['collisions']} "
+                  f"V_violations={stats['lyapunov_violations']}", flush=True)
+            with open(out / "evaluations.jsonl", "a") as fh:
+                fh.write(json.dumps({"timesteps": int(self.num_timesteps),
+                                     "mean_reward": float(parent.last_mean_reward), **stats}) + "\n")
+            return True
+
+    class SyncNorm(BaseCallback):
+        """Copy the training observation statistics into the eval env before evaluating."""
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            eval_env.obs_rms = self.training_env.obs_rms.copy()
+
+    freq = max(int(ev.get("freq", 20_000)) // n_envs, 1)
+    eval_cb = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=freq,
+                           best_model_save_path=str(out / "best"), deterministic=True,
+                           callback_after_eval=LogSafety(), verbose=0)
+    ck = cfg.get("checkpoint", {})
+    ck_cb = CheckpointCallback(save_freq=max(int(ck.get("freq", 20_000)) // n_envs, 1),
+                               save_path=str(out / "checkpoints"), save_vecnormalize=True)
+    return CallbackList([SyncNorm(), eval_cb, ck_cb])
+
+
+def train(cfg: dict, seed: int, out, env_id: str | None = None, projection: bool = True,
+          progress_bar: bool = True) -> Path:
+    """Train (or resume) a PPO agent as ``cfg`` says; returns the output folder."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    env_id = env_id or cfg["env"]
+    env_kwargs = dict(cfg.get("env_kwargs", {}))
+    env_kwargs["projection"] = bool(projection)
+    n_envs = int(cfg.get("num_envs", 8))
+    total = int(cfg["total_timesteps"])
+    torch.set_num_threads(1)
+
+    norm = cfg.get("normalize", {})
+    venv = make_vec(env_id, n_envs, env_kwargs, seed)
+    ckpt, ckpt_norm = latest_checkpoint(out / "checkpoints")
+    if ckpt is not None:
+        venv = VecNormalize.load(str(ckpt_norm), venv) if ckpt_norm else VecNormalize(venv)
+        model = PPO.load(ckpt, env=venv, device="cpu")
+        print(f"resuming from {ckpt.name} at {model.num_timesteps} steps", flush=True)
+    else:
+        venv = VecNormalize(venv, norm_obs=norm.get("norm_obs", True),
+                            norm_reward=norm.get("norm_reward", True),
+                            clip_obs=norm.get("clip_obs", 10.0), gamma=cfg["ppo"]["gamma"])
+        p = dict(cfg["ppo"])
+        policy_kwargs = {"net_arch": p.pop("net_arch", [64, 64]),
+                         "log_std_init": p.pop("log_std_init", 0.0)}
+        model = PPO("MlpPolicy", venv, seed=seed, device="cpu", policy_kwargs=policy_kwargs,
+                    tensorboard_log=str(out / "tb"), verbose=0, **p)
+    remaining = total - model.num_timesteps
+    record = {"env": env_id, "env_kwargs": env_kwargs, "seed": seed, "config": cfg,
+              "command": f"python -m train.ppo --config CONFIG --seed {seed} --out {out}"
+                         + ("" if projection else " --no-projection")}
+    (out / "agent.json").write_text(json.dumps(record, indent=2))
+    start = time.time()
+    if remaining > 0:
+        callbacks = build_callbacks(cfg, env_id, env_kwargs, seed, out, n_envs)
+        model.learn(remaining, callback=callbacks, reset_num_timesteps=ckpt is None,
+                    progress_bar=progress_bar, tb_log_name="ppo")
+    wall = time.time() - start
+    model.save(out / "model.zip")
+    venv.save(str(out / "vecnormalize.pkl"))
+    record.update(wall_clock_s=round(wall, 1), timesteps=int(model.num_timesteps),
+                  steps_per_s=round(max(remaining, 0) / max(wall, 1e-9), 1))
+    (out / "agent.json").write_text(json.dumps(record, indent=2))
+    print(f"saved {out}/model.zip after {model.num_timesteps} steps ({wall:.0f} s)", flush=True)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", required=True, help="TOML file with every hyperparameter")
+    ap.add_argument("--env", default=None, help="environment id (default: the config's)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True, help="output folder (resumed if it has checkpoints)")
+    ap.add_argument("--no-projection", action="store_true",
+                    help="train the unfiltered baseline (projection=False)")
+    ap.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    args = ap.parse_args(argv)
+    np.set_printoptions(precision=3)
+    train(load_config(args.config), args.seed, args.out, args.env,
+          projection=not args.no_projection, progress_bar=not args.no_progress)
+
+
+if __name__ == "__main__":
+    main()
