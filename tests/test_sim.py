@@ -1,0 +1,178 @@
+"""The closed-loop simulator: the reference trajectory, Lyapunov step control, the depth
+limit and clearance tracking inside a control period."""
+
+import numpy as np
+import pytest
+
+from rmp_gym.sim import Simulator
+from rmp_gym.tasks import ControlParams, GoalReaching2D, GoalReaching2DParams
+
+# reference §4: RMPflow-GDS 2D example, positions at t = 1, 5, 20 s
+REFERENCE = {1.0: (1.87587, -2.54966), 5.0: (0.64612, -1.22357), 20.0: (-2.69048, 2.26536)}
+
+
+def task_2d(dt=0.05, nominal=None, **kwargs):
+    return GoalReaching2D(params=GoalReaching2DParams(control=ControlParams(dt=dt), **kwargs),
+                          nominal=nominal)
+
+
+def simulate(task, q, qd, t_end):
+    """Zero-action rollout; returns positions at every step and the step results."""
+    q, qd = np.atleast_2d(q).astype(float), np.atleast_2d(qd).astype(float)
+    dt = task.simulator.dt
+    qs, results = [q], []
+    for k in range(int(round(t_end / dt))):
+        r = task.step(q, qd, k * dt)
+        q, qd = r.q, r.qd
+        qs.append(q)
+        results.append(r)
+    return np.stack(qs), results
+
+
+@pytest.mark.parametrize("nominal", [None, "gds"])
+def test_gds_reproduces_reference_trajectory(nominal):
+    """RMPflow-GDS (the GDS attractor itself, or the CLF leaf with the GDS nominal, which the
+    default rate never projects) through the simulator at dt = 0.05 s."""
+    task = task_2d(nominal=nominal)
+    assert task.simulator.dt == 0.05
+    q0, qd0 = task.reference_start()
+    qs, results = simulate(task, q0, qd0, 20.0)
+    for t, ref in REFERENCE.items():
+        np.testing.assert_allclose(qs[int(round(t / 0.05)), 0], ref, atol=1e-3)
+    # closest approach to the obstacle centre: 1.24466 (clearance 0.24466) at t ≈ 6.23 s
+    d = np.linalg.norm(qs[:, 0], axis=1)
+    assert abs(d.min() - 1.24466) < 1e-3
+    assert abs(0.05 * d.argmin() - 6.23) < 0.06
+    clearance = min(r.min_clearance[0] for r in results)
+    assert abs(clearance - 0.24466) < 1e-3
+    assert all(r.substeps[0] == 1 and not r.depth_limit_hit[0] for r in results)
+
+
+def test_coarse_step_is_subdivided_and_v_does_not_rise():
+    """dt = 2 s with a constant full action: one RK4 step raises V; step control splits it."""
+    task = task_2d(dt=2.0, nominal="potential")
+    q0, qd0 = task.reference_start()
+    action = np.ones((1, 1, 2))
+    r = task.step(q0[None], qd0[None], 0.0, action)
+    assert r.substeps[0] > 1
+    assert not r.depth_limit_hit[0]
+    assert r.lyapunov_after[0] <= r.lyapunov_before[0] + 1e-9 * max(1, abs(r.lyapunov_before[0]))
+    # the same period as a single RK4 step does raise V, and says so
+    coarse = Simulator(task.tree, 2.0, task.clearance, max_depth=0)
+    r0 = coarse.step(q0[None], qd0[None], 0.0, {"goal": action})
+    assert r0.substeps[0] == 1
+    assert r0.lyapunov_after[0] > r0.lyapunov_before[0] + 1.0
+    assert r0.depth_limit_hit[0]
+
+
+def test_depth_limit_is_reported_per_instance():
+    """A batch where only one instance fails step control at the depth limit."""
+    task = GoalReaching2D(batch=2, nominal="potential",
+                          params=GoalReaching2DParams(control=ControlParams(dt=2.0)))
+    q0, qd0 = task.reference_start()
+    q = np.stack([q0, q0])
+    qd = np.stack([qd0, qd0])
+    action = np.array([[[1.0, 1.0]], [[-1.0, -1.0]]])   # the second one passes in one step
+    sim = Simulator(task.tree, 2.0, task.clearance, max_depth=0)
+    r = sim.step(q, qd, 0.0, {"goal": action})
+    np.testing.assert_array_equal(r.depth_limit_hit, [True, False])
+    np.testing.assert_array_equal(r.substeps, [1, 1])
+    sim2 = Simulator(task.tree, 2.0, task.clearance, max_depth=1)
+    r2 = sim2.step(q, qd, 0.0, {"goal": action})
+    np.testing.assert_array_equal(r2.substeps, [2, 1])
+
+
+def test_simulator_rejects_bad_arguments():
+    task = task_2d()
+    with pytest.raises(ValueError):
+        Simulator(task.tree, 0.0)
+    with pytest.raises(ValueError):
+        Simulator(task.tree, float("nan"))
+    with pytest.raises(ValueError):
+        Simulator(task.tree, 0.05, max_depth=-1)
+
+
+def test_min_clearance_is_tracked_inside_the_period():
+    """A fast pass over the obstacle: the closest approach lies inside a 0.1 s period, so
+    both end points are farther from the obstacle than the reported in-period minimum, which
+    matches a finely integrated trajectory."""
+    fine = task_2d(dt=0.001)
+    q, qd = np.array([[-2.0, 1.1]]), np.array([[8.0, 0.0]])
+    states = [(q, qd)]
+    for k in range(800):
+        r = fine.step(q, qd, k * 0.001)
+        q, qd = r.q, r.qd
+        states.append((q, qd))
+    qs = np.stack([s[0] for s in states])
+    clear = fine.clearance(qs[:, 0])
+    k_min = int(clear.argmin())
+    true_min = clear[k_min]
+    assert 100 < k_min < 700
+    coarse = task_2d(dt=0.1)
+    q_start, qd_start = states[k_min - 50]
+    r = coarse.step(q_start, qd_start, 0.0)
+    end_clear = coarse.clearance(r.q)[0]
+    start_clear = coarse.clearance(q_start)[0]
+    assert r.min_clearance[0] < min(start_clear, end_clear) - 0.01
+    assert abs(r.min_clearance[0] - true_min) < 2e-3
+    # the end point itself agrees with the fine trajectory
+    np.testing.assert_allclose(r.q[0], qs[k_min + 50, 0], atol=5e-3)
+
+
+def test_min_clearance_inside_a_single_substep():
+    """The minimum inside one RK4 substep (no subdivision) comes from the interpolant: a
+    disk (seen only by the clearance function) placed beside the path's midpoint."""
+    task = task_2d()
+    q, qd, dt = np.array([[-8.0, 4.0]]), np.array([[6.0, 0.0]]), 0.4
+    fine = Simulator(task.tree, 0.001)
+    path, vel = [q[0]], [qd[0]]
+    x, v = q, qd
+    for k in range(400):
+        r = fine.step(x, v, k * 0.001)
+        x, v = r.q, r.qd
+        path.append(x[0])
+        vel.append(v[0])
+    path = np.array(path)
+    normal = np.array([-vel[200][1], vel[200][0]]) / np.linalg.norm(vel[200])
+    centre = path[200] + 0.8 * normal
+
+    def clearance(p):
+        return np.linalg.norm(p - centre, axis=1) - 0.5
+
+    true_min = clearance(path).min()
+    r = Simulator(task.tree, dt, clearance).step(q, qd, 0.0)
+    assert r.substeps[0] == 1
+    assert r.min_clearance[0] < min(clearance(q)[0], clearance(r.q)[0]) - 0.2
+    assert abs(r.min_clearance[0] - true_min) < 5e-3
+
+
+def test_no_clearance_function_reports_inf():
+    task = task_2d()
+    sim = Simulator(task.tree, 0.05, clearance=None)
+    q0, qd0 = task.reference_start()
+    r = sim.step(q0[None], qd0[None], 0.0)
+    assert np.isinf(r.min_clearance[0])
+
+
+def test_adversarial_actions_keep_v_monotone_and_clear():
+    """Random, constant and bang-bang actions on a batch of sampled starts, dt = 0.05."""
+    rng = np.random.default_rng(3)
+    B = 16
+    task = GoalReaching2D(batch=B, nominal="spiral")
+    q, qd, goals = task.sample(rng, B)
+    task.set_goals(goals)
+    const = rng.choice([-1.0, 1.0], size=(B, 1, 2))
+    for k in range(300):
+        if k % 3 == 0:
+            action = rng.uniform(-1, 1, (B, 1, 2))
+        elif k % 3 == 1:
+            action = const
+        else:
+            action = np.sign(qd)[:, None, :]            # pump energy along the velocity
+        r = task.step(q, qd, k * 0.05, action)
+        tol = 1e-9 * np.maximum(1.0, np.abs(r.lyapunov_before))
+        assert np.all(r.lyapunov_after <= r.lyapunov_before + tol)
+        assert np.all(r.min_clearance > 0)
+        assert not r.depth_limit_hit.any()
+        assert np.all(r.start.vdot <= r.start.bound + tol)
+        q, qd = r.q, r.qd
