@@ -142,11 +142,25 @@ class GoalAttractor(Leaf):
         p = self.params
         r = np.sqrt(np.einsum("bki,bki->bk", z, z))
         ar = p.alpha * r
-        logcosh = ar + np.log1p(np.exp(-2.0 * ar)) - np.log(2.0)
+        # log cosh(x) = log1p(2 sinh²(x/2)) without cancellation for small x, and
+        # x + log1p(e^{−2x}) − log 2 (no overflow) for large x
+        small = np.sinh(0.5 * np.minimum(ar, 20.0))
+        logcosh = np.where(ar < 20.0, np.log1p(2.0 * small * small),
+                           ar + np.log1p(np.exp(-2.0 * ar)) - np.log(2.0))
         upper = np.minimum(r, 10.0 * p.sigma)  # beyond 10σ the Gaussian part is below 1e-21
-        rho = upper[..., None] * _GL_X
-        integrand = np.exp(-0.5 * rho**2 / p.sigma**2) * np.tanh(p.alpha * rho)
-        gauss = upper * (integrand @ _GL_W)
+        # Two panels: tanh(αρ) has poles at ±iπ/(2α), close to [0, 10σ] when ασ is large, so
+        # the rule on a single panel loses accuracy (1e-8 at ασ = 20); beyond 18/α,
+        # tanh(αρ) = 1 to round-off and the integrand is a smooth Gaussian.
+        if 18.0 >= 10.0 * p.sigma * p.alpha:
+            panels = ((0.0 * upper, upper),)
+        else:
+            split = np.minimum(upper, 18.0 / p.alpha)
+            panels = ((0.0 * split, split), (split, upper - split))
+        gauss = 0.0
+        for lo, width in panels:
+            rho = lo[..., None] + width[..., None] * _GL_X
+            integrand = np.exp(-0.5 * rho**2 / p.sigma**2) * np.tanh(p.alpha * rho)
+            gauss = gauss + width * (integrand @ _GL_W)
         return p.gain * (p.w_l / p.alpha * logcosh + (p.w_u - p.w_l) * gauss)
 
 

@@ -51,32 +51,59 @@ class TreeEval:
     bound: np.ndarray
 
 
+# A pivot of the root metric at or below this fraction of its largest diagonal entry is
+# round-off of a singular (positive semi-definite) matrix, not a positive one.
+_PIVOT_TOL = 64 * np.finfo(float).eps
+
+
+def _singular(M: np.ndarray, bad: int, detail: str) -> SingularMetricError:
+    return SingularMetricError(
+        f"root metric of instance {bad} is singular or indefinite ({detail}); every robot "
+        f"needs a leaf with a positive metric (a goal or a damper): {M[bad].tolist()}"
+    )
+
+
 def resolve(f: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """``a = M⁻¹ f`` for a positive definite root metric; raises ``SingularMetricError``."""
+    """``a = M⁻¹ f`` for a positive definite root metric; raises ``SingularMetricError``.
+
+    A metric that is singular up to round-off (a rank-deficient sum of leaf metrics, e.g. a
+    lone obstacle leaf on a planar robot) is rejected, as is a non-finite metric or force.
+    """
     n = f.shape[1]
     if n == 2:
-        m00, m01, m10, m11 = M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1]
-        det = m00 * m11 - m01 * m10
-        if not (np.all(m00 > 0) and np.all(det > 0)):
-            bad = int(np.flatnonzero(~((m00 > 0) & (det > 0)))[0])
-            raise SingularMetricError(
-                f"root metric of instance {bad} is singular or indefinite: {M[bad].tolist()}"
-            )
+        # LDLᵀ in closed form (backward stable, unlike Cramer's rule, whose residual M a − f
+        # grows with the condition number and would leak into the certificate's V̇)
+        m00, m10, m11 = M[:, 0, 0], M[:, 1, 0], M[:, 1, 1]
+        ok = (m00 > 0) & (m00 < np.inf) & (m11 < np.inf)
+        l10 = m10 / np.where(ok, m00, 1.0)
+        d1 = m11 - l10 * m10  # second pivot; d1 / m11 = 1 − ρ² is round-off when singular
+        ok &= d1 > _PIVOT_TOL * m11
+        if not ok.all():
+            bad = int(np.flatnonzero(~ok)[0])
+            raise _singular(M, bad, f"pivots {m00[bad]:.3g}, {d1[bad]:.3g}")
         a = np.empty_like(f)
-        a[:, 0] = (m11 * f[:, 0] - m01 * f[:, 1]) / det
-        a[:, 1] = (m00 * f[:, 1] - m10 * f[:, 0]) / det
-        return a
-    try:
-        np.linalg.cholesky(M)
-    except np.linalg.LinAlgError:
-        eig = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1))).min(axis=1)
-        bad = int(np.argmin(eig))
-        raise SingularMetricError(
-            f"root metric of instance {bad} is singular or indefinite "
-            f"(smallest eigenvalue {eig[bad]:.3g}); every robot needs a leaf with a "
-            "positive metric (a goal or a damper)"
-        ) from None
-    return np.linalg.solve(M, f[..., None])[..., 0]
+        a[:, 1] = (f[:, 1] - l10 * f[:, 0]) / d1
+        a[:, 0] = f[:, 0] / m00 - l10 * a[:, 1]
+    else:
+        if not np.isfinite(M).all():
+            bad = int(np.flatnonzero(~np.isfinite(M).reshape(len(M), -1).all(axis=1))[0])
+            raise _singular(M, bad, "not finite")
+        try:
+            L = np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            eig = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1))).min(axis=1)
+            bad = int(np.argmin(eig))
+            raise _singular(M, bad, f"smallest eigenvalue {eig[bad]:.3g}") from None
+        pivots = np.diagonal(L, axis1=1, axis2=2) ** 2
+        ok = pivots.min(axis=1) > _PIVOT_TOL * np.diagonal(M, axis1=1, axis2=2).max(axis=1)
+        if not ok.all():
+            bad = int(np.flatnonzero(~ok)[0])
+            raise _singular(M, bad, f"Cholesky pivot {pivots[bad].min():.3g}")
+        a = np.linalg.solve(M, f[..., None])[..., 0]
+    if not np.isfinite(a).all():
+        bad = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
+        raise SingularMetricError(f"root force of instance {bad} is not finite: {f[bad].tolist()}")
+    return a
 
 
 class RMPTree:
