@@ -36,8 +36,12 @@ def step_info(info: dict, done: np.ndarray) -> dict:
 
 
 def rollout(env, policy: Callable[[np.ndarray], np.ndarray], seed: int,
-            max_steps: int = 100_000) -> dict[str, np.ndarray]:
-    """One episode in each of the ``env.num_envs`` environments; per-episode metric arrays."""
+            max_steps: int = 100_000, qp=None) -> dict[str, np.ndarray]:
+    """One episode in each of the ``env.num_envs`` environments; per-episode metric arrays.
+
+    ``qp``: the env's ``QpClfTree`` when it runs a QP baseline (its infeasible steps are
+    counted).
+    """
     B = env.num_envs
     obs, info = env.reset(seed=seed)
     prev_v = np.asarray(info["lyapunov"], dtype=float).copy()
@@ -51,12 +55,14 @@ def rollout(env, policy: Callable[[np.ndarray], np.ndarray], seed: int,
         s = step_info(info, done)
         v = np.asarray(s["lyapunov"], dtype=float)
         rose = v > prev_v + TOL * np.maximum(1.0, np.abs(prev_v))
-        rate_bad = s["lyapunov_rate"] > s["lyapunov_rate_bound"] + TOL * np.maximum(1.0, np.abs(prev_v))
+        tol = TOL * np.maximum(1.0, np.abs(prev_v))
+        rate_bad = s["lyapunov_rate"] > s["lyapunov_rate_bound"] + tol
         active = np.asarray(s["clf_active"]).reshape(B, -1).any(axis=1)
         succ = np.asarray(s["is_success"], dtype=bool)
         upd = {
-            "return": reward, "steps": 1.0, "lyapunov_violations": rose, "rate_violations": rate_bad,
-            "projection_rate": active, "infeasible_steps": s.get("qp_infeasible", np.zeros(B)),
+            "return": reward, "steps": np.ones(B), "lyapunov_violations": rose,
+            "rate_violations": rate_bad,
+            "projection_rate": active, "infeasible_steps": np.zeros(B) if qp is None else qp.pop_infeasible(),
         }
         for key, val in upd.items():
             m[key][live] += np.asarray(val, dtype=float)[live]

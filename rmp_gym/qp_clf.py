@@ -73,6 +73,12 @@ class QpClfTree:
 
         self.tree, self.kind, self.slack_weight = tree, kind, float(slack_weight)
         self.dim = tree.dim
+        self.infeasible_seen = np.zeros(0, dtype=bool)
+
+    def pop_infeasible(self) -> np.ndarray:
+        """Which instances met an infeasible QP since the last call (any stage), then clear."""
+        seen, self.infeasible_seen = self.infeasible_seen, np.zeros(0, dtype=bool)
+        return seen
 
     def take(self, index) -> QpClfTree:
         return QpClfTree(self.tree.take(index), self.kind, self.slack_weight)
@@ -112,6 +118,9 @@ class QpClfTree:
                 infeasible[i] = True
             else:
                 u[i] = sol
+        if len(self.infeasible_seen) != len(u):
+            self.infeasible_seen = np.zeros(len(u), dtype=bool)
+        self.infeasible_seen |= infeasible
         vdot = np.einsum("bcn,bn->b", A, u) + c.sum(axis=1)
         return QpEval(u, ev.f, ev.M, ev.leaves, vdot, -alpha.sum(axis=1), infeasible)
 
@@ -137,3 +146,13 @@ def solve_qp(a_nom: np.ndarray, A: np.ndarray, b: np.ndarray, kind: str = "qp-cl
         x, _, flag, _ = daqp.solve(H, np.r_[-a_nom, np.zeros(C)], Aa, b, lower,
                                    primal_tol=1e-10)
     return np.asarray(x)[:n].copy() if flag >= 1 else None
+
+
+def attach_qp_controller(task, kind: str, slack_weight: float = 1e3) -> QpClfTree:
+    """Make ``task`` (built with ``projection=False``) run a QP-CLF controller instead of
+    RMPflow-CLF.  Step control is switched off (``max_depth = 0``): a baseline whose V may
+    rise would otherwise be halved to the depth limit on every such step; it runs plain RK4
+    at the control period, and its V increases are what the evaluation counts."""
+    qp = QpClfTree(task.tree, kind, slack_weight)
+    task.simulator.tree, task.simulator.max_depth = qp, 0
+    return qp

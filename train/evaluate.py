@@ -26,7 +26,7 @@ import numpy as np
 import rmp_gym  # noqa: F401  (registers the environments)
 from agents import load_agent, pretrained_path, scripted
 from rmp_gym.evaluation import rollout, summarize
-from rmp_gym.qp_clf import QP_CONTROLLERS
+from rmp_gym.qp_clf import QP_CONTROLLERS, attach_qp_controller
 
 SCRIPTED = ("gds", "potential", "spiral", "sinusoidal", "random")
 CONTROLLERS = ("pretrained",) + SCRIPTED + ("ppo-unfiltered",) + QP_CONTROLLERS
@@ -59,10 +59,9 @@ def evaluate_controller(name: str, env_id: str, episodes: int, seed: int,
     kwargs.update(extra_kwargs or {})
     env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point",
                        **kwargs)
-    if qp_kind is not None:
-        env.use_qp_controller(qp_kind)
+    qp = None if qp_kind is None else attach_qp_controller(env.unwrapped.task, qp_kind)
     space = env.single_action_space
-    metrics = rollout(env, lambda obs: agent.act(obs, space), seed)
+    metrics = rollout(env, lambda obs: agent.act(obs, space), seed, qp=qp)
     env.close()
     row = {"controller": name, "env": env_id, "projection": bool(kwargs.get("projection", True))
            and qp_kind is None}

@@ -65,13 +65,14 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
         CheckpointCallback,
         EvalCallback,
     )
-    from stable_baselines3.common.vec_env import VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from train.safety import SafetyMonitor
 
     ev = cfg.get("eval", {})
     episodes = int(ev.get("episodes", 32))
-    eval_env = SafetyMonitor(make_vec(env_id, min(episodes, 16), env_kwargs, seed + 10_000))
+    eval_env = SafetyMonitor(VecMonitor(make_vec(env_id, min(episodes, 16), env_kwargs,
+                                                seed + 10_000)))
     eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
                             clip_obs=cfg.get("normalize", {}).get("clip_obs", 10.0))
 

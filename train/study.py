@@ -1,0 +1,173 @@
+"""The seed study behind ``docs/results.md``: PPO with projection against ``ppo-unfiltered``.
+
+    python -m train.study --out runs/study --doc docs/results.md [--seeds 5] [--timesteps N]
+
+For each environment it trains PPO with the projection and without it (``--no-projection``)
+for every seed, evaluates each final agent on held-out starts, and writes ``docs/results.md``:
+mean ± standard deviation across seeds, learning curves (success rate and V violations
+against environment steps, from each run's ``evaluations.jsonl``), training throughput and
+the steps and wall-clock time until the projected agent first evaluated at ≥ 0.9 success.
+Finished runs are reused (a run folder with ``model.zip`` is not retrained), so an
+interrupted study continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from train.evaluate import evaluate_controller, markdown_table
+from train.ppo import load_config, train
+
+STUDY = {
+    "rmp_gym/GoalReaching2D-v0": "train/configs/goal_reaching_2d.toml",
+    "rmp_gym/MultiRobotGoalReaching-v0": "train/configs/multi_robot.toml",
+    "rmp_gym/FormationPreservation-v0": "train/configs/formation.toml",
+}
+METRICS = ("success_rate", "collision_rate", "lyapunov_violations", "mean_return",
+           "mean_time_to_goal", "min_clearance", "projection_rate")
+
+
+def run_folder(out: Path, env_id: str, seed: int, projection: bool) -> Path:
+    name = env_id.split("/")[1].removesuffix("-v0")
+    return out / f"{name}_{'projected' if projection else 'unfiltered'}_s{seed}"
+
+
+def train_all(out: Path, seeds: int, timesteps: int | None) -> None:
+    """Train every (environment, projection, seed) run that has no model yet."""
+    for env_id, config in STUDY.items():
+        cfg = load_config(config)
+        if timesteps:
+            cfg["total_timesteps"] = timesteps
+        for projection in (True, False):
+            for seed in range(seeds):
+                folder = run_folder(out, env_id, seed, projection)
+                if (folder / "model.zip").exists():
+                    continue
+                print(f"training {folder.name}", flush=True)
+                train(cfg, seed, folder, env_id, projection=projection, progress_bar=False)
+
+
+def aggregate(rows: list[dict]) -> dict:
+    """Mean and standard deviation across seeds of each metric."""
+    out = {}
+    for key in METRICS:
+        values = np.array([r[key] for r in rows if r.get(key) is not None], dtype=float)
+        out[key] = float(values.mean()) if len(values) else None
+        out[key + "_std"] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+    return out
+
+
+def curves(folders: list[Path]) -> dict[str, np.ndarray]:
+    """Learning curves of the runs, on the evaluation steps they share."""
+    logs = [[json.loads(line) for line in (f / "evaluations.jsonl").read_text().splitlines()]
+            for f in folders if (f / "evaluations.jsonl").exists()]
+    if not logs:
+        return {}
+    n = min(len(log) for log in logs)
+    steps = np.array([e["timesteps"] for e in logs[0][:n]])
+    success = np.array([[e["success_rate"] for e in log[:n]] for log in logs])
+    viol = np.array([[e["lyapunov_violations"] for e in log[:n]] for log in logs])
+    return {"steps": steps, "success": success, "violations": viol}
+
+
+def plot_curves(path: Path, data: dict[str, dict]):
+    """Success rate and V violations against environment steps, mean ± std over seeds."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 3.2))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2)
+    for label, c in data.items():
+        if not c:
+            continue
+        for ax, key in zip(axes, ("success", "violations")):
+            mean, std = c[key].mean(axis=0), c[key].std(axis=0)
+            ax.plot(c["steps"], mean, label=label)
+            ax.fill_between(c["steps"], mean - std, mean + std, alpha=0.2)
+    axes[0].set(xlabel="environment steps", ylabel="eval success rate", ylim=(-0.05, 1.05))
+    axes[1].set(xlabel="environment steps", ylabel="eval steps with V rising")
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def first_success(folder: Path, threshold: float = 0.9):
+    """``(steps, seconds)`` of the first evaluation at ≥ ``threshold`` success, or None."""
+    record = json.loads((folder / "agent.json").read_text())
+    log = folder / "evaluations.jsonl"
+    if not log.exists():
+        return None
+    for line in log.read_text().splitlines():
+        e = json.loads(line)
+        if e["success_rate"] >= threshold:
+            frac = e["timesteps"] / max(record["timesteps"], 1)
+            return e["timesteps"], frac * record.get("wall_clock_s", float("nan"))
+    return None
+
+
+def write_doc(out: Path, doc: Path, seeds: int, episodes: int, eval_seed: int):
+    figures = doc.parent / "figures" / "results"
+    figures.mkdir(parents=True, exist_ok=True)
+    lines = ["# Results: learned nominal controllers under RMPflow-CLF", "",
+             "Regenerate (trains every run that is missing, then evaluates):", "",
+             "```bash", f"python -m train.study --out {out} --doc {doc} --seeds {seeds}", "```",
+             "", f"Each final agent is evaluated on {episodes} held-out episodes (seed "
+             f"{eval_seed}); the tables give the mean ± standard deviation across {seeds} "
+             "training seeds of each agent's per-run metric. `lyapunov_violations` counts "
+             "steps where V rose by more than 1e-9·max(1, |V|).", ""]
+    for env_id in STUDY:
+        name = env_id.split("/")[1]
+        rows, data, speed = [], {}, []
+        for projection in (True, False):
+            folders = [run_folder(out, env_id, s, projection) for s in range(seeds)]
+            folders = [f for f in folders if (f / "model.zip").exists()]
+            if not folders:
+                continue
+            label = "ppo (projected)" if projection else "ppo-unfiltered"
+            per_seed = [evaluate_controller(str(f), env_id, episodes, eval_seed) for f in folders]
+            row = {"controller": label, "projection": projection, **aggregate(per_seed)}
+            rows.append(row)
+            data[label] = curves(folders)
+            for f in folders:
+                rec = json.loads((f / "agent.json").read_text())
+                speed.append((label, f.name, rec["timesteps"], rec.get("wall_clock_s"),
+                              rec.get("steps_per_s"), first_success(f) if projection else None))
+        if not rows:
+            continue
+        plot_curves(figures / f"{name}_curves.png", data)
+        lines += [f"## {name}", "", markdown_table(rows),
+                  f"![learning curves](figures/results/{name}_curves.png)", "",
+                  "| run | steps | wall-clock (s) | env-steps/s incl. learning "
+                  "| first eval ≥ 0.9 success (steps, s) |", "|---|---|---|---|---|"]
+        for label, run, steps, wall, sps, first in speed:
+            first_txt = "–" if first is None else f"{first[0]}, {first[1]:.0f}"
+            lines.append(f"| {run} | {steps} | {wall} | {sps} | {first_txt} |")
+        lines.append("")
+    doc.write_text("\n".join(lines) + "\n")
+    print(f"wrote {doc}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="runs/study")
+    ap.add_argument("--doc", default="docs/results.md")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--timesteps", type=int, default=None,
+                    help="override every config's total_timesteps")
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--eval-seed", type=int, default=10_000)
+    ap.add_argument("--no-train", action="store_true", help="only evaluate finished runs")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    if not args.no_train:
+        train_all(out, args.seeds, args.timesteps)
+    write_doc(out, Path(args.doc), args.seeds, args.episodes, args.eval_seed)
+
+
+if __name__ == "__main__":
+    main()
