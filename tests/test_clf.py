@@ -64,7 +64,9 @@ def test_projection_is_the_closest_feasible_point(weight, seed, d):
         np.testing.assert_allclose(f[i], f_kkt, rtol=1e-9, atol=1e-9 * np.abs(f_kkt).max())
         assert mu == pytest.approx(lam[i], rel=1e-8)  # P(f − f_d) = −μ n and f = f_d − λ P⁻¹n
         # no sampled feasible point is closer in the P-norm
-        dist = lambda g: np.einsum("...i,ij,...j->...", g - f_d[i], P, g - f_d[i])
+        def dist(g, i=i, P=P):
+            return np.einsum("...i,ij,...j->...", g - f_d[i], P, g - f_d[i])
+
         samples = f[i] + rng.normal(size=(4000, d)) * rng.choice([1e-3, 0.1, 3.0], (4000, 1))
         feasible = samples @ normal[i] <= bound[i]
         assert np.all(dist(samples[feasible]) >= dist(f[i]) * (1 - 1e-12))

@@ -38,7 +38,10 @@ def fd_geometry(leaf, z, zd):
     dG_dz = []
     grad_E = []
     grad_phi = []
-    energy = lambda zz: np.einsum("bki,bkij,bkj->bk", zd, leaf.metric(zz, zd), zd)
+
+    def energy(zz):
+        return np.einsum("bki,bkij,bkj->bk", zd, leaf.metric(zz, zd), zd)
+
     for b in range(d):
         e = H * _basis(z.shape, b)
         dG_dzd.append((leaf.metric(z, zd + e) - leaf.metric(z, zd - e)) / (2 * H))
@@ -99,6 +102,7 @@ def test_goal_attractor_against_finite_differences(params, dim, seed):
     scale = 3 * params.sigma
     z = rng.normal(size=(B, K, dim)) * scale
     z[0, 0] *= 1e-3  # close to the goal
+    z[1, 1] *= 1e-5
     zd = rng.normal(size=(B, K, dim))
     check_leaf(GoalAttractor(params, dim=dim), z, zd, params.eta)
 
@@ -110,8 +114,11 @@ def test_goal_attractor_at_the_goal():
     assert np.all(np.isfinite(g.grad_phi)) and np.all(g.grad_phi == 0)
     assert leaf.potential(z)[0, 0] == 0.0
     # ∇Φ is continuous at the goal (no dead zone): ∇Φ ≈ gain·w_u·α·z for small z
-    z = np.array([[[1e-9, -2e-9]]])
-    np.testing.assert_allclose(leaf.geometry(z, z)[2], 10.0 * z, rtol=1e-6)
+    for scale in (1e-9, 1e-6, 1e-4):
+        z = np.array([[[1.0, -2.0]]]) * scale
+        r = np.linalg.norm(z)
+        expect = (9.0 * np.exp(-0.5 * r**2) + 1.0) * np.tanh(r) / r * z
+        np.testing.assert_allclose(leaf.geometry(z, z)[2], expect, rtol=1e-13)
 
 
 def simpson(f, a, b, n=20001):

@@ -185,7 +185,10 @@ class Builder:
         B, rng = self.B, self.rng
         N = self.draw(st.integers(1, 4), label="robots")
         n = 2 * N
-        sel = lambda robots: Select(n, [2 * i + c for i in robots for c in (0, 1)])
+
+        def sel(robots):
+            return Select(n, [2 * i + c for i in robots for c in (0, 1)])
+
         root = Node()
 
         # goals and dampers: every robot is covered
@@ -248,9 +251,12 @@ class Builder:
                              label="action")
             if kind == "none":
                 continue
-            a = {"uniform": lambda: rng.uniform(-1, 1, (B, K, d)),
-                 "extreme": lambda: rng.choice([-1.0, 1.0], (B, K, d)),
-                 "huge": lambda: rng.normal(size=(B, K, d)) * 1e3}[kind]()
+            if kind == "uniform":
+                a = rng.uniform(-1, 1, (B, K, d))
+            elif kind == "extreme":
+                a = rng.choice([-1.0, 1.0], (B, K, d))
+            else:
+                a = rng.normal(size=(B, K, d)) * 1e3
             actions[name] = a if rng.random() < 0.5 else a.reshape(B, K * d)
         return Case(tree, q, qd, t, actions, self.distance, self.clf_names)
 
@@ -425,7 +431,10 @@ def test_pullback_equals_dense_pullback_from_finite_differences():
         f = np.zeros((B, n))
         M = np.zeros((B, n, n))
         h = 1e-5
-        z = lambda qq, name: case.tree.leaf_states(qq, qd)[name][0].reshape(B, -1)
+
+        def z(qq, name, tree=case.tree, qd=qd, B=B):
+            return tree.leaf_states(qq, qd)[name][0].reshape(B, -1)
+
         for name, le in ev.leaves.items():
             J = np.stack([(z(q + h * e, name) - z(q - h * e, name)) / (2 * h)
                           for e in np.eye(n)], axis=-1)
@@ -590,10 +599,11 @@ def test_singular_root_metric_raises():
         lone.evaluate(np.array([[3.0, 0.0], [0.0, 2.0]]), np.ones((2, 2)))
     # in a generic direction the determinant is round-off, not zero: still singular
     rng = np.random.default_rng(0)
-    for _ in range(200):
-        q = rng.uniform(1.2, 5, (1, 2)) * rng.choice([-1, 1], (1, 2))
-        with pytest.raises(SingularMetricError, match="singular"):
-            lone.evaluate(q, rng.normal(size=(1, 2)))
+    for B in (1, 3):  # the scalar (B = 1) and the batched code paths
+        for _ in range(100):
+            q = rng.uniform(1.2, 5, (B, 2)) * rng.choice([-1, 1], (B, 2))
+            with pytest.raises(SingularMetricError, match="singular"):
+                lone.evaluate(q, rng.normal(size=(B, 2)))
     # a good instance beside a singular one: the message names the bad one
     root = Node()
     root.add(CircleDistance(np.zeros(2), 1.0), CollisionAvoidance(name="obstacle"))

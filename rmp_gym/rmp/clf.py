@@ -45,11 +45,11 @@ def project_halfspace(f_d, normal, bound, metric=None):
     or ``M`` ``(..., d, d)`` for ``P = M⁻¹``.  Returns ``(f, λ)``; a zero normal leaves ``f_d``
     unchanged (the constraint then reads ``0 ≤ bound``).
     """
-    direction = normal if metric is None else np.einsum("...ij,...j->...i", metric, normal)
+    direction = normal if metric is None else (metric @ normal[..., None])[..., 0]
     denom = _dot(normal, direction)
     excess = _dot(normal, f_d) - bound
-    ok = denom > 0.0
-    lam = np.where(ok & (excess > 0.0), excess / np.where(ok, denom, 1.0), 0.0)
+    # λ = max(0, excess) / denom, and 0 where denom = 0 (a zero normal)
+    lam = np.divide(np.maximum(excess, 0.0), denom, out=np.zeros_like(denom), where=denom > 0.0)
     return f_d - lam[..., None] * direction, lam
 
 
@@ -97,7 +97,7 @@ class ClfLeaf(Leaf):
         """The class-K rate ``α`` per block, shape ``(B, K)``."""
         if self.rate == "metric":
             return self.rate_coef * g.energy
-        return self.rate_coef * np.einsum("bki,bki->bk", zd, zd)
+        return self.rate_coef * _dot(zd, zd)
 
     def nominal_force(self, g: Geometry, zd, t=0.0, action=None) -> np.ndarray:
         """``f_d``: the base nominal, plus the gated action term when an action is given."""
@@ -114,13 +114,14 @@ class ClfLeaf(Leaf):
     def project(self, g: Geometry, zd, f_d) -> LeafEval:
         """Project ``f_d`` (``(B, K, d)``) onto the CLF half-space of every block."""
         alpha = self.alpha(g, zd)
-        b = -_dot(zd, g.grad_phi + g.xi) - alpha
+        c = _dot(zd, g.grad_phi + g.xi)  # żᵀ(∇Φ + ξ)
+        b = -c - alpha
         metric = g.M if self.weight == "inverse_metric" else None
         if self.projection:
             f, lam = project_halfspace(f_d, zd, b, metric)
         else:
             f, lam = f_d, project_halfspace(f_d, zd, b, metric)[1]
-        slack = b - _dot(zd, f)
-        vdot = (_dot(zd, f + g.xi + g.grad_phi)).sum(axis=1)
-        diag = ClfDiagnostics(f_d, lam > 0.0, lam, slack, alpha)
+        zf = _dot(zd, f)
+        vdot = (zf + c).sum(axis=1)  # Σ żᵀ(f + ξ + ∇Φ)
+        diag = ClfDiagnostics(f_d, lam > 0.0, lam, b - zf, alpha)
         return LeafEval(f, g.M, g, vdot, -alpha.sum(axis=1), diag)

@@ -52,9 +52,26 @@ class LeafEval:
     clf: object = None
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Inner product over the last axis."""
-    return np.einsum("...i,...i->...", a, b)
+if hasattr(np, "vecdot"):  # numpy ≥ 2: a gufunc, several times cheaper than einsum on tiny arrays
+    def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Inner product over the last axis."""
+        return np.vecdot(a, b)
+else:  # pragma: no cover
+    def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Inner product over the last axis."""
+        return np.einsum("...i,...i->...", a, b)
+
+
+_EYES: dict[int, np.ndarray] = {}
+
+
+def _eye(d: int) -> np.ndarray:
+    """A cached, read-only ``d × d`` identity."""
+    eye = _EYES.get(d)
+    if eye is None:
+        eye = _EYES[d] = np.eye(d)
+        eye.setflags(write=False)
+    return eye
 
 
 class Leaf:
@@ -77,7 +94,7 @@ class Leaf:
     def lyapunov(self, z: np.ndarray, zd: np.ndarray) -> np.ndarray:
         """``V = Σ_k ½ ż_kᵀ G ż_k + Φ_k``, shape ``(B,)``."""
         G = self.metric(z, zd)
-        kinetic = 0.5 * np.einsum("bki,bkij,bkj->bk", zd, G, zd)
+        kinetic = 0.5 * _dot(zd, (G @ zd[..., None])[..., 0])
         return (kinetic + self.potential(z)).sum(axis=1)
 
     def evaluate(self, z, zd, t=0.0, action=None) -> LeafEval:
@@ -116,31 +133,33 @@ class GoalAttractor(Leaf):
 
     def _weight(self, z):
         p = self.params
-        r2 = np.einsum("bki,bki->bk", z, z)
-        e = (p.w_u - p.w_l) * np.exp(-0.5 * r2 / p.sigma**2)
+        r2 = _dot(z, z)
+        e = (p.w_u - p.w_l) * np.exp((-0.5 / p.sigma**2) * r2)
         return r2, e + p.w_l, e
 
     def metric(self, z, zd):
         _, w, _ = self._weight(z)
-        return w[..., None, None] * np.eye(self.dim)
+        return w[..., None, None] * _eye(self.dim)
 
     def geometry(self, z, zd):
         p = self.params
         r2, w, e = self._weight(z)
-        r = np.sqrt(r2)
-        safe = np.where(r > 1e-12, r, 1.0)
-        ratio = np.where(r > 1e-12, np.tanh(p.alpha * r) / safe, p.alpha)  # tanh(αr)/r
-        grad_phi = (p.gain * w * ratio)[..., None] * z
-        grad_w = (-e / p.sigma**2)[..., None] * z
-        speed2 = np.einsum("bki,bki->bk", zd, zd)
-        xi = zd * _dot(grad_w, zd)[..., None] - 0.5 * speed2[..., None] * grad_w
-        M = w[..., None, None] * np.eye(self.dim)
+        # tanh(αr)/r, → α at the goal: r is floored at a tiny value (where tanh(αr) = αr
+        # exactly in floating point), not switched by a branch
+        r = np.maximum(np.sqrt(r2), 1e-150)
+        ratio = np.tanh(p.alpha * r) / r
+        grad_phi = (w * ratio if p.gain == 1.0 else p.gain * w * ratio)[..., None] * z
+        grad_w = ((-1.0 / p.sigma**2) * e)[..., None] * z  # ∇w
+        speed2 = _dot(zd, zd)
+        xi = zd * _dot(grad_w, zd)[..., None] - (0.5 * speed2)[..., None] * grad_w
+        M = w[..., None, None] * _eye(self.dim)
         return Geometry(M, xi, grad_phi, w * speed2, (p.eta * w)[..., None] * zd)
 
     def potential(self, z):
-        """``Φ(r) = gain ∫₀^r w(ρ) tanh(αρ) dρ``: closed form for ``w_l``, quadrature for the rest."""
+        """``Φ(r) = gain ∫₀^r w(ρ) tanh(αρ) dρ``: closed form for ``w_l``, quadrature for the
+        Gaussian part."""
         p = self.params
-        r = np.sqrt(np.einsum("bki,bki->bk", z, z))
+        r = np.sqrt(_dot(z, z))
         ar = p.alpha * r
         # log cosh(x) = log1p(2 sinh²(x/2)) without cancellation for small x, and
         # x + log1p(e^{−2x}) − log 2 (no overflow) for large x
@@ -206,22 +225,28 @@ class CollisionAvoidance(Leaf):
     def metric(self, z, zd):
         s, sd = z[..., 0], zd[..., 0]
         u, _ = self._gate(sd)
-        return (s**-4 * u)[..., None, None]
+        s2 = s * s
+        return (u / (s2 * s2))[..., None, None]
 
     def geometry(self, z, zd):
         p = self.params
         s, sd = z[..., 0], zd[..., 0]
-        w = s**-4
-        dw = -4.0 * w / s
+        s2 = s * s
+        w = 1.0 / (s2 * s2)  # s⁻⁴
+        dw = (-4.0 * w) / s  # w' = −4 s⁻⁵
         u, du = self._gate(sd)
         g = w * u
-        M = (g + 0.5 * sd * w * du)[..., None, None]
-        xi = (0.5 * sd**2 * u * dw)[..., None]
-        grad_phi = (p.alpha_b * w * dw)[..., None]
-        return Geometry(M, xi, grad_phi, g * sd**2, (p.eta * g * sd)[..., None])
+        sd2 = sd * sd
+        M = (w * (u + 0.5 * sd * du))[..., None, None]  # g + ½ ṡ w u'
+        xi = ((0.5 * sd2) * u * dw)[..., None]
+        grad_phi = ((p.alpha_b * w) * dw)[..., None]
+        damping = (p.eta * g * sd)[..., None] if p.eta else np.zeros_like(zd)
+        return Geometry(M, xi, grad_phi, g * sd2, damping)
 
     def potential(self, z):
-        return 0.5 * self.params.alpha_b * z[..., 0] ** -8
+        s2 = z[..., 0] * z[..., 0]
+        s4 = s2 * s2
+        return (0.5 * self.params.alpha_b) / (s4 * s4)  # ½ α_b w², w = s⁻⁴
 
 
 @dataclass(frozen=True)
@@ -279,13 +304,13 @@ class Damper(Leaf):
         self.params, self.name, self.dim = params, name, dim
 
     def metric(self, z, zd):
-        return np.broadcast_to(self.params.w * np.eye(self.dim), z.shape + (self.dim,))
+        return np.broadcast_to(self.params.w * _eye(self.dim), z.shape + (self.dim,))
 
     def geometry(self, z, zd):
         p = self.params
-        M = np.broadcast_to(p.w * np.eye(self.dim), z.shape + (self.dim,))
+        M = np.broadcast_to(p.w * _eye(self.dim), z.shape + (self.dim,))
         zero = np.zeros_like(z)
-        return Geometry(M, zero, zero, p.w * np.einsum("bki,bki->bk", zd, zd), p.eta * p.w * zd)
+        return Geometry(M, zero, zero, p.w * _dot(zd, zd), (p.eta * p.w) * zd)
 
     def potential(self, z):
         return np.zeros(z.shape[:2])

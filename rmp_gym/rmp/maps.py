@@ -23,16 +23,23 @@ from typing import Any
 
 import numpy as np
 
+if hasattr(np, "vecdot"):  # numpy ≥ 2: a gufunc, several times cheaper than einsum on tiny arrays
+    _dot = np.vecdot
+else:  # pragma: no cover
+    def _dot(a, b):
+        return np.einsum("...i,...i->...", a, b)
+
 
 def blocks_to_dense(M: np.ndarray) -> np.ndarray:
     """Block-diagonal metric ``(B, K, d, d)`` as a dense ``(B, K·d, K·d)`` matrix."""
     B, K, d, _ = M.shape
     if K == 1:
         return M[:, 0]
-    out = np.zeros((B, K, K, d, d))
+    out = np.zeros((B, K * d, K * d))
     k = np.arange(K)
-    out[:, k, k] = M
-    return out.transpose(0, 1, 3, 2, 4).reshape(B, K * d, K * d)
+    # the (k, k) blocks of the (B, K, d, K, d) view; advanced indices come first: (K, B, d, d)
+    out.reshape(B, K, d, K, d)[:, k, :, k, :] = M.transpose(1, 0, 2, 3)
+    return out
 
 
 @dataclass
@@ -167,7 +174,7 @@ class CircleDistance(TaskMap):
 
     def _geometry(self, x):
         delta = x.reshape(x.shape[0], self.K, self.dim) - self.center[..., None, :]
-        r = np.sqrt(np.einsum("bki,bki->bk", delta, delta))
+        r = np.sqrt(_dot(delta, delta))
         return delta, r
 
     def value(self, x):
@@ -185,25 +192,32 @@ class CircleDistance(TaskMap):
     def jdot_xd(self, x, xd):
         delta, r = self._geometry(x)
         v = xd.reshape(delta.shape)
-        vn = np.einsum("bki,bki->bk", v, delta) / r
-        return (np.einsum("bki,bki->bk", v, v) - vn**2) / (r * self.radius)
+        vn = _dot(v, delta) / r
+        return (_dot(v, v) - vn * vn) / (r * self.radius)
 
     def forward(self, x, xd):
         delta, r = self._geometry(x)
         n = delta / r[..., None]
         v = xd.reshape(delta.shape)
-        vn = np.einsum("bki,bki->bk", v, n)
-        jd = (np.einsum("bki,bki->bk", v, v) - vn**2) / (r * self.radius)
-        return r / self.radius - 1.0, vn / self.radius, MapCache(x, xd, jd, {"n": n})
+        vn = _dot(v, n)
+        R = self.radius
+        if R == 1.0:
+            jd = (_dot(v, v) - vn * vn) / r
+            return r - 1.0, vn, MapCache(x, xd, jd, {"n": n})
+        jd = (_dot(v, v) - vn * vn) / (r * R)
+        return r / R - 1.0, vn / R, MapCache(x, xd, jd, {"n": n})
 
     def pullback(self, cache, f, M):
         n, R, B = cache.data["n"], self.radius, f.shape[0]
         if M.shape[-1] != 1:
             return super().pullback(cache, f, M)
         m = M[..., 0, 0]  # (B, K)
-        h = (f - m * cache.jdot_xd) / R
+        h = f - m * cache.jdot_xd
+        if R != 1.0:
+            h, m = h / R, m / R**2
         f_x = (h[..., None] * n).reshape(B, self.in_dim)
-        blocks = (m / R**2)[..., None, None] * n[..., :, None] * n[..., None, :]
+        nm = m[..., None] * n
+        blocks = nm[..., :, None] * n[..., None, :]  # (m/R²) n nᵀ
         return f_x, blocks_to_dense(blocks)
 
 
@@ -242,11 +256,17 @@ class PairwiseDistance(TaskMap):
         comp = np.arange(dim)
         self._rows = (dim * pairs[:, 0])[:, None, None] + comp[None, :, None]
         self._cols = (dim * pairs[:, 1])[:, None, None] + comp[None, None, :]
+        n = self.in_dim
+        self._flat_ij = (self._rows * n + self._cols).reshape(-1)  # (P·dim·dim,)
+        cols_t, rows_t = self._cols.transpose(0, 2, 1), self._rows.transpose(0, 2, 1)
+        self._flat_ji = (cols_t * n + rows_t).reshape(-1)
+        own = (dim * np.arange(num_points))[:, None, None]
+        self._flat_ii = ((own + comp[:, None]) * n + (own + comp[None, :])).reshape(-1)
 
     def _geometry(self, x):
         p = x.reshape(x.shape[0], self.N, self.dim)
         delta = p[:, self.pairs[:, 0]] - p[:, self.pairs[:, 1]]
-        d = np.sqrt(np.einsum("bpi,bpi->bp", delta, delta))
+        d = np.sqrt(_dot(delta, delta))
         return delta, d
 
     def value(self, x):
@@ -271,35 +291,34 @@ class PairwiseDistance(TaskMap):
         n = delta / d[..., None]
         v = xd.reshape(x.shape[0], self.N, self.dim)
         dv = v[:, self.pairs[:, 0]] - v[:, self.pairs[:, 1]]
-        vn = np.einsum("bpi,bpi->bp", dv, n)
-        jd = (np.einsum("bpi,bpi->bp", dv, dv) - vn**2) / (d * self.scale)
+        vn = _dot(dv, n)
+        jd = (_dot(dv, dv) - vn * vn) / (d * self.scale)
         s = (d - self.offset) / self.scale
         return s, vn / self.scale, MapCache(x, xd, jd, {"n": n})
 
     def _scatter(self, D: np.ndarray, g: np.ndarray) -> np.ndarray:
         """``Σ_p D[i, p] g[b, p, ...]`` for every point i: ``(B, P, ...) -> (B, N, ...)``."""
         B, P = g.shape[:2]
-        rest = g.shape[2:]
-        flat = g.reshape(B, P, -1).transpose(1, 0, 2).reshape(P, -1)
-        out = (D @ flat).reshape(self.N, B, -1).transpose(1, 0, 2)
-        return out.reshape((B, self.N) + rest)
+        return (D @ g.reshape(B, P, -1)).reshape((B, self.N) + g.shape[2:])
 
     def pullback(self, cache, f, M):
         if M.shape[-1] != 1:
             return super().pullback(cache, f, M)
         n, R, B = cache.data["n"], self.scale, f.shape[0]
         m = M[..., 0, 0]  # (B, P)
-        h = (f - m * cache.jdot_xd) / R
+        h = f - m * cache.jdot_xd
+        if R != 1.0:
+            h, m = h / R, m / R**2
         f_x = self._scatter(self.incidence, h[..., None] * n).reshape(B, self.in_dim)
-        W = (m / R**2)[..., None, None] * n[..., :, None] * n[..., None, :]  # (B, P, dim, dim)
-        M_x = np.zeros((B, self.in_dim, self.in_dim))
-        M_x[:, self._rows, self._cols] = -W
-        M_x[:, self._cols.transpose(0, 2, 1), self._rows.transpose(0, 2, 1)] = -W
-        diag = self._scatter(self.abs_incidence, W)  # (B, N, dim, dim)
-        k = np.arange(self.N)
-        Mv = M_x.reshape(B, self.N, self.dim, self.N, self.dim)
-        Mv[:, k, :, k, :] = diag.transpose(1, 0, 2, 3)
-        return f_x, M_x
+        W = (m[..., None] * n)[..., :, None] * n[..., None, :]  # (m/R²) n nᵀ: (B, P, dim, dim)
+        # graph-Laplacian assembly on the flattened metric: the (i, j) and (j, i) blocks are −W
+        # (W is symmetric), the (i, i) blocks the sum of W over the pairs that touch i
+        M_x = np.zeros((B, self.in_dim * self.in_dim))
+        negW = -W.reshape(B, -1)
+        M_x[:, self._flat_ij] = negW
+        M_x[:, self._flat_ji] = negW
+        M_x[:, self._flat_ii] = self._scatter(self.abs_incidence, W).reshape(B, -1)
+        return f_x, M_x.reshape(B, self.in_dim, self.in_dim)
 
 
 class Compose(TaskMap):

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .leaves import Geometry
+from .leaves import Geometry, _dot
+
+_TURN = np.array([1.0, -1.0])  # (x, y) ↦ (y, −x) after reversing the components
 
 
 def _time(t, ndim: int) -> np.ndarray:
@@ -22,8 +24,8 @@ def _swirl(g: Geometry, zd: np.ndarray) -> np.ndarray:
     """``‖ż‖ v`` with ``v = −R(π/2) ∇Φ`` (the potential force turned by a right angle)."""
     if zd.shape[-1] != 2:
         raise ValueError("spiral and sinusoidal nominals need planar (d = 2) goal leaves")
-    v = np.stack([g.grad_phi[..., 1], -g.grad_phi[..., 0]], axis=-1)
-    return np.sqrt(np.einsum("bki,bki->bk", zd, zd))[..., None] * v
+    v = g.grad_phi[..., ::-1] * _TURN  # (∂₂Φ, −∂₁Φ)
+    return np.sqrt(_dot(zd, zd))[..., None] * v
 
 
 def potential(g: Geometry, zd, t):
@@ -51,10 +53,10 @@ NOMINALS = {"potential": potential, "spiral": spiral, "sinusoidal": sinusoidal, 
 
 def speed_gate(zd: np.ndarray, v_ref: float) -> np.ndarray:
     """Lipschitz gate ``γ(‖ż‖) = min(‖ż‖ / v_ref, 1)``, shape ``(B, K)``."""
-    return np.minimum(np.sqrt(np.einsum("bki,bki->bk", zd, zd)) / v_ref, 1.0)
+    return np.minimum(np.sqrt(_dot(zd, zd)) / v_ref, 1.0)
 
 
 def learnable(base: np.ndarray, g: Geometry, zd, action, scale: float, v_ref: float):
     """``f_d = f_base + γ(‖ż‖) · M · (scale · a)``; ``action`` of shape ``(B, K, d)``."""
     accel = (scale * speed_gate(zd, v_ref))[..., None] * action
-    return base + np.einsum("bkij,bkj->bki", g.M, accel)
+    return base + (g.M @ accel[..., None])[..., 0]

@@ -9,6 +9,7 @@ and returns the root acceleration ``a = M⁻¹ f`` with the certificate of the p
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,9 +58,10 @@ _PIVOT_TOL = 64 * np.finfo(float).eps
 
 
 def _singular(M: np.ndarray, bad: int, detail: str) -> SingularMetricError:
+    shown = f": {M[bad].tolist()}" if M.shape[-1] <= 4 else ""
     return SingularMetricError(
         f"root metric of instance {bad} is singular or indefinite ({detail}); every robot "
-        f"needs a leaf with a positive metric (a goal or a damper): {M[bad].tolist()}"
+        f"needs a leaf with a positive metric (a goal or a damper){shown}"
     )
 
 
@@ -69,20 +71,31 @@ def resolve(f: np.ndarray, M: np.ndarray) -> np.ndarray:
     A metric that is singular up to round-off (a rank-deficient sum of leaf metrics, e.g. a
     lone obstacle leaf on a planar robot) is rejected, as is a non-finite metric or force.
     """
-    n = f.shape[1]
+    B, n = f.shape
+    if n == 2 and B == 1:  # the same LDLᵀ in Python floats: a single instance is all overhead
+        (m00, _), (m10, m11) = M[0].tolist()
+        f0, f1 = f[0].tolist()
+        if not (m00 > 0 and m00 * m11 - m10 * m10 > (_PIVOT_TOL * m11) * m00):
+            raise _singular(M, 0, f"determinant {m00 * m11 - m10 * m10:.3g}")
+        l10 = m10 / m00
+        a1 = (f1 - l10 * f0) / (m11 - l10 * m10)
+        a0 = f0 / m00 - l10 * a1
+        if not (math.isfinite(a0) and math.isfinite(a1)):
+            raise SingularMetricError(f"root force of instance 0 is not finite: {[f0, f1]}")
+        return np.array([[a0, a1]])
     if n == 2:
         # LDLᵀ in closed form (backward stable, unlike Cramer's rule, whose residual M a − f
-        # grows with the condition number and would leak into the certificate's V̇)
+        # grows with the condition number and would leak into the certificate's V̇). The
+        # second pivot is d1 = det/m00 and det/(m00 m11) = 1 − ρ² is round-off when singular;
+        # the test is on det, which needs no division (NaN and ∞ fail it too).
         m00, m10, m11 = M[:, 0, 0], M[:, 1, 0], M[:, 1, 1]
-        ok = (m00 > 0) & (m00 < np.inf) & (m11 < np.inf)
-        l10 = m10 / np.where(ok, m00, 1.0)
-        d1 = m11 - l10 * m10  # second pivot; d1 / m11 = 1 − ρ² is round-off when singular
-        ok &= d1 > _PIVOT_TOL * m11
+        ok = (m00 > 0) & (m00 * m11 - m10 * m10 > (_PIVOT_TOL * m11) * m00)
         if not ok.all():
             bad = int(np.flatnonzero(~ok)[0])
-            raise _singular(M, bad, f"pivots {m00[bad]:.3g}, {d1[bad]:.3g}")
+            raise _singular(M, bad, f"determinant {m00[bad] * m11[bad] - m10[bad]**2:.3g}")
+        l10 = m10 / m00
         a = np.empty_like(f)
-        a[:, 1] = (f[:, 1] - l10 * f[:, 0]) / d1
+        a[:, 1] = (f[:, 1] - l10 * f[:, 0]) / (m11 - l10 * m10)
         a[:, 0] = f[:, 0] / m00 - l10 * a[:, 1]
     else:
         if not np.isfinite(M).all():
@@ -153,19 +166,24 @@ class RMPTree:
         ``actions`` maps CLF leaf names to their actions, ``(B, K, d)`` or ``(B, K·d)``.
         """
         q, qd = self._check(q, qd)
+        if not self.leaves:
+            raise ValueError("the tree has no leaves")
         actions = actions or {}
         unknown = set(actions) - set(self.leaves)
         if unknown:
             raise ValueError(f"actions name unknown leaves {sorted(unknown)}")
         out: dict[str, LeafEval] = {}
         f, M = self._pull(self.root, q, qd, t, actions, out)
-        evals = list(out.values())
-        vdot = sum(e.vdot for e in evals)
-        bound = sum(e.bound for e in evals)
+        evals = iter(out.values())
+        first = next(evals)
+        vdot, bound = first.vdot, first.bound
+        for e in evals:
+            vdot, bound = vdot + e.vdot, bound + e.bound
         return TreeEval(resolve(f, M), f, M, out, vdot, bound)
 
     def _pull(self, node, x, xd, t, actions, out):
         f = M = None
+        owned = False  # whether f, M are this function's own sums (safe to add into)
         B = x.shape[0]
         for task_map, child in node.edges:
             y, yd, cache = task_map.forward(x, xd)
@@ -180,9 +198,12 @@ class RMPTree:
                 fc, Mc = ev.f.reshape(B, -1), ev.M
             fp, Mp = task_map.pullback(cache, fc, Mc)
             if f is None:
-                f, M = fp, Mp
+                f, M = fp, Mp  # may be views of a leaf's arrays: never add into them
+            elif owned:
+                f += fp
+                M += Mp
             else:
-                f, M = f + fp, M + Mp
+                f, M, owned = f + fp, M + Mp, True
         return f, M
 
     def leaf_states(self, q, qd) -> dict[str, tuple[np.ndarray, np.ndarray]]:
