@@ -3,15 +3,17 @@
 The policy's action is held over the period (zero-order hold); the base nominal, the speed
 gate, the metrics and the CLF projection are state feedback, re-evaluated at every RK4 stage.
 Step control keeps the discrete Lyapunov function non-increasing: a substep that would raise
-``V`` by more than its share of ``tol · max(1, |V_start|)`` (or reach zero clearance, or leave
-the finite numbers) is halved, down to ``max_depth`` halvings; an instance that still fails at
-the depth limit is accepted and reported in ``StepResult.depth_limit_hit``, never silently.
+``V`` by more than its share of ``tol · max(1, |V_start|)`` (for a certified tree, see
+``lyapunov_control``), reach zero clearance, or leave the finite numbers is halved, down to
+``max_depth`` halvings; an instance that still fails at the depth limit is accepted and
+reported in ``StepResult.depth_limit_hit``, never silently.  Batches larger than the
+simulator's ``chunk`` are integrated chunk by chunk (same results, better cache use).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, is_dataclass
 
 import numpy as np
 
@@ -19,6 +21,11 @@ from ..rmp.tree import RMPTree, TreeEval
 
 # Points inside a substep where the clearance is sampled on the cubic Hermite interpolant.
 _HERMITE_S = np.array([0.25, 0.5, 0.75])
+# Rows: the substep's end (s = 1) and the interior points; columns: the Hermite basis
+# (h00, h10, h01, h11) weighting (q0, h·q̇0, q1, h·q̇1).
+_HERMITE = np.array([[0.0, 0.0, 1.0, 0.0]] + [
+    [2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2]
+    for s in _HERMITE_S])
 
 
 @dataclass
@@ -49,33 +56,64 @@ class Simulator:
 
     tree: the closed loop's RMP-tree; dt: control period (s, > 0); clearance: a function of
     ``q (B, n)`` returning the smallest distance minus safety distance ``(B,)``, or ``None``;
-    max_depth: the most halvings of one control period; tol: relative V tolerance.
+    max_depth: the most halvings of one control period; tol: relative V tolerance; chunk:
+    the most instances integrated at once (larger batches are integrated in consecutive
+    chunks, whose arrays stay in cache; ``None``: ``max(64, 2¹⁷ // n²)``, about 330 for a
+    10-robot tree, more than any batch for the 2D one).  Chunking does not change results;
+    lyapunov_control: subdivide substeps that raise V (``None``: only for a certified tree,
+    i.e. unless a CLF leaf has its projection off — the unfiltered baseline's V rises in
+    continuous time, where halving cannot help and would only run to the depth limit; its
+    substeps are still subdivided for clearance and finiteness).
     """
 
     def __init__(self, tree: RMPTree, dt: float = 0.05,
                  clearance: Callable[[np.ndarray], np.ndarray] | None = None,
-                 max_depth: int = 8, tol: float = 1e-9):
+                 max_depth: int = 8, tol: float = 1e-9, chunk: int | None = None,
+                 lyapunov_control: bool | None = None):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt}")
         if max_depth < 0:
             raise ValueError(f"max_depth must be ≥ 0, got {max_depth}")
+        if chunk is None:
+            chunk = max(64, 2**17 // tree.dim**2)
+        if int(chunk) != chunk or chunk < 1:
+            raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
         self.tree, self.dt, self.clearance = tree, float(dt), clearance
-        self.max_depth, self.tol = int(max_depth), float(tol)
+        self.max_depth, self.tol, self.chunk = int(max_depth), float(tol), int(chunk)
+        if lyapunov_control is None:
+            lyapunov_control = _certified(tree)
+        self.lyapunov_control = bool(lyapunov_control)
 
-    def step(self, q, qd, t, actions: dict | None = None) -> StepResult:
+    def step(self, q, qd, t, actions: dict | None = None, lyapunov=None) -> StepResult:
         """Integrate one control period from ``(q, qd)`` at time ``t`` (scalar or ``(B,)``).
 
-        ``actions`` maps CLF leaf names to actions ``(B, K, d)``, held over the period.
+        ``actions`` maps CLF leaf names to actions ``(B, K, d)``, held over the period;
+        ``lyapunov`` is ``V(q, qd)`` ``(B,)`` if the caller already knows it (the previous
+        step's ``lyapunov_after``, say), which saves one evaluation of V.
         """
         q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
         B = q.shape[0]
         t = np.broadcast_to(np.asarray(t, dtype=float), (B,))
         acts = {k: np.asarray(v, dtype=float).reshape(B, -1) for k, v in (actions or {}).items()}
-        start = self.tree.evaluate(q, qd, t, acts)
-        V0 = self.tree.lyapunov(q, qd)
+        V0 = None if lyapunov is None else \
+            np.broadcast_to(np.asarray(lyapunov, dtype=float), (B,)).copy()
+        if B <= self.chunk:
+            return self._step(self.tree, q, qd, t, acts, V0)
+        parts = []
+        for lo in range(0, B, self.chunk):
+            part = slice(lo, min(lo + self.chunk, B))
+            parts.append(self._step(self.tree.take(part), q[part], qd[part], t[part],
+                                    {k: v[part] for k, v in acts.items()},
+                                    None if V0 is None else V0[part]))
+        return _concat(parts)
+
+    def _step(self, tree, q, qd, t, acts, V0) -> StepResult:
+        start = tree.evaluate(q, qd, t, acts)
+        if V0 is None:
+            V0 = tree.lyapunov(q, qd)
         budget = self.tol * np.maximum(1.0, np.abs(V0))
         q1, qd1, V1, clear, substeps, hit = self._integrate(
-            self.tree, q, qd, V0, t, self.dt, 0, acts, budget, start.a)
+            tree, q, qd, V0, t, self.dt, 0, acts, budget, start.a)
         clear = np.minimum(clear, self._clearance(q))
         return StepResult(q1, qd1, t + self.dt, V0, V1, start, substeps, hit, clear)
 
@@ -92,7 +130,9 @@ class Simulator:
         q1, qd1 = self._rk4(tree, q, qd, t, h, acts, a0)
         V1 = tree.lyapunov(q1, qd1)
         clear = self._path_clearance(q, qd, q1, qd1, h)
-        ok = (V1 <= V + budget * (h / self.dt)) & (clear > 0.0)
+        ok = (clear > 0.0) & np.isfinite(V1)
+        if self.lyapunov_control:
+            ok &= V1 <= V + budget * (h / self.dt)
         substeps = np.ones(len(q), dtype=int)
         if depth == self.max_depth or ok.all():
             return q1, qd1, V1, clear, substeps, ~ok
@@ -131,10 +171,34 @@ class Simulator:
         """Smallest clearance at the substep's end and on its cubic Hermite interpolant."""
         if self.clearance is None:
             return np.full(q0.shape[0], np.inf)
-        c = self.clearance(q1)
-        for s in _HERMITE_S:
-            h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
-            h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
-            qs = h00 * q0 + h10 * h * qd0 + h01 * q1 + h11 * h * qd1
-            c = np.minimum(c, self.clearance(qs))
-        return c
+        # The end point and the interior points in one call: (1 + S) B configurations.
+        points = _HERMITE[:, 0, None, None] * q0 + _HERMITE[:, 1, None, None] * (h * qd0) + \
+            _HERMITE[:, 2, None, None] * q1 + _HERMITE[:, 3, None, None] * (h * qd1)
+        B = q0.shape[0]
+        return self.clearance(points.reshape(-1, q0.shape[1])).reshape(-1, B).min(axis=0)
+
+
+def _certified(tree) -> bool:
+    """Whether every CLF leaf of ``tree`` projects (trees without ``leaves``: assumed so)."""
+    leaves = getattr(tree, "leaves", None)
+    if not isinstance(leaves, dict):
+        return True
+    return all(getattr(leaf, "projection", True) for leaf in leaves.values())
+
+
+def _concat(parts):
+    """Concatenate per-chunk results along the batch axis: arrays, dataclasses (StepResult,
+    TreeEval, LeafEval, ...), named tuples (Geometry) and dicts, recursively."""
+    first = parts[0]
+    if isinstance(first, np.ndarray):
+        return np.concatenate(parts)
+    if first is None:
+        return None
+    if isinstance(first, dict):
+        return {k: _concat([p[k] for p in parts]) for k in first}
+    if isinstance(first, tuple) and hasattr(first, "_fields"):
+        return type(first)(*(_concat([p[i] for p in parts]) for i in range(len(first))))
+    if is_dataclass(first):
+        return type(first)(**{f.name: _concat([getattr(p, f.name) for p in parts])
+                              for f in fields(first)})
+    raise TypeError(f"cannot concatenate chunks of type {type(first).__name__}")

@@ -175,10 +175,13 @@ class Task:
         return (r.progress * progress - r.time_cost - r.formation_cost * self.formation_error(q)
                 + r.success_bonus * success)
 
-    def step(self, q, qd, t, action=None) -> StepResult:
-        """One control period of every instance; ``action`` ``(B, G, 2)`` held over it."""
+    def step(self, q, qd, t, action=None, lyapunov=None) -> StepResult:
+        """One control period of every instance; ``action`` ``(B, G, 2)`` held over it.
+
+        ``lyapunov``: ``V(q, qd)`` ``(B,)`` when already known (saves one evaluation).
+        """
         actions = None if action is None or self.nominal is None else {"goal": action}
-        return self.simulator.step(q, qd, t, actions)
+        return self.simulator.step(q, qd, t, actions, lyapunov=lyapunov)
 
 
 def rejection_sample(rng: np.random.Generator, n: int, draw, accept, tries: int = 1000):

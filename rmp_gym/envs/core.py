@@ -1,0 +1,314 @@
+"""The batched core that every environment of this package runs on.
+
+A ``TaskCore`` owns B instances of one task (``rmp_gym.tasks``) with their state ``q, q̇``,
+per-instance time, Lyapunov value and step counter, and knows how to reset a subset of them,
+step all of them, observe them and report the certificate in ``info``.  The single
+``gymnasium.Env`` classes are a core of batch one; the native ``gymnasium.vector.VectorEnv``
+classes are a core of batch ``num_envs``; both run exactly the same code, so a vector env of one
+reproduces the single env bit for bit.
+
+Subclasses (one per task, in the env modules) define the observation (``observation_bounds``,
+``observe``) and what a rendered frame shows (``scene``).
+"""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import replace
+
+import numpy as np
+from gymnasium import spaces
+
+from ..rmp import NOMINALS
+from ..tasks import Task
+
+#: The ``info`` keys of every ``reset`` and ``step`` (DESIGN §3.4), in order.
+INFO_KEYS = (
+    "position", "velocity", "time", "lyapunov", "lyapunov_rate", "lyapunov_rate_bound",
+    "clf_active", "nominal_force", "projected_force", "min_clearance", "collision", "cost",
+    "is_success", "substeps",
+)
+
+#: Keys accepted in ``reset(options=...)`` (``reset_mask`` only by the vector envs).
+RESET_OPTIONS = ("start", "start_velocity", "goal")
+
+
+def positive_number(name: str, value) -> float:
+    """``value`` as a float if it is a finite real number > 0, else ``ValueError``."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    value = float(value)
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    return value
+
+
+class TaskCore:
+    """B instances of a task and their state, shared by the single and the vector envs.
+
+    batch: number of instances B; nominal: the goal leaf's base nominal (one of
+    ``"potential"``, ``"spiral"``, ``"sinusoidal"``, ``"gds"``); action_scale: acceleration
+    authority per unit action (task units/s², ``None``: the task's default); projection:
+    project the nominal onto the CLF half-space (``False``: the unfiltered baseline); dt:
+    control period (s, ``None``: the task's default); goal: a fixed goal for every episode
+    (shape of one instance's goals, see ``goal_shape``), ``None`` for random goals; params: the
+    task's parameter dataclass (``None``: its defaults; ``action_scale`` and ``dt`` override
+    its ``control``); max_episode_steps: truncate an instance after this many steps (the vector
+    envs; ``None``: never).
+    """
+
+    task_class: type[Task]
+    params_class: type
+
+    def __init__(self, batch: int, *, nominal: str = "potential", action_scale=None,
+                 projection: bool = True, dt=None, goal=None, params=None,
+                 max_episode_steps: int | None = None):
+        if not isinstance(nominal, str) or nominal not in NOMINALS:
+            raise ValueError(f"unknown nominal {nominal!r}; choose one of {sorted(NOMINALS)}")
+        if not isinstance(projection, bool | np.bool_):
+            raise ValueError(f"projection must be True or False, got {projection!r}")
+        params = self.make_params(params)
+        control = params.control
+        if action_scale is not None:
+            control = replace(control, action_scale=positive_number("action_scale",
+                                                                    action_scale))
+        if dt is not None:
+            control = replace(control, dt=positive_number("dt", dt))
+        params = replace(params, control=control)
+        if max_episode_steps is not None:
+            if isinstance(max_episode_steps, bool) or int(max_episode_steps) != max_episode_steps \
+                    or max_episode_steps < 1:
+                raise ValueError(
+                    f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
+            max_episode_steps = int(max_episode_steps)
+        self.max_episode_steps = max_episode_steps
+        self.task = self.task_class(batch, params=params, nominal=nominal,
+                                    projection=bool(projection))
+        self.params = params
+        self.batch = self.task.batch
+        self.num_robots, self.num_goals = self.task.num_robots, self.task.num_goals
+        self.dt = params.control.dt
+        # A fixed goal, checked now so that a goal inside an obstacle fails at make time.
+        self.task.check_goal(self.task.goal)
+        self.fixed_goal = None
+        if goal is not None:
+            self.fixed_goal = self._one_per_instance("goal", goal, self.goal_shape, 1)[0]
+            self.task.set_goals(self.fixed_goal.reshape(self.num_goals, 2))
+        dim = self.task.dim
+        self.q, self.qd = np.zeros((self.batch, dim)), np.zeros((self.batch, dim))
+        self.t, self.V = np.zeros(self.batch), np.zeros(self.batch)
+        self.steps = np.zeros(self.batch, dtype=np.int64)
+        self.ready = np.zeros(self.batch, dtype=bool)
+        low, high = self.observation_bounds()
+        self.observation_space = spaces.Box(low.astype(np.float32), high.astype(np.float32),
+                                            dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (2 * self.num_goals,), dtype=np.float32)
+        self.recorder = None  # a rendering.History when rendering, else None
+
+    # -- to be defined per task -----------------------------------------------------------
+    def make_params(self, params):
+        """The task's parameter dataclass (``params`` or its defaults)."""
+        if params is None:
+            return self.params_class()
+        if not isinstance(params, self.params_class):
+            raise ValueError(f"params must be a {self.params_class.__name__}, got {params!r}")
+        return params
+
+    def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def observe(self, index=None) -> np.ndarray:
+        """Observations ``(n, obs_dim)`` float32 of instances ``index`` (all if ``None``)."""
+        raise NotImplementedError
+
+    def goal_for_start(self, start: np.ndarray, sampled_goal: np.ndarray) -> np.ndarray:
+        """Goals ``(n, G, 2)`` when the user gives a start but no goal (default: sampled)."""
+        return sampled_goal
+
+    def scene(self) -> dict:
+        """What a rendered frame shows besides robots, goals and trails (see rendering)."""
+        raise NotImplementedError
+
+    # -- shapes ---------------------------------------------------------------------------
+    @property
+    def position_shape(self) -> tuple[int, ...]:
+        """Shape of ``info["position"]`` of one instance: ``(2,)`` or ``(N, 2)``."""
+        return (2,) if self.num_robots == 1 else (self.num_robots, 2)
+
+    @property
+    def goal_shape(self) -> tuple[int, ...]:
+        """Shape of one instance's goals and goal-leaf forces: ``(2,)`` or ``(G, 2)``."""
+        return (2,) if self.num_goals == 1 else (self.num_goals, 2)
+
+    def _one_per_instance(self, name, value, shape, n) -> np.ndarray:
+        """``value`` of shape ``shape`` (broadcast) or ``(n, *shape)`` as float ``(n, *shape)``."""
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be an array of numbers of shape {shape}") from None
+        if arr.shape == shape:
+            arr = np.broadcast_to(arr, (n, *shape))
+        elif arr.shape != (n, *shape):
+            per = f"{shape} or {(n, *shape)}" if n > 1 else f"{shape}"
+            raise ValueError(f"{name} must have shape {per}, got {arr.shape}")
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{name} must be finite, got {value!r}")
+        return np.array(arr)
+
+    # -- actions --------------------------------------------------------------------------
+    def check_action(self, action, n: int | None) -> np.ndarray:
+        """Validate an action (``n=None``: one instance) and return it clipped, ``(B, G, 2)``.
+
+        Accepted shapes: ``(2G,)`` or ``(G, 2)`` per instance, with a leading ``n`` for a batch.
+        Non-finite entries or another shape raise ``ValueError``; nothing is changed.
+        """
+        G = self.num_goals
+        lead = () if n is None else (n,)
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be an array of numbers of shape {lead + (2 * G,)}, "
+                             f"got {action!r}") from None
+        if a.shape not in (lead + (2 * G,), lead + (G, 2)):
+            raise ValueError(f"action must have shape {lead + (2 * G,)}, got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError("action must be finite (got NaN or inf); the state is unchanged")
+        return np.clip(a, -1.0, 1.0).reshape(self.batch, G, 2)
+
+    # -- reset ----------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator, index: np.ndarray, options: dict | None):
+        """Start new episodes in instances ``index`` (int array): sample starts and goals from
+        ``rng``, then apply ``options`` (``start``, ``start_velocity``, ``goal``).
+
+        Everything is validated before anything changes: a bad option raises ``ValueError``
+        and leaves every instance as it was.
+        """
+        options = dict(options or {})
+        unknown = set(options) - set(RESET_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; "
+                             f"accepted: {list(RESET_OPTIONS)}")
+        n = len(index)
+        if n == 0:
+            return
+        q, qd, goal = self.task.sample(rng, n)
+        if "start" in options:
+            start = self._one_per_instance("start", options["start"], self.position_shape, n)
+            q = start.reshape(n, -1)
+            qd = np.zeros_like(q)
+            goal = self.goal_for_start(q, goal)
+        if "start_velocity" in options:
+            qd = self._one_per_instance("start_velocity", options["start_velocity"],
+                                        self.position_shape, n).reshape(n, -1)
+        if "goal" in options:
+            goal = self._one_per_instance("goal", options["goal"], self.goal_shape, n)
+        elif self.fixed_goal is not None:
+            goal = np.broadcast_to(self.fixed_goal, (n, *self.goal_shape))
+        goal = np.asarray(goal, dtype=float).reshape(n, self.num_goals, 2)
+        self.task.check_start(q, qd)
+        self.task.check_goal(goal)
+        self.task.set_goals(goal, index)
+        self.q[index], self.qd[index] = q, qd
+        self.t[index], self.steps[index] = 0.0, 0
+        self.V[index] = self._subtree(index).lyapunov(q, qd)
+        self.ready[index] = True
+        if self.recorder is not None:
+            self.recorder.reset(index, self.task.positions(q), self.V[index])
+
+    def reset_info(self, index: np.ndarray) -> dict:
+        """The ``info`` arrays of instances ``index`` at their current (start) state; the
+        certificate is the tree's at that state under a zero action."""
+        n = len(index)
+        q, qd = self.q[index], self.qd[index]
+        zero = {"goal": np.zeros((n, self.num_goals, 2))}
+        ev = self._subtree(index).evaluate(q, qd, self.t[index], zero)
+        clear = self.task.clearance(q)
+        collision = clear <= 0.0
+        info = self._state_info(q, qd, self.t[index], self.V[index])
+        info.update(self._certificate(ev))
+        info.update(min_clearance=clear, collision=collision, cost=collision.astype(float),
+                    is_success=self.task.success(self.q, self.qd)[index],
+                    substeps=np.zeros(n, dtype=np.int64))
+        return {k: info[k] for k in INFO_KEYS}
+
+    def _subtree(self, index):
+        """The task's tree restricted to instances ``index`` (the tree itself for all)."""
+        if len(index) == self.batch:
+            return self.task.tree
+        return self.task.tree.take(np.asarray(index))
+
+    # -- step -----------------------------------------------------------------------------
+    def step(self, action: np.ndarray):
+        """One control period of every instance with a checked action ``(B, G, 2)``.
+
+        Returns ``(reward, terminated, truncated, info)`` as arrays ``(B,)`` and a dict of
+        arrays. ``terminated``: goal reached, or a collision (only possible without the
+        projection); ``truncated``: ``max_episode_steps`` reached.
+        """
+        if not self.ready.all():
+            raise RuntimeError("call reset() before step()")
+        task = self.task
+        r = task.step(self.q, self.qd, self.t, action, lyapunov=self.V)
+        if not (np.isfinite(r.q).all() and np.isfinite(r.qd).all()
+                and np.isfinite(r.lyapunov_after).all()):
+            bad = np.flatnonzero(~(np.isfinite(r.q).all(1) & np.isfinite(r.qd).all(1)
+                                   & np.isfinite(r.lyapunov_after)))
+            raise RuntimeError(f"the simulation left the finite numbers in instances "
+                               f"{bad.tolist()}; the state is unchanged")
+        success = task.success(r.q, r.qd)
+        reward = task.reward(self.q, r.q, success)
+        collision = r.min_clearance <= 0.0
+        self.q, self.qd, self.t, self.V = r.q, r.qd, np.array(r.t, dtype=float), \
+            r.lyapunov_after
+        self.steps += 1
+        info = self._state_info(self.q, self.qd, self.t, self.V)
+        info.update(self._certificate(r.start))
+        info.update(min_clearance=np.array(r.min_clearance, dtype=float), collision=collision,
+                    cost=collision.astype(float), is_success=success,
+                    substeps=np.asarray(r.substeps, dtype=np.int64))
+        terminated = success | collision
+        if self.max_episode_steps is None:
+            truncated = np.zeros(self.batch, dtype=bool)
+        else:
+            truncated = self.steps >= self.max_episode_steps
+        if self.recorder is not None:
+            self.recorder.append(task.positions(self.q), self.V)
+        return reward, terminated, truncated, {k: info[k] for k in INFO_KEYS}
+
+    # -- info pieces ----------------------------------------------------------------------
+    def _state_info(self, q, qd, t, V) -> dict:
+        n = q.shape[0]
+        return dict(position=q.reshape(n, *self.position_shape).copy(),
+                    velocity=qd.reshape(n, *self.position_shape).copy(),
+                    time=np.array(t, dtype=float), lyapunov=np.array(V, dtype=float))
+
+    def _certificate(self, ev) -> dict:
+        goal = ev.leaves["goal"]
+        n = goal.f.shape[0]
+        return dict(lyapunov_rate=np.array(ev.vdot, dtype=float),
+                    lyapunov_rate_bound=np.array(ev.bound, dtype=float),
+                    clf_active=np.asarray(goal.clf.active).any(axis=1),
+                    nominal_force=np.array(goal.clf.nominal).reshape(n, *self.goal_shape),
+                    projected_force=np.array(goal.f).reshape(n, *self.goal_shape))
+
+    @staticmethod
+    def time_features(t: np.ndarray) -> np.ndarray:
+        """``(sin(t/4), cos(t/4))`` ``(n, 2)``: the phase of the sinusoidal nominal."""
+        return np.stack([np.sin(t / 4.0), np.cos(t / 4.0)], axis=1)
+
+
+def single_info(info: dict, i: int = 0) -> dict:
+    """Instance ``i`` of batched ``info`` arrays, as the single env reports it (plain Python
+    ``float``/``bool``/``int`` for scalars, fresh float64 arrays for vectors)."""
+    out = {}
+    for key, value in info.items():
+        v = value[i]
+        if isinstance(v, np.ndarray):
+            out[key] = v.copy()
+        elif isinstance(v, np.bool_):
+            out[key] = bool(v)
+        elif isinstance(v, np.integer):
+            out[key] = int(v)
+        else:
+            out[key] = float(v)
+    return out

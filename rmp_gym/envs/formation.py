@@ -1,0 +1,125 @@
+"""``rmp_gym/FormationPreservation-v0``: five robots keep a pentagon while the leader moves."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..tasks import FormationParams, FormationPreservation
+from ..tasks.base import pairwise_distances
+from .base import RMPEnv, RMPVectorEnv
+from .core import TaskCore
+
+MAX_EPISODE_STEPS = 1200  # about 40 s at dt = 0.033
+
+
+class FormationCore(TaskCore):
+    """Observation and scene of the formation task."""
+
+    task_class = FormationPreservation
+    params_class = FormationParams
+
+    def observation_bounds(self):
+        E = len(self.task.edges)
+        inf = np.inf
+        low = np.concatenate([np.full(2 + 8 + 10, -inf), -self.task.edge_lengths, [-1.0, -1.0]])
+        high = np.concatenate([np.full(2 + 8 + 10 + E, inf), [1.0, 1.0]])
+        return low, high
+
+    def observe(self, index=None):
+        index = slice(None) if index is None else index
+        task, lead = self.task, self.params.leader
+        p = task.positions(self.q[index])
+        n = p.shape[0]
+        others = np.delete(np.arange(self.num_robots), lead)
+        to_goal = task.goal[index][:, 0] - p[:, lead]
+        rel = (p[:, others] - p[:, lead:lead + 1]).reshape(n, -1)
+        edge_err = pairwise_distances(p, task.edges) - task.edge_lengths
+        return np.concatenate([to_goal, rel, self.qd[index], edge_err,
+                               self.time_features(self.t[index])], axis=1).astype(np.float32)
+
+    def scene(self):
+        ax, ay = self.params.arena
+        return dict(limits=((-ax - 0.1, ax + 0.1), (-ax - 0.1, ax + 0.1)),
+                    box=((-ax, ax), (-ay, ay)), robot_radius=0.5 * self.params.safety_distance,
+                    goal_robots=[self.params.leader], edges=self.task.edges.tolist(),
+                    title="FormationPreservation")
+
+
+class FormationPreservationEnv(RMPEnv):
+    """Five robots keep a regular pentagon while the leader reaches a goal.
+
+    ## Description
+
+    The RMPflow-CLF formation experiment (Robotarium scale, metres): five planar
+    double-integrator robots in a regular pentagon of circumradius 0.3 with seven
+    distance-preservation edges (0–1, 0–2, 0–3, 0–4, 1–2, 2–3, 3–4), pairwise collision
+    avoidance (safety distance 0.2) and a damper on every robot. Only the leader (robot 0) has
+    a goal leaf; the policy's action shapes its *nominal controller*, which RMPflow-CLF
+    projects onto the CLF half-space. Whatever the policy does, the root Lyapunov function
+    ``V`` never increases and no two robots touch; ``info`` reports this certificate at every
+    step. Keeping the formation is the reward's concern (the tree only trades it off).
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: the leader's action ``a``, held over the control period,
+    entering ``f_d = f_base + γ(‖ż‖) · M · (action_scale · a)``. Out-of-range actions are
+    clipped, NaN raises ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(float32, (29,))``, metres and m/s:
+
+    | index | observation | min | max |
+    |---|---|---|---|
+    | 0–1 | goal − leader position | -inf | inf |
+    | 2–9 | positions of robots 1–4 relative to the leader | -inf | inf |
+    | 10–19 | velocities of robots 0–4 | -inf | inf |
+    | 20–26 | edge-length errors ``‖p_i − p_j‖ − d_ij`` of the 7 edges | -d_ij | inf |
+    | 27–28 | sin(t/4), cos(t/4) (the phase of the sinusoidal nominal) | -1 | 1 |
+
+    ## Rewards
+
+    ``progress · (d_prev − d) − time_cost − formation_cost · e + success_bonus · success``,
+    ``d`` the leader's distance to the goal and ``e`` the largest edge-length error (defaults
+    10, 0.01, 10, 5). ``info["cost"]`` is 1.0 on a collision.
+
+    ## Starting State
+
+    A pentagon at a random pose with the leader's goal at least 0.6 away, both inside the
+    Robotarium arena ``[-1.6, 1.6] × [-1, 1]`` (less the circumradius); zero velocity.
+    ``reset(options=...)`` may set ``"start"`` ``(5, 2)``, ``"start_velocity"`` ``(5, 2)`` and
+    ``"goal"`` ``(2,)`` (the leader's); overlapping robots or a non-finite value raise
+    ``ValueError``.
+
+    ## Episode End
+
+    Terminates when the leader is within 0.05 of its goal and slower than 0.05
+    (``info["is_success"]``), or on a collision (only possible with ``projection=False``).
+    Truncates after 1200 steps (about 40 s at ``dt = 0.033``).
+
+    ## Arguments
+
+    - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
+    - ``action_scale``: acceleration authority per unit action above ``v_ref = 0.1`` m/s
+      (default 0.5 m/s²).
+    - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
+    - ``dt``: control period in seconds (default 0.033).
+    - ``goal``: a fixed leader goal ``(2,)`` for every episode (default: random).
+    - ``params``: a ``rmp_gym.tasks.FormationParams`` for everything else.
+    - ``render_mode``: ``None`` or ``"rgb_array"``.
+    """
+
+    core_class = FormationCore
+
+
+class FormationPreservationVectorEnv(RMPVectorEnv):
+    """``num_envs`` instances of ``FormationPreservationEnv`` in one batched simulation.
+
+    Made by ``gymnasium.make_vec("rmp_gym/FormationPreservation-v0", num_envs=B)``; same
+    arguments, spaces, rewards and ``info`` keys as the single env (batched, Gymnasium's
+    vector ``info`` format), same-step autoreset, and it truncates after
+    ``max_episode_steps`` (default 1200) itself.
+    """
+
+    core_class = FormationCore
+    default_max_episode_steps = MAX_EPISODE_STEPS

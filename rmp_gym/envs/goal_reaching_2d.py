@@ -1,0 +1,127 @@
+"""``rmp_gym/GoalReaching2D-v0``: one planar robot reaches a goal past a circular obstacle."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..tasks import GoalReaching2D, GoalReaching2DParams
+from .base import RMPEnv, RMPVectorEnv
+from .core import TaskCore
+
+MAX_EPISODE_STEPS = 800  # 40 s at dt = 0.05
+
+
+class GoalReaching2DCore(TaskCore):
+    """Observation and scene of the 2D goal-reaching task."""
+
+    task_class = GoalReaching2D
+    params_class = GoalReaching2DParams
+
+    def observation_bounds(self):
+        inf, r = np.inf, self.params.obstacle_radius
+        low = np.array([-inf, -inf, -inf, -inf, -inf, -inf, -r, -1.0, -1.0])
+        high = np.array([inf, inf, inf, inf, inf, inf, inf, 1.0, 1.0])
+        return low, high
+
+    def observe(self, index=None):
+        index = slice(None) if index is None else index
+        q, qd, t = self.q[index], self.qd[index], self.t[index]
+        to_goal = self.task.goal[index][:, 0] - q
+        to_obstacle = self.task.center - q
+        clearance = np.linalg.norm(to_obstacle, axis=1, keepdims=True) - \
+            self.params.obstacle_radius
+        return np.concatenate([to_goal, qd, to_obstacle, clearance, self.time_features(t)],
+                              axis=1).astype(np.float32)
+
+    def scene(self):
+        p = self.params
+        a = p.arena + 1.0
+        box = ((-p.arena, p.arena), (-p.arena, p.arena))
+        return dict(limits=((-a, a), (-a, a)), box=box, obstacles=[(tuple(p.obstacle_center),
+                                                           p.obstacle_radius)],
+                    robot_radius=0.12, goal_robots=[0], title="GoalReaching2D")
+
+
+
+
+class GoalReaching2DEnv(RMPEnv):
+    """The 2D goal-reaching environment.
+
+    ## Description
+
+    One planar double-integrator robot must reach a goal while a circular obstacle stands in
+    the way: the RMPflow 2D example (goal attractor and collision-avoidance leaves, obstacle of
+    radius 1 at the origin). The policy does not command accelerations: its action shapes the
+    *nominal controller* of the goal leaf, which RMPflow-CLF projects onto the leaf's CLF
+    half-space before the tree combines it with the obstacle leaf. Whatever the policy does,
+    the root Lyapunov function ``V`` never increases and the robot never touches the
+    obstacle; ``info`` reports this certificate at every step.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: the action ``a`` of the goal leaf, held over the control
+    period ``dt``. The nominal force is ``f_d = f_base(z, ż, t) + γ(‖ż‖) · M · (action_scale ·
+    a)`` with ``γ(s) = min(s / v_ref, 1)``; out-of-range actions are clipped, NaN raises
+    ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(float32, (9,))``, task units (m, m/s):
+
+    | index | observation | min | max |
+    |---|---|---|---|
+    | 0–1 | goal − position | -inf | inf |
+    | 2–3 | velocity | -inf | inf |
+    | 4–5 | obstacle centre − position | -inf | inf |
+    | 6 | distance to the obstacle's surface | -radius | inf |
+    | 7–8 | sin(t/4), cos(t/4) (the phase of the sinusoidal nominal) | -1 | 1 |
+
+    ## Rewards
+
+    ``progress · (d_prev − d) − time_cost + success_bonus · success``, ``d`` the distance to
+    the goal (defaults 1, 0.01, 5). ``info["cost"]`` is 1.0 on a collision (safe-RL
+    convention; never with ``projection=True``).
+
+    ## Starting State
+
+    Start, goal and start velocity are sampled with ``self.np_random``: positions uniform in
+    ``[-5, 5]²`` at least 0.5 from the obstacle's surface and at least 3 apart, velocity uniform
+    in ``[-1, 1]²``. ``reset(options=...)`` may set ``"start"`` ``(2,)``, ``"start_velocity"``
+    ``(2,)`` (zero when only ``"start"`` is given) and ``"goal"`` ``(2,)``; a start inside the
+    obstacle or a non-finite value raises ``ValueError``. The RMPflow example's start is
+    ``start=(2.5, -3.2), start_velocity=(-1, 1), goal=(-3, 3)``.
+
+    ## Episode End
+
+    Terminates when the robot is within 0.1 of the goal and slower than 0.5
+    (``info["is_success"]``), or on a collision (only possible with ``projection=False``).
+    Truncates after 800 steps (40 s at ``dt = 0.05``).
+
+    ## Arguments
+
+    - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"`` (with
+      a zero action ``"gds"`` reproduces RMPflow-GDS exactly).
+    - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5).
+    - ``projection``: ``True`` (default) applies the CLF projection; ``False`` is the
+      unfiltered baseline, whose certificate fields then show the violations.
+    - ``dt``: control period in seconds (default 0.05).
+    - ``goal``: a fixed goal ``(2,)`` for every episode (default: random).
+    - ``params``: a ``rmp_gym.tasks.GoalReaching2DParams`` for everything else.
+    - ``render_mode``: ``None`` or ``"rgb_array"``.
+    """
+
+    core_class = GoalReaching2DCore
+
+
+class GoalReaching2DVectorEnv(RMPVectorEnv):
+    """``num_envs`` instances of ``GoalReaching2DEnv`` in one batched simulation.
+
+    Made by ``gymnasium.make_vec("rmp_gym/GoalReaching2D-v0", num_envs=B)``; same arguments,
+    spaces, rewards and ``info`` keys as the single env (batched, Gymnasium's vector ``info``
+    format), same-step autoreset, and it truncates after ``max_episode_steps`` (default 800)
+    itself.
+    """
+
+    core_class = GoalReaching2DCore
+    default_max_episode_steps = MAX_EPISODE_STEPS
+

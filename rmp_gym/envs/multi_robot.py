@@ -1,0 +1,162 @@
+"""``rmp_gym/MultiRobotGoalReaching-v0``: N robots swap to the antipodes of their starts."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..tasks import MultiRobotGoalReaching, MultiRobotParams
+from .base import RMPEnv, RMPVectorEnv
+from .core import TaskCore
+
+MAX_EPISODE_STEPS = 1200  # 60 s at dt = 0.05
+
+
+class MultiRobotCore(TaskCore):
+    """Observation and scene of the multi-robot task (per-robot blocks, k nearest others)."""
+
+    task_class = MultiRobotGoalReaching
+    params_class = MultiRobotParams
+
+    def __init__(self, batch, *, num_robots: int | None = None, num_neighbors: int | None = None,
+                 params=None, **kwargs):
+        if params is not None and not isinstance(params, MultiRobotParams):
+            raise ValueError(f"params must be a MultiRobotParams, got {params!r}")
+        if num_robots is not None:
+            if isinstance(num_robots, bool) or not isinstance(num_robots, int | np.integer) \
+                    or num_robots < 2:
+                raise ValueError(f"num_robots must be an integer ≥ 2, got {num_robots!r}")
+            params = replace(params or MultiRobotParams(), num_robots=int(num_robots))
+        params = params or MultiRobotParams()
+        n = params.num_robots
+        if num_neighbors is None:
+            num_neighbors = min(4, n - 1)
+        if isinstance(num_neighbors, bool) or not isinstance(num_neighbors, int | np.integer) \
+                or not 0 <= num_neighbors <= n - 1:
+            raise ValueError(f"num_neighbors must be an integer in [0, {n - 1}], "
+                             f"got {num_neighbors!r}")
+        self.num_neighbors = int(num_neighbors)
+        self._diag = np.arange(n)
+        super().__init__(batch, params=params, **kwargs)
+
+    @property
+    def per_robot(self) -> int:
+        return 6 + 4 * self.num_neighbors
+
+    def observation_bounds(self):
+        size = self.num_robots * self.per_robot
+        low = np.concatenate([np.full(size, -np.inf), [-1.0, -1.0]])
+        return low, -low
+
+    def observe(self, index=None):
+        index = slice(None) if index is None else index
+        task, k = self.task, self.num_neighbors
+        p = task.positions(self.q[index])
+        v = task.positions(self.qd[index])
+        n, N = p.shape[:2]
+        parts = [p, task.goal[index] - p, v]
+        if k:
+            rel = p[:, None, :, :] - p[:, :, None, :]            # [b, i, j] = p_j − p_i
+            d2 = rel[..., 0] ** 2 + rel[..., 1] ** 2
+            d2[:, self._diag, self._diag] = np.inf
+            nearest = np.argsort(d2, axis=2, kind="stable")[:, :, :k]
+            rows = np.arange(n)[:, None, None]
+            parts.append((p[rows, nearest] - p[:, :, None]).reshape(n, N, 2 * k))
+            parts.append((v[rows, nearest] - v[:, :, None]).reshape(n, N, 2 * k))
+        robots = np.concatenate(parts, axis=2).reshape(n, -1)
+        return np.concatenate([robots, self.time_features(self.t[index])],
+                              axis=1).astype(np.float32)
+
+    def goal_for_start(self, start, sampled_goal):
+        # The task's convention: every robot's goal is the antipode of its start.
+        return -start.reshape(sampled_goal.shape)
+
+    def scene(self):
+        a = self.params.ring_radius + 2.0
+        return dict(limits=((-a, a), (-a, a)), robot_radius=0.5 * self.params.safety_distance,
+                    goal_robots=list(range(self.num_robots)),
+                    title=f"MultiRobotGoalReaching (N = {self.num_robots})")
+
+
+class MultiRobotGoalReachingEnv(RMPEnv):
+    """N robots that each move to the antipode of their start without colliding.
+
+    ## Description
+
+    N planar double-integrator robots start near a ring (radius ``max(10, 0.3 N)``) and must
+    each reach the antipode of their start, the RMPflow multi-robot experiment: one goal
+    attractor per robot and collision avoidance between all pairs (safety distance 1,
+    centre to centre). The policy's action shapes every robot's goal-leaf *nominal
+    controller*, which RMPflow-CLF projects onto its CLF half-space. Whatever the policy does,
+    the root Lyapunov function ``V`` never increases and no two robots touch; ``info``
+    reports this certificate at every step.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2N,), float32)``: entries ``2i, 2i+1`` are robot i's action ``a_i``, held
+    over the control period, entering ``f_d,i = f_base + γ(‖ż_i‖) · M_i · (action_scale · a_i)``.
+    An ``(N, 2)`` array is accepted too; out-of-range actions are clipped, NaN raises
+    ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(float32, (N·(6 + 4k) + 2,))`` with k = ``num_neighbors``; all entries unbounded
+    except the last two. For each robot i in turn (``6 + 4k`` entries):
+
+    | offset | observation |
+    |---|---|
+    | 0–1 | position p_i |
+    | 2–3 | goal_i − p_i |
+    | 4–5 | velocity v_i |
+    | 6 … 6+2k−1 | p_j − p_i of the k nearest other robots, nearest first |
+    | 6+2k … 6+4k−1 | v_j − v_i of the same robots |
+
+    followed by ``sin(t/4), cos(t/4)`` in ``[-1, 1]`` (the phase of the sinusoidal nominal).
+
+    ## Rewards
+
+    ``progress · (d_prev − d) − time_cost + success_bonus · success``, ``d`` the robots' mean
+    distance to their goals (defaults 1, 0.01, 5). ``info["cost"]`` is 1.0 on a collision.
+
+    ## Starting State
+
+    A random ring phase plus Gaussian noise (std 0.2) on each robot's start, rejected unless
+    all robots are at least 1.5 apart; zero velocity; goals are the exact antipodes.
+    ``reset(options=...)`` may set ``"start"`` ``(N, 2)`` (goals then default to ``-start``),
+    ``"start_velocity"`` ``(N, 2)`` and ``"goal"`` ``(N, 2)``; overlapping robots or a
+    non-finite value raise ``ValueError``.
+
+    ## Episode End
+
+    Terminates when every robot is within 0.25 of its goal and slower than 0.5
+    (``info["is_success"]``), or on a collision (only possible with ``projection=False``).
+    Truncates after 1200 steps (60 s at ``dt = 0.05``).
+
+    ## Arguments
+
+    - ``num_robots``: N ≥ 2 (default 10).
+    - ``num_neighbors``: k, the nearest robots each robot observes (default ``min(4, N − 1)``).
+    - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
+    - ``action_scale``: acceleration authority per unit action (default 5).
+    - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
+    - ``dt``: control period in seconds (default 0.05).
+    - ``goal``: fixed goals ``(N, 2)`` for every episode (default: the antipodes).
+    - ``params``: a ``rmp_gym.tasks.MultiRobotParams`` for everything else.
+    - ``render_mode``: ``None`` or ``"rgb_array"``.
+    """
+
+    core_class = MultiRobotCore
+
+
+class MultiRobotGoalReachingVectorEnv(RMPVectorEnv):
+    """``num_envs`` instances of ``MultiRobotGoalReachingEnv`` in one batched simulation.
+
+    Made by ``gymnasium.make_vec("rmp_gym/MultiRobotGoalReaching-v0", num_envs=B)``; same
+    arguments, spaces, rewards and ``info`` keys as the single env (batched, Gymnasium's
+    vector ``info`` format), same-step autoreset, and it truncates after
+    ``max_episode_steps`` (default 1200) itself.
+    """
+
+    core_class = MultiRobotCore
+    default_max_episode_steps = MAX_EPISODE_STEPS

@@ -1,0 +1,109 @@
+"""``rgb_array`` frames with matplotlib's Agg canvas (no display, no pyplot state).
+
+A frame shows the arena, the obstacles, every robot (a disc of its safety radius) with its
+trail, the goals (crosses in the colour of their robot), the formation's edges, and below the
+arena a strip of the root Lyapunov function V over the episode, which the certificate keeps
+non-increasing.  Nothing here is imported or allocated unless an env has
+``render_mode="rgb_array"``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+WIDTH, HEIGHT, DPI = 512, 640, 100
+TRAIL = 2000  # most points of a trail kept per robot
+
+
+class History:
+    """Per-instance trails ``(steps, N, 2)`` and V histories for rendering."""
+
+    def __init__(self, batch: int, dt: float):
+        self.dt = dt
+        self.trails: list[list[np.ndarray]] = [[] for _ in range(batch)]
+        self.values: list[list[float]] = [[] for _ in range(batch)]
+
+    def reset(self, index, positions: np.ndarray, V: np.ndarray):
+        for k, i in enumerate(index):
+            self.trails[i] = [positions[k].copy()]
+            self.values[i] = [float(V[k])]
+
+    def append(self, positions: np.ndarray, V: np.ndarray):
+        for i in range(len(self.trails)):
+            self.trails[i].append(positions[i].copy())
+            self.values[i].append(float(V[i]))
+            if len(self.trails[i]) > TRAIL:
+                del self.trails[i][0], self.values[i][0]
+
+
+class Renderer:
+    """Draws one instance of a ``TaskCore`` into a ``uint8 (HEIGHT, WIDTH, 3)`` array."""
+
+    def __init__(self, core):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        self.core = core
+        self.figure = Figure(figsize=(WIDTH / DPI, HEIGHT / DPI), dpi=DPI)
+        self.canvas = FigureCanvasAgg(self.figure)
+        side = 0.84
+        self.ax = self.figure.add_axes((0.12, 0.26, side, side * WIDTH / HEIGHT))
+        self.strip = self.figure.add_axes((0.12, 0.05, side, 0.13))
+        self.scene = core.scene()
+        import matplotlib as mpl
+
+        cmap = mpl.colormaps["tab10"]
+        self.colors = [cmap(i % 10) for i in range(core.num_robots)]
+
+    def draw(self, i: int) -> np.ndarray:
+        from matplotlib.patches import Circle, Rectangle
+
+        core, scene, ax = self.core, self.scene, self.ax
+        history = core.recorder
+        ax.clear()
+        (x0, x1), (y0, y1) = scene["limits"]
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+        if "box" in scene:
+            (bx0, bx1), (by0, by1) = scene["box"]
+            ax.add_patch(Rectangle((bx0, by0), bx1 - bx0, by1 - by0, fill=False, ls="--",
+                                   lw=0.8, color="0.6", zorder=0))
+        for center, radius in scene.get("obstacles", ()):
+            ax.add_patch(Circle(center, radius, color="0.35", zorder=1))
+            if scene.get("obstacle_margin"):
+                ax.add_patch(Circle(center, radius + scene["obstacle_margin"], fill=False,
+                                    ls=":", color="0.35", zorder=1))
+        pos = core.task.positions(core.q[i:i + 1])[0]
+        trail = np.asarray(history.trails[i]) if history.trails[i] else pos[None]
+        for r in range(core.num_robots):
+            ax.plot(trail[:, r, 0], trail[:, r, 1], color=self.colors[r], lw=1.0, alpha=0.7,
+                    zorder=2)
+        for a, b in scene.get("edges", ()):
+            ax.plot(pos[[a, b], 0], pos[[a, b], 1], color="k", lw=1.0, alpha=0.6, zorder=3)
+        radius = scene["robot_radius"]
+        for r in range(core.num_robots):
+            ax.add_patch(Circle(pos[r], radius, color=self.colors[r], alpha=0.85, zorder=4))
+        goals = core.task.goal[i]
+        for g, owner in enumerate(scene["goal_robots"]):
+            ax.plot(goals[g, 0], goals[g, 1], marker="x", ms=9, mew=2.5,
+                    color=self.colors[owner], zorder=5)
+        ax.set_title(f"{scene['title']}   t = {core.t[i]:.2f} s", fontsize=9)
+        strip = self.strip
+        strip.clear()
+        values = np.asarray(history.values[i]) if history.values[i] else core.V[i:i + 1]
+        times = core.t[i] - core.dt * np.arange(len(values))[::-1]
+        strip.plot(times, values, color="tab:blue", lw=1.2)
+        strip.set_xlim(min(times[0], core.t[i] - core.dt), max(core.t[i], core.dt))
+        strip.tick_params(labelsize=7)
+        strip.set_ylabel("V", fontsize=8)
+        strip.set_xlabel("t (s)", fontsize=7, labelpad=1)
+        strip.text(0.99, 0.9, f"V = {core.V[i]:.4g}", transform=strip.transAxes,
+                   ha="right", va="top", fontsize=8)
+        self.canvas.draw()
+        frame = np.asarray(self.canvas.buffer_rgba())[..., :3]
+        return np.ascontiguousarray(frame)
+
+    def close(self):
+        self.figure.clear()
