@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 # Gauss–Legendre rule on [0, 1] for the goal attractor's potential (smooth integrand).
-_GL_X, _GL_W = np.polynomial.legendre.leggauss(64)
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(40)
 _GL_X, _GL_W = 0.5 * (_GL_X + 1.0), 0.5 * _GL_W
 
 

@@ -286,7 +286,43 @@ class PairwiseDistance(TaskMap):
     def jdot_xd(self, x, xd):
         return self.forward(x, xd)[2].jdot_xd
 
+    def _forward_planar(self, x, xd):
+        """``forward`` for dim = 2 on component arrays ``(B, P)`` (no tiny trailing axes)."""
+        i, j = self.pairs[:, 0], self.pairs[:, 1]
+        X, Y, VX, VY = x[:, 0::2], x[:, 1::2], xd[:, 0::2], xd[:, 1::2]
+        dx, dy = X[:, i] - X[:, j], Y[:, i] - Y[:, j]
+        d = np.sqrt(dx * dx + dy * dy)
+        nx, ny = dx / d, dy / d
+        dvx, dvy = VX[:, i] - VX[:, j], VY[:, i] - VY[:, j]
+        vn = dvx * nx + dvy * ny
+        jd = (dvx * dvx + dvy * dvy - vn * vn) / (d * self.scale)
+        s = (d - self.offset) / self.scale
+        return s, vn / self.scale, MapCache(x, xd, jd, {"nx": nx, "ny": ny})
+
+    def _pullback_planar(self, cache, f, M):
+        """``pullback`` for dim = 2: forces and Laplacian blocks from ``(B, P)`` components."""
+        nx, ny, R, B = cache.data["nx"], cache.data["ny"], self.scale, f.shape[0]
+        m = M[..., 0, 0]
+        h = f - m * cache.jdot_xd
+        if R != 1.0:
+            h, m = h / R, m / R**2
+        f_x = np.empty((B, self.in_dim))
+        f_x[:, 0::2] = (h * nx) @ self.incidence.T
+        f_x[:, 1::2] = (h * ny) @ self.incidence.T
+        mx = m * nx
+        wxx, wxy, wyy = mx * nx, mx * ny, m * ny * ny
+        W = np.stack([wxx, wxy, wxy, wyy], axis=-1).reshape(B, -1)  # (B, P·2·2)
+        M_x = np.zeros((B, self.in_dim * self.in_dim))
+        M_x[:, self._flat_ij] = -W
+        M_x[:, self._flat_ji] = -W
+        A = self.abs_incidence.T
+        diag = np.stack([wxx @ A, wxy @ A, wxy @ A, wyy @ A], axis=-1)  # (B, N, 4)
+        M_x[:, self._flat_ii] = diag.reshape(B, -1)
+        return f_x, M_x.reshape(B, self.in_dim, self.in_dim)
+
     def forward(self, x, xd):
+        if self.dim == 2:
+            return self._forward_planar(x, xd)
         delta, d = self._geometry(x)
         n = delta / d[..., None]
         v = xd.reshape(x.shape[0], self.N, self.dim)
@@ -304,6 +340,8 @@ class PairwiseDistance(TaskMap):
     def pullback(self, cache, f, M):
         if M.shape[-1] != 1:
             return super().pullback(cache, f, M)
+        if self.dim == 2:
+            return self._pullback_planar(cache, f, M)
         n, R, B = cache.data["n"], self.scale, f.shape[0]
         m = M[..., 0, 0]  # (B, P)
         h = f - m * cache.jdot_xd
