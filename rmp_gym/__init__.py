@@ -14,7 +14,7 @@ from gymnasium.envs.registration import registry as _registry
 #: id → (module:class stem, max_episode_steps)
 ENV_IDS = {
     "rmp_gym/GoalReaching2D-v0": ("goal_reaching_2d:GoalReaching2D", 800),
-    "rmp_gym/MultiRobotGoalReaching-v0": ("multi_robot:MultiRobotGoalReaching", 1200),
+    "rmp_gym/MultiRobotGoalReaching-v0": ("multi_robot:MultiRobotGoalReaching", 2000),
     "rmp_gym/FormationPreservation-v0": ("formation:FormationPreservation", 1200),
 }
 

@@ -28,7 +28,7 @@ IDS = ["2d", "multi3", "multi10", "formation"]
 SHAPES = {"2d": ((2,), (2,), 9, 2), "multi3": ((3, 2), (3, 2), 3 * 14 + 2, 6),
           "multi10": ((10, 2), (10, 2), 10 * 22 + 2, 20),
           "formation": ((5, 2), (2,), 29, 2)}
-STEPS = {"rmp_gym/GoalReaching2D-v0": 800, "rmp_gym/MultiRobotGoalReaching-v0": 1200,
+STEPS = {"rmp_gym/GoalReaching2D-v0": 800, "rmp_gym/MultiRobotGoalReaching-v0": 2000,
          "rmp_gym/FormationPreservation-v0": 1200}
 
 

@@ -112,8 +112,9 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
 
 
 def train(cfg: dict, seed: int, out, env_id: str | None = None, projection: bool = True,
-          progress_bar: bool = True) -> Path:
-    """Train (or resume) a PPO agent as ``cfg`` says; returns the output folder."""
+          progress_bar: bool = True, config_path: str = "CONFIG") -> Path:
+    """Train (or resume) a PPO agent as ``cfg`` says (read from ``config_path``); returns the
+    output folder."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
@@ -145,7 +146,7 @@ def train(cfg: dict, seed: int, out, env_id: str | None = None, projection: bool
                     tensorboard_log=str(out / "tb"), verbose=0, **p)
     remaining = total - model.num_timesteps
     record = {"env": env_id, "env_kwargs": env_kwargs, "seed": seed, "config": cfg,
-              "command": f"python -m train.ppo --config CONFIG --seed {seed} --out {out}"
+              "command": f"python -m train.ppo --config {config_path} --seed {seed} --out {out}"
                          + ("" if projection else " --no-projection")}
     (out / "agent.json").write_text(json.dumps(record, indent=2))
     start = time.time()
@@ -175,7 +176,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     np.set_printoptions(precision=3)
     train(load_config(args.config), args.seed, args.out, args.env,
-          projection=not args.no_projection, progress_bar=not args.no_progress)
+          projection=not args.no_projection, progress_bar=not args.no_progress,
+          config_path=args.config)
 
 
 if __name__ == "__main__":

@@ -36,8 +36,37 @@ def run_folder(out: Path, env_id: str, seed: int, projection: bool) -> Path:
     return out / f"{name}_{'projected' if projection else 'unfiltered'}_s{seed}"
 
 
-def train_all(out: Path, seeds: int, timesteps: int | None) -> None:
-    """Train every (environment, projection, seed) run that has no model yet."""
+def _train_one(cfg: dict, seed: int, folder: Path, env_id: str, projection: bool) -> str:
+    print(f"training {folder.name}", flush=True)
+    train(cfg, seed, folder, env_id, projection=projection, progress_bar=False,
+          config_path=STUDY[env_id])
+    return folder.name
+
+
+def ship(out: Path, seed: int = 0) -> None:
+    """Copy the study's seed-``seed`` runs into ``agents/pretrained`` (model, statistics and
+    run record only): the shipped ``pretrained`` and ``ppo-unfiltered`` agents."""
+    import shutil
+
+    from agents import pretrained_path
+
+    for env_id in STUDY:
+        for projection in (True, False):
+            src = run_folder(out, env_id, seed, projection)
+            dst = pretrained_path(env_id, unfiltered=not projection)
+            dst.mkdir(parents=True, exist_ok=True)
+            for name in ("model.zip", "vecnormalize.pkl", "agent.json"):
+                shutil.copy2(src / name, dst / name)
+            print(f"shipped {src} -> {dst}")
+
+
+def train_all(out: Path, seeds: int, timesteps: int | None, jobs: int = 1) -> None:
+    """Train every (environment, projection, seed) run that has no model yet, ``jobs`` at a
+    time (each run uses one core)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    todo = []
     for env_id, config in STUDY.items():
         cfg = load_config(config)
         if timesteps:
@@ -45,10 +74,12 @@ def train_all(out: Path, seeds: int, timesteps: int | None) -> None:
         for projection in (True, False):
             for seed in range(seeds):
                 folder = run_folder(out, env_id, seed, projection)
-                if (folder / "model.zip").exists():
-                    continue
-                print(f"training {folder.name}", flush=True)
-                train(cfg, seed, folder, env_id, projection=projection, progress_bar=False)
+                if not (folder / "model.zip").exists():
+                    todo.append((cfg, seed, folder, env_id, projection))
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        for name in pool.map(_train_one, *zip(*todo)) if todo else ():
+            print(f"finished {name}", flush=True)
 
 
 def aggregate(rows: list[dict]) -> dict:
@@ -144,7 +175,7 @@ def write_doc(out: Path, doc: Path, seeds: int, episodes: int, eval_seed: int):
                   f"![learning curves](figures/results/{name}_curves.png)", "",
                   "| run | steps | wall-clock (s) | env-steps/s incl. learning "
                   "| first eval ≥ 0.9 success (steps, s) |", "|---|---|---|---|---|"]
-        for label, run, steps, wall, sps, first in speed:
+        for _, run, steps, wall, sps, first in speed:
             first_txt = "–" if first is None else f"{first[0]}, {first[1]:.0f}"
             lines.append(f"| {run} | {steps} | {wall} | {sps} | {first_txt} |")
         lines.append("")
@@ -160,12 +191,17 @@ def main(argv=None):
     ap.add_argument("--timesteps", type=int, default=None,
                     help="override every config's total_timesteps")
     ap.add_argument("--episodes", type=int, default=50)
-    ap.add_argument("--eval-seed", type=int, default=10_000)
+    ap.add_argument("--eval-seed", type=int, default=777_000)
+    ap.add_argument("--jobs", type=int, default=2, help="training runs in parallel")
     ap.add_argument("--no-train", action="store_true", help="only evaluate finished runs")
+    ap.add_argument("--ship", action="store_true",
+                    help="copy the seed-0 runs into agents/pretrained before evaluating")
     args = ap.parse_args(argv)
     out = Path(args.out)
     if not args.no_train:
-        train_all(out, args.seeds, args.timesteps)
+        train_all(out, args.seeds, args.timesteps, args.jobs)
+    if args.ship:
+        ship(out)
     write_doc(out, Path(args.doc), args.seeds, args.episodes, args.eval_seed)
 
 

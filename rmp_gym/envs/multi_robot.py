@@ -10,7 +10,7 @@ from ..tasks import MultiRobotGoalReaching, MultiRobotParams
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
 
-MAX_EPISODE_STEPS = 1200  # 60 s at dt = 0.05
+MAX_EPISODE_STEPS = 2000  # 100 s at dt = 0.05: enough for RMPflow-GDS to untangle
 
 
 class MultiRobotCore(TaskCore):
@@ -131,7 +131,7 @@ class MultiRobotGoalReachingEnv(RMPEnv):
 
     Terminates when every robot is within 0.25 of its goal and slower than 0.5
     (``info["is_success"]``), or on a collision (only possible with ``projection=False``).
-    Truncates after 1200 steps (60 s at ``dt = 0.05``).
+    Truncates after 2000 steps (100 s at ``dt = 0.05``; GDS goal attractors need 60–80 s).
 
     ## Arguments
 
@@ -155,7 +155,7 @@ class MultiRobotGoalReachingVectorEnv(RMPVectorEnv):
     Made by ``gymnasium.make_vec("rmp_gym/MultiRobotGoalReaching-v0", num_envs=B)``; same
     arguments, spaces, rewards and ``info`` keys as the single env (batched, Gymnasium's
     vector ``info`` format), same-step autoreset, and it truncates after
-    ``max_episode_steps`` (default 1200) itself.
+    ``max_episode_steps`` (default 2000) itself.
     """
 
     core_class = MultiRobotCore
