@@ -62,7 +62,8 @@ def rollout(env, policy: Callable[[np.ndarray], np.ndarray], seed: int,
         upd = {
             "return": reward, "steps": np.ones(B), "lyapunov_violations": rose,
             "rate_violations": rate_bad,
-            "projection_rate": active, "infeasible_steps": np.zeros(B) if qp is None else qp.pop_infeasible(),
+            "projection_rate": active,
+            "infeasible_steps": np.zeros(B) if qp is None else qp.pop_infeasible(),
         }
         for key, val in upd.items():
             m[key][live] += np.asarray(val, dtype=float)[live]

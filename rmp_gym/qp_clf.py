@@ -15,7 +15,15 @@ and the CLF constraint ``V̇_k ≤ −α_k`` is linear in u (``α_k`` is the CLF
   ``V̇_k ≤ −α_k + δ_k``: always feasible, with no guarantee on ``V``.
 
 ``a_nom`` is the root acceleration of the tree evaluated without projection.  QPs are solved
-per instance with DAQP (a dual active-set solver; ``pip install daqp``).
+per instance with DAQP (a dual active-set solver; ``pip install daqp``), rows scaled to unit
+norm.
+
+With this project's leaves the hard QP is in fact always feasible: each row reads
+``ż_kᵀ M_k J_k u ≤ b_k`` with ``J_k q̇ = ż_k`` and ``M_k ≻ 0``, so braking hard (``u = −k q̇``,
+k large) satisfies every row.  What goes wrong instead is that every leaf's own V must decay,
+the obstacle's included, so the robot may not approach a barrier and stalls short of its
+goal; the slack relaxation trades the constraints against the nominal and gives up the
+guarantee.  Infeasibility (a DAQP failure) is still detected and reported.
 """
 
 from __future__ import annotations
@@ -90,7 +98,7 @@ class QpClfTree:
         """Rows ``A (B, C, n)`` and bounds ``b (B, C)`` of ``V̇_k ≤ −α_k``, plus ``α (B, C)``
         and the offsets ``c (B, C)`` such that ``V̇_k = A_k u + c_k``."""
         jac = leaf_jacobians(self.tree, q, qd)
-        states = self.tree.leaf_states(q, qd)
+        states = self.tree.leaf_states(q, qd, strict=False)
         rows, offsets, alphas = [], [], []
         for name, leaf in self.tree.leaves.items():
             e, (J, jd), (_, zd) = ev.leaves[name], jac[name], states[name]
@@ -107,12 +115,14 @@ class QpClfTree:
         A, c, alpha = (np.concatenate(x, axis=1) for x in (rows, offsets, alphas))
         return A, -alpha - c, alpha, c
 
-    def evaluate(self, q, qd, t=0.0, actions=None) -> QpEval:
-        ev = self.tree.evaluate(q, qd, t, actions)
+    def evaluate(self, q, qd, t=0.0, actions=None, strict: bool = True) -> QpEval:
+        ev = self.tree.evaluate(q, qd, t, actions, strict)
         A, b, alpha, c = self.constraints(ev, q, qd)
         u = ev.a.copy()
         infeasible = np.zeros(len(u), dtype=bool)
-        for i in range(len(u)):
+        finite = np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1) & \
+            np.isfinite(ev.a).all(axis=1)
+        for i in np.flatnonzero(finite):  # elsewhere the state is lost: a stays NaN
             sol = solve_qp(ev.a[i], A[i], b[i], self.kind, self.slack_weight)
             if sol is None:
                 infeasible[i] = True
@@ -154,5 +164,7 @@ def attach_qp_controller(task, kind: str, slack_weight: float = 1e3) -> QpClfTre
     rise would otherwise be halved to the depth limit on every such step; it runs plain RK4
     at the control period, and its V increases are what the evaluation counts."""
     qp = QpClfTree(task.tree, kind, slack_weight)
-    task.simulator.tree, task.simulator.max_depth = qp, 0
+    sim = task.simulator
+    # one batch, no chunks: the infeasibility record lives in this one QpClfTree
+    sim.tree, sim.max_depth, sim.chunk = qp, 0, max(sim.chunk, task.batch)
     return qp

@@ -69,6 +69,7 @@ def test_hard_qp_satisfies_every_constraint_when_feasible():
     qp = QpClfTree(task.tree, "qp-clf")
     out = qp.evaluate(q, qd)
     A, b, _, _ = qp.constraints(task.tree.evaluate(q, qd), q, qd)
+    assert (~out.infeasible).any()
     for i in np.flatnonzero(~out.infeasible):
         assert np.all(A[i] @ out.a[i] <= b[i] + 1e-6 * (1 + np.abs(b[i])))
         assert out.vdot[i] <= out.bound[i] + 1e-6 * (1 + abs(out.bound[i]))
@@ -94,3 +95,33 @@ def test_needs_an_unprojected_tree():
         QpClfTree(task.tree)
     with pytest.raises(ValueError, match="unknown QP controller"):
         QpClfTree(GoalReaching2D(nominal="potential", projection=False).tree, "lqr")
+
+
+def test_hard_braking_is_always_feasible():
+    """Why the hard QP-CLF never reports infeasibility in these tasks: every row is
+    ``ż_kᵀ M_k J_k u ≤ b_k`` with ``J_k q̇ = ż_k`` and ``M_k ≻ 0``, so ``u = −k q̇`` makes each
+    row ``−k ż_kᵀ M_k ż_k`` and satisfies all of them for k large enough."""
+    rng = np.random.default_rng(1)
+    task = MultiRobotGoalReaching(batch=6, nominal="potential", projection=False)
+    q, qd = _random_states(task, rng, 6)
+    qd = qd + 3.0 * rng.normal(size=qd.shape)
+    qp = QpClfTree(task.tree, "qp-clf")
+    A, b, _, _ = qp.constraints(task.tree.evaluate(q, qd), q, qd)
+    u = -1e6 * qd
+    assert np.all(np.einsum("bcn,bn->bc", A, u) <= b)
+    assert not qp.evaluate(q, qd).infeasible.any()
+
+
+def test_infeasible_qp_falls_back_to_the_nominal(monkeypatch):
+    import rmp_gym.qp_clf as qp_clf
+
+    rng = np.random.default_rng(2)
+    task = GoalReaching2D(batch=3, nominal="potential", projection=False)
+    q, qd = _random_states(task, rng, 3)
+    qp = QpClfTree(task.tree, "qp-clf")
+    monkeypatch.setattr(qp_clf, "solve_qp", lambda *args, **kw: None)
+    out = qp.evaluate(q, qd)
+    assert out.infeasible.all()
+    np.testing.assert_array_equal(out.a, task.tree.evaluate(q, qd).a)
+    np.testing.assert_array_equal(qp.pop_infeasible(), [True, True, True])
+    assert not qp.pop_infeasible().any()  # popped: cleared

@@ -176,3 +176,30 @@ def test_adversarial_actions_keep_v_monotone_and_clear():
         assert not r.depth_limit_hit.any()
         assert np.all(r.start.vdot <= r.start.bound + tol)
         q, qd = r.q, r.qd
+
+
+def test_undefined_resolve_is_held_and_reported_not_raised():
+    """Where the root metric is singular (a lone obstacle leaf: rank one everywhere) the
+    simulator keeps the instance in place, marks it in contact and reports the depth limit,
+    instead of raising in the middle of a batch."""
+    from rmp_gym.rmp import CircleDistance, CollisionAvoidance, Node, RMPTree, resolve
+    from rmp_gym.sim import Simulator
+
+    q, qd = np.array([[3.0, 0.5], [0.0, 2.5]]), np.array([[-1.0, 0.0], [0.3, -1.0]])
+    lone = Node()
+    lone.add(CircleDistance(np.zeros(2), 1.0), CollisionAvoidance(name="obstacle"))
+    singular = RMPTree(lone, 2)
+    with pytest.raises(ValueError, match="singular"):
+        singular.evaluate(q, qd)
+    a = singular.evaluate(q, qd, strict=False).a
+    assert np.isnan(a).all()
+    M = np.stack([np.eye(2), np.array([[1.0, 1.0], [1.0, 1.0]])])
+    out = resolve(np.ones((2, 2)), M, strict=False)
+    np.testing.assert_allclose(out[0], [1.0, 1.0])
+    assert np.isnan(out[1]).all()
+
+    sim = Simulator(singular, 0.05, lambda x: np.linalg.norm(x, axis=1) - 1.0, max_depth=2)
+    r = sim.step(q, qd, 0.0)
+    np.testing.assert_array_equal(r.q, q)
+    np.testing.assert_array_equal(r.qd, qd)
+    assert r.depth_limit_hit.all() and np.all(r.min_clearance == 0.0)

@@ -96,7 +96,8 @@ def test_unfiltered_violations_are_counted_not_hidden():
     m = rollout(env, lambda o: agent.act(o, env.single_action_space), seed=0, max_steps=200)
     row = summarize(m)
     assert row["lyapunov_violations"] > 0
-    assert row["projection_rate"] > 0  # the CLF would have acted on those steps
+    assert row["rate_violations"] > 0  # V̇ above the certificate's bound: the CLF would act
+    assert row["projection_rate"] == 0  # nothing was projected
 
 
 def test_scripted_agent_names_its_nominal():
@@ -105,7 +106,12 @@ def test_scripted_agent_names_its_nominal():
         ScriptedAgent("lqr")
 
 
-def test_qp_baselines_report_infeasibility_and_violations():
-    row = ev.evaluate_controller("qp-clf", "rmp_gym/MultiRobotGoalReaching-v0", 2, 3)
-    assert row["projection"] is False
-    assert "infeasible_steps" in row and row["infeasible_steps"] >= 0
+def test_qp_baselines_run_through_the_evaluation():
+    rows = [ev.evaluate_controller(k, "rmp_gym/GoalReaching2D-v0", 3, 3)
+            for k in ("qp-clf", "qp-clf-slack")]
+    for row in rows:
+        assert row["projection"] is False and row["episodes"] == 3
+        assert row["collision_rate"] == 0
+    # every leaf's CLF as a hard constraint stalls some robots short of the goal (the
+    # obstacle's own V may never rise), the relaxation reaches it
+    assert rows[1]["success_rate"] >= rows[0]["success_rate"]

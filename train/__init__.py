@@ -1,1 +1,2 @@
-"""Training and evaluation entry points: ``python -m train.ppo`` and ``python -m train.evaluate``."""
+"""Training and evaluation entry points: ``python -m train.ppo``, ``train.evaluate``,
+``train.study``."""

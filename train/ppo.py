@@ -33,15 +33,16 @@ def load_config(path) -> dict:
 
 
 def make_vec(env_id: str, num_envs: int, env_kwargs: dict, seed: int):
-    """The native vector env behind the SB3 adapter."""
+    """The native vector env behind the SB3 adapter, with episode statistics (VecMonitor)."""
     import gymnasium as gym
+    from stable_baselines3.common.vec_env import VecMonitor
 
     import rmp_gym  # noqa: F401  (registers the environments)
     from rmp_gym.wrappers.sb3 import SB3VecEnv
 
     venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
                         **env_kwargs)
-    return SB3VecEnv(venv, seed=seed)
+    return VecMonitor(SB3VecEnv(venv, seed=seed), info_keywords=("is_success", "cost"))
 
 
 def latest_checkpoint(folder: Path):
@@ -57,6 +58,18 @@ def latest_checkpoint(folder: Path):
     return best, norm if norm.exists() else None
 
 
+def check_resumable(out: Path, env_id: str, env_kwargs: dict) -> None:
+    """Refuse to resume a run that was started for another environment or projection."""
+    record_file = out / "agent.json"
+    if not record_file.exists():
+        return
+    record = json.loads(record_file.read_text())
+    if record.get("env") != env_id or record.get("env_kwargs") != env_kwargs:
+        raise ValueError(
+            f"{out} holds a run of {record.get('env')} with {record.get('env_kwargs')}; "
+            f"cannot resume it as {env_id} with {env_kwargs} (use another --out)")
+
+
 def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Path, n_envs: int):
     """EvalCallback with the safety metrics, and CheckpointCallback (steps ÷ n_envs)."""
     from stable_baselines3.common.callbacks import (
@@ -65,14 +78,13 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
         CheckpointCallback,
         EvalCallback,
     )
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from stable_baselines3.common.vec_env import VecNormalize
 
     from train.safety import SafetyMonitor
 
     ev = cfg.get("eval", {})
     episodes = int(ev.get("episodes", 32))
-    eval_env = SafetyMonitor(VecMonitor(make_vec(env_id, min(episodes, 16), env_kwargs,
-                                                seed + 10_000)))
+    eval_env = SafetyMonitor(make_vec(env_id, min(episodes, 16), env_kwargs, seed + 10_000))
     eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
                             clip_obs=cfg.get("normalize", {}).get("clip_obs", 10.0))
 
@@ -85,30 +97,21 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
                 self.logger.record(f"eval/{key}", value)
             parent = self.parent
             print(f"[eval] steps={self.num_timesteps} reward={parent.last_mean_reward:.2f} "
-                  f"success={stats['success_rate']:.2f} collisions={stats['collisions']} "
+                  f"success={stats['success_rate']:.2f} collision_steps={stats['collision_steps']} "
                   f"V_violations={stats['lyapunov_violations']}", flush=True)
+            entry = {"timesteps": int(self.num_timesteps),
+                     "mean_reward": float(parent.last_mean_reward), **stats}
             with open(out / "evaluations.jsonl", "a") as fh:
-                fh.write(json.dumps({"timesteps": int(self.num_timesteps),
-                                     "mean_reward": float(parent.last_mean_reward), **stats}) + "\n")
+                fh.write(json.dumps(entry) + "\n")
             return True
-
-    class SyncNorm(BaseCallback):
-        """Copy the training observation statistics into the eval env before evaluating."""
-
-        def _on_step(self) -> bool:
-            return True
-
-        def _on_rollout_end(self) -> None:
-            eval_env.obs_rms = self.training_env.obs_rms.copy()
 
     freq = max(int(ev.get("freq", 20_000)) // n_envs, 1)
     eval_cb = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=freq,
-                           best_model_save_path=str(out / "best"), deterministic=True,
-                           callback_after_eval=LogSafety(), verbose=0)
+                           deterministic=True, callback_after_eval=LogSafety(), verbose=0)
     ck = cfg.get("checkpoint", {})
     ck_cb = CheckpointCallback(save_freq=max(int(ck.get("freq", 20_000)) // n_envs, 1),
                                save_path=str(out / "checkpoints"), save_vecnormalize=True)
-    return CallbackList([SyncNorm(), eval_cb, ck_cb])
+    return CallbackList([eval_cb, ck_cb])
 
 
 def train(cfg: dict, seed: int, out, env_id: str | None = None, projection: bool = True,
@@ -132,6 +135,7 @@ def train(cfg: dict, seed: int, out, env_id: str | None = None, projection: bool
     venv = make_vec(env_id, n_envs, env_kwargs, seed)
     ckpt, ckpt_norm = latest_checkpoint(out / "checkpoints")
     if ckpt is not None:
+        check_resumable(out, env_id, env_kwargs)
         venv = VecNormalize.load(str(ckpt_norm), venv) if ckpt_norm else VecNormalize(venv)
         model = PPO.load(ckpt, env=venv, device="cpu")
         print(f"resuming from {ckpt.name} at {model.num_timesteps} steps", flush=True)

@@ -9,8 +9,8 @@ from rmp_gym.evaluation import TOL
 
 
 class SafetyMonitor(VecEnvWrapper):
-    """Counts, over the episodes finished since the last ``pop_stats``: successes,
-    collisions, and steps where V rose past the tolerance (the first step of an episode
+    """Counts, over the episodes finished since the last ``pop_stats``: successes, steps
+    with a collision, and steps where V rose past the tolerance (the first step of an episode
     after an automatic reset is not compared, its previous V being the old episode's)."""
 
     def __init__(self, venv):
@@ -42,6 +42,6 @@ class SafetyMonitor(VecEnvWrapper):
         """The tallies since the last call, then cleared."""
         stats = {"episodes": self.episodes,
                  "success_rate": self.successes / max(self.episodes, 1),
-                 "collisions": self.collisions, "lyapunov_violations": self.violations}
+                 "collision_steps": self.collisions, "lyapunov_violations": self.violations}
         self._clear()
         return stats

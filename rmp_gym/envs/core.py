@@ -26,7 +26,7 @@ from ..tasks import Task
 INFO_KEYS = (
     "position", "velocity", "time", "lyapunov", "lyapunov_rate", "lyapunov_rate_bound",
     "clf_active", "nominal_force", "projected_force", "min_clearance", "collision", "cost",
-    "is_success", "substeps",
+    "is_success", "substeps", "depth_limit_hit",
 )
 
 #: Keys accepted in ``reset(options=...)`` (``reset_mask`` only by the vector envs).
@@ -228,7 +228,7 @@ class TaskCore:
         info.update(self._certificate(ev))
         info.update(min_clearance=clear, collision=collision, cost=collision.astype(float),
                     is_success=self.task.success(self.q, self.qd)[index],
-                    substeps=np.zeros(n, dtype=np.int64))
+                    substeps=np.zeros(n, dtype=np.int64), depth_limit_hit=np.zeros(n, bool))
         return {k: info[k] for k in INFO_KEYS}
 
     def _subtree(self, index):
@@ -265,7 +265,8 @@ class TaskCore:
         info.update(self._certificate(r.start))
         info.update(min_clearance=np.array(r.min_clearance, dtype=float), collision=collision,
                     cost=collision.astype(float), is_success=success,
-                    substeps=np.asarray(r.substeps, dtype=np.int64))
+                    substeps=np.asarray(r.substeps, dtype=np.int64),
+                    depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool))
         terminated = success | collision
         if self.max_episode_steps is None:
             truncated = np.zeros(self.batch, dtype=bool)
@@ -287,7 +288,7 @@ class TaskCore:
         n = goal.f.shape[0]
         return dict(lyapunov_rate=np.array(ev.vdot, dtype=float),
                     lyapunov_rate_bound=np.array(ev.bound, dtype=float),
-                    clf_active=np.asarray(goal.clf.active).any(axis=1),
+                    clf_active=np.asarray(goal.clf.active).any(axis=1) & self.task.projection,
                     nominal_force=np.array(goal.clf.nominal).reshape(n, *self.goal_shape),
                     projected_force=np.array(goal.f).reshape(n, *self.goal_shape))
 

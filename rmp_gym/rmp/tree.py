@@ -83,61 +83,82 @@ def _cholesky_solve(L: np.ndarray, f: np.ndarray) -> np.ndarray:
     return a
 
 
-def resolve(f: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """``a = M⁻¹ f`` for a positive definite root metric; raises ``SingularMetricError``.
+def resolve(f: np.ndarray, M: np.ndarray, strict: bool = True) -> np.ndarray:
+    """``a = M⁻¹ f`` for a positive definite root metric, ``f (B, n)``, ``M (B, n, n)``.
 
     A metric that is singular up to round-off (a rank-deficient sum of leaf metrics, e.g. a
-    lone obstacle leaf on a planar robot) is rejected, as is a non-finite metric or force.
+    lone obstacle leaf on a planar robot: some Cholesky pivot is below ``64 ε`` of its
+    diagonal entry), indefinite or not finite raises ``SingularMetricError`` naming the
+    instance; with ``strict=False`` those instances get NaN accelerations instead (the
+    simulator treats them as failed substeps).
     """
     B, n = f.shape
-    if n == 2 and B == 1:  # the same LDLᵀ in Python floats: a single instance is all overhead
+    if n == 2 and B == 1 and strict:  # LDLᵀ in Python floats: a single instance is overhead
         (m00, _), (m10, m11) = M[0].tolist()
         f0, f1 = f[0].tolist()
-        if not (m00 > 0 and m00 * m11 - m10 * m10 > (_PIVOT_TOL * m11) * m00):
-            raise _singular(M, 0, f"determinant {m00 * m11 - m10 * m10:.3g}")
-        l10 = m10 / m00
-        a1 = (f1 - l10 * f0) / (m11 - l10 * m10)
-        a0 = f0 / m00 - l10 * a1
-        if not (math.isfinite(a0) and math.isfinite(a1)):
-            raise SingularMetricError(f"root force of instance 0 is not finite: {[f0, f1]}")
-        return np.array([[a0, a1]])
-    if n == 2:
-        # LDLᵀ in closed form (backward stable, unlike Cramer's rule, whose residual M a − f
-        # grows with the condition number and would leak into the certificate's V̇). The
-        # second pivot is d1 = det/m00 and det/(m00 m11) = 1 − ρ² is round-off when singular;
-        # the test is on det, which needs no division (NaN and ∞ fail it too).
-        m00, m10, m11 = M[:, 0, 0], M[:, 1, 0], M[:, 1, 1]
-        ok = (m00 > 0) & (m00 * m11 - m10 * m10 > (_PIVOT_TOL * m11) * m00)
-        if not ok.all():
-            bad = int(np.flatnonzero(~ok)[0])
-            raise _singular(M, bad, f"determinant {m00[bad] * m11[bad] - m10[bad]**2:.3g}")
-        l10 = m10 / m00
-        a = np.empty_like(f)
-        a[:, 1] = (f[:, 1] - l10 * f[:, 0]) / (m11 - l10 * m10)
-        a[:, 0] = f[:, 0] / m00 - l10 * a[:, 1]
-    else:
-        if not np.isfinite(M).all():
-            bad = int(np.flatnonzero(~np.isfinite(M).reshape(len(M), -1).all(axis=1))[0])
-            raise _singular(M, bad, "not finite")
-        try:
-            L = np.linalg.cholesky(M)
-        except np.linalg.LinAlgError:
-            eig = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1))).min(axis=1)
-            bad = int(np.argmin(eig))
-            raise _singular(M, bad, f"smallest eigenvalue {eig[bad]:.3g}") from None
-        pivots = np.diagonal(L, axis1=1, axis2=2) ** 2
-        ok = pivots.min(axis=1) > _PIVOT_TOL * np.diagonal(M, axis1=1, axis2=2).max(axis=1)
-        if not ok.all():
-            bad = int(np.flatnonzero(~ok)[0])
-            raise _singular(M, bad, f"Cholesky pivot {pivots[bad].min():.3g}")
-        if B >= _SUBSTITUTION_MIN_BATCH and n <= _SUBSTITUTION_MAX_DIM:
-            a = _cholesky_solve(L, f)
+        if m00 > 0 and m00 * m11 - m10 * m10 > (_PIVOT_TOL * m11) * m00:
+            l10 = m10 / m00
+            a1 = (f1 - l10 * f0) / (m11 - l10 * m10)
+            a0 = f0 / m00 - l10 * a1
+            if math.isfinite(a0) and math.isfinite(a1):
+                return np.array([[a0, a1]])
+        return _lenient_resolve(f, M, strict)
+    return _lenient_resolve(f, M, strict)
+
+
+def _lenient_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
+    """``resolve`` for a batch: the solve where it is defined, NaN (or an error) elsewhere."""
+    B, n = f.shape
+    with np.errstate(all="ignore"):
+        if n == 2:
+            # LDLᵀ in closed form (backward stable, unlike Cramer's rule, whose residual
+            # M a − f grows with the condition number and would leak into the certificate's
+            # V̇). det/(m00 m11) = 1 − ρ² is round-off when singular; the test needs no
+            # division, and NaN or ∞ fail it too.
+            m00, m10, m11 = M[:, 0, 0], M[:, 1, 0], M[:, 1, 1]
+            ok = (m00 > 0) & (m00 * m11 - m10 * m10 > (_PIVOT_TOL * m11) * m00)
+            l10 = m10 / m00
+            a = np.empty_like(f)
+            a[:, 1] = (f[:, 1] - l10 * f[:, 0]) / (m11 - l10 * m10)
+            a[:, 0] = f[:, 0] / m00 - l10 * a[:, 1]
         else:
-            a = np.linalg.solve(M, f[..., None])[..., 0]
-    if not np.isfinite(a).all():
-        bad = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
-        raise SingularMetricError(f"root force of instance {bad} is not finite: {f[bad].tolist()}")
+            ok = np.isfinite(M).reshape(B, -1).all(axis=1)
+            eye = np.eye(n)
+            Mc = M if ok.all() else np.where(ok[:, None, None], M, eye)
+            try:
+                L = np.linalg.cholesky(Mc)
+            except np.linalg.LinAlgError:  # rare: find the instances that fail, one by one
+                for i in range(B):
+                    try:
+                        np.linalg.cholesky(Mc[i])
+                    except np.linalg.LinAlgError:
+                        ok[i] = False
+                Mc = np.where(ok[:, None, None], Mc, eye)
+                L = np.linalg.cholesky(Mc)
+            pivots = np.diagonal(L, axis1=1, axis2=2) ** 2
+            ok &= (pivots > _PIVOT_TOL * np.diagonal(Mc, axis1=1, axis2=2)).all(axis=1)
+            if B >= _SUBSTITUTION_MIN_BATCH and n <= _SUBSTITUTION_MAX_DIM:
+                a = _cholesky_solve(L, f)
+            else:
+                a = np.linalg.solve(Mc, f[..., None])[..., 0]
+        ok &= np.isfinite(a).all(axis=1)
+    if ok.all():
+        return a
+    bad = int(np.flatnonzero(~ok)[0])
+    if strict:
+        raise _explain(f, M, bad)
+    a[~ok] = np.nan
     return a
+
+
+def _explain(f: np.ndarray, M: np.ndarray, bad: int) -> SingularMetricError:
+    """The error for instance ``bad``, whose resolve is undefined."""
+    if not np.isfinite(M[bad]).all():
+        return _singular(M, bad, "not finite")
+    eig = np.linalg.eigvalsh(0.5 * (M[bad] + M[bad].T))
+    if eig.min() <= _PIVOT_TOL * eig.max():
+        return _singular(M, bad, f"smallest eigenvalue {eig.min():.3g}, largest {eig.max():.3g}")
+    return SingularMetricError(f"root force of instance {bad} is not finite: {f[bad].tolist()}")
 
 
 class RMPTree:
@@ -171,22 +192,25 @@ class RMPTree:
                 raise ValueError(f"two leaves are named '{child.name}'")
             self.leaves[child.name] = child
 
-    def _check(self, q, qd):
+    def _check(self, q, qd, finite: bool = True):
         q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
         if q.ndim != 2 or q.shape[1] != self.dim or qd.shape != q.shape:
             raise ValueError(
                 f"q and qd must both have shape (B, {self.dim}); got {q.shape} and {qd.shape}"
             )
-        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+        if finite and not (np.isfinite(q).all() and np.isfinite(qd).all()):
             raise ValueError("q and qd must be finite")
         return q, qd
 
-    def evaluate(self, q, qd, t=0.0, actions: dict | None = None) -> TreeEval:
+    def evaluate(self, q, qd, t=0.0, actions: dict | None = None,
+                 strict: bool = True) -> TreeEval:
         """Run RMPflow at ``(q, qd)`` (``(B, n)``, time ``t`` scalar or ``(B,)``).
 
         ``actions`` maps CLF leaf names to their actions, ``(B, K, d)`` or ``(B, K·d)``.
+        ``strict=False`` (the simulator's stages) accepts non-finite states and returns NaN
+        accelerations where resolve is undefined, instead of raising.
         """
-        q, qd = self._check(q, qd)
+        q, qd = self._check(q, qd, finite=strict)
         if not self.leaves:
             raise ValueError("the tree has no leaves")
         actions = actions or {}
@@ -200,7 +224,7 @@ class RMPTree:
         vdot, bound = first.vdot, first.bound
         for e in evals:
             vdot, bound = vdot + e.vdot, bound + e.bound
-        return TreeEval(resolve(f, M), f, M, out, vdot, bound)
+        return TreeEval(resolve(f, M, strict), f, M, out, vdot, bound)
 
     def _pull(self, node, x, xd, t, actions, out):
         f = M = None
@@ -227,9 +251,10 @@ class RMPTree:
                 f, M, owned = f + fp, M + Mp, True
         return f, M
 
-    def leaf_states(self, q, qd) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Every leaf's pushed-forward ``(z, ż)``, each of shape ``(B, K, d)``."""
-        q, qd = self._check(q, qd)
+    def leaf_states(self, q, qd, strict: bool = True) -> dict[str, tuple]:
+        """Every leaf's pushed-forward ``(z, ż)``, each of shape ``(B, K, d)`` (``strict=False``
+        accepts non-finite states)."""
+        q, qd = self._check(q, qd, finite=strict)
         states: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._push(self.root, q, qd, states)
         return states

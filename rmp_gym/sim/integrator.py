@@ -108,7 +108,7 @@ class Simulator:
         return _concat(parts)
 
     def _step(self, tree, q, qd, t, acts, V0) -> StepResult:
-        start = tree.evaluate(q, qd, t, acts)
+        start = tree.evaluate(q, qd, t, acts, strict=False)
         if V0 is None:
             V0 = tree.lyapunov(q, qd)
         budget = self.tol * np.maximum(1.0, np.abs(V0))
@@ -128,8 +128,15 @@ class Simulator:
         Returns ``(q, qd, V, min_clearance, substeps, depth_limit_hit)`` after ``h``.
         """
         q1, qd1 = self._rk4(tree, q, qd, t, h, acts, a0)
+        # where resolve was undefined at some stage (a robot all but touching another, which
+        # only an uncertified controller reaches) the substep fails: the instance stays put,
+        # in contact (clearance 0), and is halved or, at the depth limit, reported
+        lost = ~(np.isfinite(q1).all(axis=1) & np.isfinite(qd1).all(axis=1))
+        if lost.any():
+            q1[lost], qd1[lost] = q[lost], qd[lost]
         V1 = tree.lyapunov(q1, qd1)
         clear = self._path_clearance(q, qd, q1, qd1, h)
+        clear[lost] = 0.0
         ok = (clear > 0.0) & np.isfinite(V1)
         if self.lyapunov_control:
             ok &= V1 <= V + budget * (h / self.dt)
@@ -154,7 +161,7 @@ class Simulator:
         """One classical RK4 step of ``(q, q̇)``; ``a0`` is the acceleration at the start if
         already known."""
         def accel(x, v, tt):
-            return tree.evaluate(x, v, tt, acts).a
+            return tree.evaluate(x, v, tt, acts, strict=False).a
 
         k1a = accel(q, qd, t) if a0 is None else a0
         k2v = qd + 0.5 * h * k1a

@@ -1,0 +1,29 @@
+"""The shipped PPO agents on held-out starts: safe, successful, and faster than RMPflow-GDS."""
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents import pretrained_path  # noqa: E402
+from train.evaluate import evaluate_controller  # noqa: E402
+
+HELD_OUT = 31_337  # no training or evaluation run of the study uses this seed
+CASES = [  # env id, episodes, least success rate
+    ("rmp_gym/GoalReaching2D-v0", 24, 0.9),
+    ("rmp_gym/MultiRobotGoalReaching-v0", 6, 0.8),
+    ("rmp_gym/FormationPreservation-v0", 6, 0.8),
+]
+
+
+@pytest.mark.parametrize("env_id,episodes,least", CASES)
+def test_shipped_agent_is_safe_and_beats_gds(env_id, episodes, least):
+    for unfiltered in (False, True):
+        record = pretrained_path(env_id, unfiltered) / "agent.json"
+        assert record.exists(), f"no shipped agent at {record.parent}"
+    agent = evaluate_controller("pretrained", env_id, episodes, HELD_OUT)
+    assert agent["collision_rate"] == 0 and agent["lyapunov_violations"] == 0
+    assert agent["rate_violations"] == 0
+    assert agent["success_rate"] >= least
+    if "Formation" not in env_id:  # the formation agent only matches GDS (docs/results.md)
+        gds = evaluate_controller("gds", env_id, episodes, HELD_OUT)
+        assert agent["mean_time_to_goal"] < gds["mean_time_to_goal"]
