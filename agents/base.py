@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-NOMINAL_NAMES = ("gds", "potential", "spiral", "sinusoidal")
+from rmp_gym.rmp import NOMINALS
+
+NOMINAL_NAMES = tuple(NOMINALS)
 
 
 class Agent:

@@ -14,7 +14,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-TOL = 1e-9
+from .sim import LYAPUNOV_TOL as TOL
+
 EPISODE_KEYS = ("success", "collision", "return", "time_to_goal", "min_clearance",
                 "projection_rate", "lyapunov_violations", "rate_violations", "infeasible_steps",
                 "steps")

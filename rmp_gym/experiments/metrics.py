@@ -17,8 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..sim import LYAPUNOV_TOL
+
 # Relative tolerance of the discrete guarantee (DESIGN.md §3.5).
-V_TOL = 1e-9
+V_TOL = LYAPUNOV_TOL
 
 
 @dataclass

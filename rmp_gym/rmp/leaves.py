@@ -52,14 +52,7 @@ class LeafEval:
     clf: object = None
 
 
-if hasattr(np, "vecdot"):  # numpy ≥ 2: a gufunc, several times cheaper than einsum on tiny arrays
-    def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Inner product over the last axis."""
-        return np.vecdot(a, b)
-else:  # pragma: no cover
-    def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Inner product over the last axis."""
-        return np.einsum("...i,...i->...", a, b)
+_dot = np.vecdot  # inner product over the last axis
 
 
 _EYES: dict[int, np.ndarray] = {}

@@ -23,11 +23,8 @@ from typing import Any
 
 import numpy as np
 
-if hasattr(np, "vecdot"):  # numpy ≥ 2: a gufunc, several times cheaper than einsum on tiny arrays
-    _dot = np.vecdot
-else:  # pragma: no cover
-    def _dot(a, b):
-        return np.einsum("...i,...i->...", a, b)
+# Inner product over the last axis: a gufunc, several times cheaper than einsum on tiny arrays.
+_dot = np.vecdot
 
 
 def blocks_to_dense(M: np.ndarray) -> np.ndarray:

@@ -19,6 +19,10 @@ import numpy as np
 
 from ..rmp.tree import RMPTree, TreeEval
 
+#: The tolerance of the guarantee (DESIGN §3.5): a step may raise V by at most
+#: ``LYAPUNOV_TOL · max(1, |V|)``.
+LYAPUNOV_TOL = 1e-9
+
 # Points inside a substep where the clearance is sampled on the cubic Hermite interpolant.
 _HERMITE_S = np.array([0.25, 0.5, 0.75])
 # Rows: the substep's end (s = 1) and the interior points; columns: the Hermite basis
@@ -68,7 +72,7 @@ class Simulator:
 
     def __init__(self, tree: RMPTree, dt: float = 0.05,
                  clearance: Callable[[np.ndarray], np.ndarray] | None = None,
-                 max_depth: int = 8, tol: float = 1e-9, chunk: int | None = None,
+                 max_depth: int = 8, tol: float = LYAPUNOV_TOL, chunk: int | None = None,
                  lyapunov_control: bool | None = None):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt}")

@@ -53,11 +53,12 @@ class FormationParams:
     success_speed: float = 0.05
 
 
-def pentagon(circumradius: float, center, heading: float) -> np.ndarray:
-    """Regular pentagon ``(5, 2)`` with vertex 0 at ``center + r (cos h, sin h)``."""
-    theta = heading + 2 * np.pi * np.arange(5) / 5
-    return np.asarray(center, dtype=float) + circumradius * np.stack(
-        [np.cos(theta), np.sin(theta)], axis=1)
+def pentagon(circumradius: float, center, heading) -> np.ndarray:
+    """Regular pentagon with vertex 0 at ``center + r (cos h, sin h)``: ``(5, 2)``, or
+    ``(m, 5, 2)`` for ``m`` centres ``(m, 2)`` and headings ``(m,)``."""
+    theta = np.asarray(heading, dtype=float)[..., None] + 2 * np.pi * np.arange(5) / 5
+    vertices = circumradius * np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+    return np.asarray(center, dtype=float)[..., None, :] + vertices
 
 
 class FormationPreservation(Task):
@@ -135,7 +136,7 @@ class FormationPreservation(Task):
         def draw(rng, m):
             center = rng.uniform(-half, half, (m, 2))
             heading = rng.uniform(0, 2 * np.pi, m)
-            start = np.stack([pentagon(p.circumradius, c, h) for c, h in zip(center, heading)])
+            start = pentagon(p.circumradius, center, heading)
             goal = rng.uniform(-half, half, (m, 2))
             return start, goal
 

@@ -60,10 +60,12 @@ class MultiRobotGoalReaching(Task):
         self.pairs = all_pairs(self.num_robots)
         super().__init__(batch, **kwargs)
 
-    def ring(self, phase: float = 0.0) -> np.ndarray:
-        """Goal positions on the ring, ``(N, 2)``: ``radius (cos θ_i, sin θ_i)``."""
+    def ring(self, phase=0.0) -> np.ndarray:
+        """Positions on the ring, ``radius (cos θ_i, sin θ_i)``, ``θ_i = 2πi/N + phase``:
+        ``(N, 2)`` for a scalar phase, ``(m, N, 2)`` for ``m`` phases."""
+        phase = np.asarray(phase, dtype=float)[..., None]
         theta = 2 * np.pi * np.arange(self.num_robots) / self.num_robots + phase
-        return self.params.ring_radius * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+        return self.params.ring_radius * np.stack([np.cos(theta), np.sin(theta)], axis=-1)
 
     def default_goal(self):
         return self.ring()
@@ -109,7 +111,7 @@ class MultiRobotGoalReaching(Task):
 
         def draw(rng, m):
             phase = rng.uniform(0, 2 * np.pi, m)
-            start = np.stack([-self.ring(ph) for ph in phase])
+            start = -self.ring(phase)
             start = start + p.start_noise * rng.standard_normal(start.shape)
             return (start,)
 
