@@ -38,9 +38,33 @@ def run_folder(out: Path, env_id: str, seed: int, projection: bool) -> Path:
 
 def _train_one(cfg: dict, seed: int, folder: Path, env_id: str, projection: bool) -> str:
     print(f"training {folder.name}", flush=True)
-    train(cfg, seed, folder, env_id, projection=projection, progress_bar=False,
-          config_path=STUDY[env_id])
+    try:
+        train(cfg, seed, folder, env_id, projection=projection, progress_bar=False,
+              config_path=STUDY[env_id])
+    except (ValueError, RuntimeError) as err:  # PPO's parameters became NaN, say
+        if projection:
+            raise
+        keep_last_checkpoint(folder, err)
     return folder.name
+
+
+def keep_last_checkpoint(folder: Path, err: Exception) -> None:
+    """An unfiltered run whose training diverged: its agent is the last checkpoint, and
+    ``agent.json`` says where and why it stopped."""
+    import shutil
+
+    from train.ppo import latest_checkpoint
+
+    ckpt, norm = latest_checkpoint(folder / "checkpoints")
+    if ckpt is None or norm is None:
+        raise RuntimeError(f"{folder.name} diverged before its first checkpoint") from err
+    shutil.copy2(ckpt, folder / "model.zip")
+    shutil.copy2(norm, folder / "vecnormalize.pkl")
+    record = json.loads((folder / "agent.json").read_text())
+    steps = int(ckpt.stem.split("_")[-2])
+    record.update(timesteps=steps, diverged=f"{type(err).__name__}: {str(err)[:200]}")
+    (folder / "agent.json").write_text(json.dumps(record, indent=2))
+    print(f"{folder.name} diverged after {steps} steps; keeping that checkpoint", flush=True)
 
 
 def ship(out: Path, seed: int = 0) -> None:
@@ -166,7 +190,9 @@ def write_doc(out: Path, doc: Path, seeds: int, episodes: int, eval_seed: int):
             data[label] = curves(folders)
             for f in folders:
                 rec = json.loads((f / "agent.json").read_text())
-                speed.append((label, f.name, rec["timesteps"], rec.get("wall_clock_s"),
+                steps = rec["timesteps"] if "diverged" not in rec else \
+                    f"{rec['timesteps']} (diverged: the last checkpoint)"
+                speed.append((label, f.name, steps, rec.get("wall_clock_s"),
                               rec.get("steps_per_s"), first_success(f) if projection else None))
         if not rows:
             continue
