@@ -29,6 +29,10 @@ INFO_KEYS = (
     "is_success", "substeps", "depth_limit_hit",
 )
 
+#: An episode ends when a coordinate or velocity reaches this size (task units, units/s): the
+#: simulation of an uncertified (``projection=False``) controller has diverged.
+ESCAPE = 1e6
+
 #: Keys accepted in ``reset(options=...)`` (``reset_mask`` only by the vector envs).
 RESET_OPTIONS = ("start", "start_velocity", "goal")
 
@@ -242,8 +246,8 @@ class TaskCore:
         """One control period of every instance with a checked action ``(B, G, 2)``.
 
         Returns ``(reward, terminated, truncated, info)`` as arrays ``(B,)`` and a dict of
-        arrays. ``terminated``: goal reached, or a collision (only possible without the
-        projection); ``truncated``: ``max_episode_steps`` reached.
+        arrays. ``terminated``: goal reached, or a collision, or a robot past ``ESCAPE`` (both
+        only possible without the projection); ``truncated``: ``max_episode_steps`` reached.
         """
         if not self.ready.all():
             raise RuntimeError("call reset() before step()")
@@ -258,6 +262,8 @@ class TaskCore:
         success = task.success(r.q, r.qd)
         reward = task.reward(self.q, r.q, success)
         collision = r.min_clearance <= 0.0
+        # only an uncertified controller gets here: a near-contact fling sent a robot off
+        escaped = ~((np.abs(r.q) < ESCAPE).all(axis=1) & (np.abs(r.qd) < ESCAPE).all(axis=1))
         self.q, self.qd, self.t, self.V = r.q, r.qd, np.array(r.t, dtype=float), \
             r.lyapunov_after
         self.steps += 1
@@ -267,7 +273,7 @@ class TaskCore:
                     cost=collision.astype(float), is_success=success,
                     substeps=np.asarray(r.substeps, dtype=np.int64),
                     depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool))
-        terminated = success | collision
+        terminated = success | collision | escaped
         if self.max_episode_steps is None:
             truncated = np.zeros(self.batch, dtype=bool)
         else:

@@ -94,7 +94,8 @@ class FormationPreservationEnv(RMPEnv):
     ## Episode End
 
     Terminates when the leader is within 0.05 of its goal and slower than 0.05
-    (``info["is_success"]``), or on a collision (only possible with ``projection=False``).
+    (``info["is_success"]``), or on a collision or a coordinate or speed past 10⁶ (a
+    diverged simulation; both only possible with ``projection=False``).
     Truncates after 1200 steps (about 40 s at ``dt = 0.033``).
 
     ## Arguments

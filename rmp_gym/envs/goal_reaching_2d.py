@@ -94,7 +94,8 @@ class GoalReaching2DEnv(RMPEnv):
     ## Episode End
 
     Terminates when the robot is within 0.1 of the goal and slower than 0.5
-    (``info["is_success"]``), or on a collision (only possible with ``projection=False``).
+    (``info["is_success"]``), or on a collision or a coordinate or speed past 10⁶ (a
+    diverged simulation; both only possible with ``projection=False``).
     Truncates after 800 steps (40 s at ``dt = 0.05``).
 
     ## Arguments

@@ -130,7 +130,8 @@ class MultiRobotGoalReachingEnv(RMPEnv):
     ## Episode End
 
     Terminates when every robot is within 0.25 of its goal and slower than 0.5
-    (``info["is_success"]``), or on a collision (only possible with ``projection=False``).
+    (``info["is_success"]``), or on a collision or a coordinate or speed past 10⁶ (a
+    diverged simulation; both only possible with ``projection=False``).
     Truncates after 2000 steps (100 s at ``dt = 0.05``; GDS goal attractors need 60–80 s).
 
     ## Arguments
