@@ -90,7 +90,7 @@ def main():
                f"Python {platform.python_version()}, numpy {np.__version__}")
     if args.write:
         with open(args.write, "w") as fh:
-            fh.write(HEADER.format(machine=machine) + table + "\n")
+            fh.write(HEADER.format(machine=machine) + table + "\n" + FOOTER)
     print(table)
 
 
@@ -106,6 +106,27 @@ Regenerate with `.venv/bin/python benchmarks/bench_envs.py --write docs/benchmar
 
 Machine: {machine}.
 
+"""
+
+FOOTER = """
+Timings on a small machine shared with other work slow both columns alike; ratios from
+repeated runs agree to about ±10 %.
+
+## Where the time goes
+
+A control period is one RK4 step of the closed loop (four tree evaluations, the first shared
+with the certificate reported in `info`) plus one evaluation of V at its end (V at its start is
+the previous step's); step control almost never subdivides with the projection on. For the
+10-robot task the four tree evaluations dominate: the root resolve of the 20 × 20 metric (a
+batched Cholesky factorisation and substitution), the all-pairs distance map's pushforward and
+pullback over 45 pairs (on component arrays, assembled as a graph Laplacian), and the goal
+attractor's potential for V (a 40-node Gauss–Legendre rule per block). The simulator, the task
+and the environment layer (observation, `info`, autoreset) add little. The single env, the
+unit of the sync column, is mostly Python overhead of the same four evaluations at B = 1.
+Batches larger than the simulator's `chunk` (about 330 instances for the 10-robot tree) are
+integrated chunk by chunk, so their per-instance cost stays at the B ≈ 256 level instead of
+growing with cache misses. Profile a configuration with
+`python -m cProfile -s tottime benchmarks/bench_envs.py --quick`.
 """
 
 

@@ -196,7 +196,8 @@ at B = 1024 under 3 µs per instance for the 2D trees. Timings on a small shared
 by ±20 % from run to run.
 
 For N robots the root metric is a dense 2N × 2N matrix per instance and resolve is a
-Cholesky factorisation plus an LU solve, O(N³): at B = 1024 and N = 100 the root metrics
+Cholesky factorisation with batched substitution (LAPACK's solve for B < 16 or 2N > 64),
+O(N³): at B = 1024 and N = 100 the root metrics
 alone are 330 MB, so that cell measures memory bandwidth as much as arithmetic.
 
 The script pins OpenBLAS to one thread (`OPENBLAS_NUM_THREADS=1` unless already set): the

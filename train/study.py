@@ -27,6 +27,8 @@ STUDY = {
     "rmp_gym/MultiRobotGoalReaching-v0": "train/configs/multi_robot.toml",
     "rmp_gym/FormationPreservation-v0": "train/configs/formation.toml",
 }
+COMPARED = ("pretrained", "gds", "potential", "spiral", "sinusoidal", "random",
+            "ppo-unfiltered", "qp-clf", "qp-clf-slack")
 METRICS = ("success_rate", "collision_rate", "lyapunov_violations", "mean_return",
            "mean_time_to_goal", "min_clearance", "projection_rate")
 
@@ -56,13 +58,17 @@ def keep_last_checkpoint(folder: Path, err: Exception) -> None:
     from train.ppo import latest_checkpoint
 
     ckpt, norm = latest_checkpoint(folder / "checkpoints")
-    if ckpt is None or norm is None:
-        raise RuntimeError(f"{folder.name} diverged before its first checkpoint") from err
+    record = json.loads((folder / "agent.json").read_text())
+    record["diverged"] = f"{type(err).__name__}: {str(err)[:200]}"
+    if ckpt is None or norm is None:  # no agent to keep
+        (folder / "agent.json").write_text(json.dumps(record, indent=2))
+        (folder / "DIVERGED").write_text(record["diverged"] + "\n")
+        print(f"{folder.name} diverged before its first checkpoint: no agent", flush=True)
+        return
     shutil.copy2(ckpt, folder / "model.zip")
     shutil.copy2(norm, folder / "vecnormalize.pkl")
-    record = json.loads((folder / "agent.json").read_text())
     steps = int(ckpt.stem.split("_")[-2])
-    record.update(timesteps=steps, diverged=f"{type(err).__name__}: {str(err)[:200]}")
+    record.update(timesteps=steps)
     (folder / "agent.json").write_text(json.dumps(record, indent=2))
     print(f"{folder.name} diverged after {steps} steps; keeping that checkpoint", flush=True)
 
@@ -98,7 +104,7 @@ def train_all(out: Path, seeds: int, timesteps: int | None, jobs: int = 1) -> No
         for projection in (True, False):
             for seed in range(seeds):
                 folder = run_folder(out, env_id, seed, projection)
-                if not (folder / "model.zip").exists():
+                if not ((folder / "model.zip").exists() or (folder / "DIVERGED").exists()):
                     todo.append((cfg, seed, folder, env_id, projection))
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
@@ -174,16 +180,27 @@ def write_doc(out: Path, doc: Path, seeds: int, episodes: int, eval_seed: int):
              "", f"Each final agent is evaluated on {episodes} held-out episodes (seed "
              f"{eval_seed}); the tables give the mean ± standard deviation across {seeds} "
              "training seeds of each agent's per-run metric. `lyapunov_violations` counts "
-             "steps where V rose by more than 1e-9·max(1, |V|).", ""]
+             "steps where V rose by more than 1e-9·max(1, |V|); `projection_rate` is the "
+             "fraction of steps where the projection changed the nominal (0 without it). "
+             "The first evaluation comes after 20 000 steps: every projected run already "
+             "succeeds there, because the base nominal under the projection reaches the goal "
+             "by itself; what training buys is time to goal. Without the projection the "
+             "nominal has no damping at all (the CLF is what dissipates energy), and in the "
+             "multi-robot task near-contact flings make the unfiltered runs diverge.", ""]
     for env_id in STUDY:
         name = env_id.split("/")[1]
-        rows, data, speed = [], {}, []
+        rows, data, speed, notes = [], {}, [], []
         for projection in (True, False):
             folders = [run_folder(out, env_id, s, projection) for s in range(seeds)]
+            lost = [f.name for f in folders if (f / "DIVERGED").exists()]
             folders = [f for f in folders if (f / "model.zip").exists()]
             if not folders:
                 continue
             label = "ppo (projected)" if projection else "ppo-unfiltered"
+            if lost:
+                notes.append(f"{label}: {len(lost)} of {seeds} runs diverged (NaN parameters) "
+                             f"before their first checkpoint and have no agent: "
+                             f"{', '.join(lost)}; the row is over the other seeds.")
             per_seed = [evaluate_controller(str(f), env_id, episodes, eval_seed) for f in folders]
             row = {"controller": label, "projection": projection, **aggregate(per_seed)}
             rows.append(row)
@@ -197,12 +214,16 @@ def write_doc(out: Path, doc: Path, seeds: int, episodes: int, eval_seed: int):
         if not rows:
             continue
         plot_curves(figures / f"{name}_curves.png", data)
-        lines += [f"## {name}", "", markdown_table(rows),
+        baselines = [evaluate_controller(c, env_id, episodes, eval_seed) for c in COMPARED]
+        lines += [f"## {name}", "", "Across training seeds:", "", markdown_table(rows), *notes,
+                  "", "The shipped agents (seed 0) beside the paper's controllers and the "
+                  "baselines, on the same episodes:", "", markdown_table(baselines), "",
                   f"![learning curves](figures/results/{name}_curves.png)", "",
                   "| run | steps | wall-clock (s) | env-steps/s incl. learning "
                   "| first eval ≥ 0.9 success (steps, s) |", "|---|---|---|---|---|"]
         for _, run, steps, wall, sps, first in speed:
             first_txt = "–" if first is None else f"{first[0]}, {first[1]:.0f}"
+            wall, sps = ("–" if x is None else x for x in (wall, sps))
             lines.append(f"| {run} | {steps} | {wall} | {sps} | {first_txt} |")
         lines.append("")
     doc.write_text("\n".join(lines) + "\n")
