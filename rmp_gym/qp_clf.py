@@ -18,12 +18,13 @@ and the CLF constraint ``V̇_k ≤ −α_k`` is linear in u (``α_k`` is the CLF
 per instance with DAQP (a dual active-set solver; ``pip install daqp``), rows scaled to unit
 norm.
 
-With this project's leaves the hard QP is in fact always feasible: each row reads
-``ż_kᵀ M_k J_k u ≤ b_k`` with ``J_k q̇ = ż_k`` and ``M_k ≻ 0``, so braking hard (``u = −k q̇``,
-k large) satisfies every row.  What goes wrong instead is that every leaf's own V must decay,
-the obstacle's included, so the robot may not approach a barrier and stalls short of its
-goal; the slack relaxation trades the constraints against the nominal and gives up the
-guarantee.  Infeasibility (a DAQP failure) is still detected and reported.
+In exact arithmetic the hard QP is always feasible with this project's leaves: each row
+reads ``ż_kᵀ M_k J_k u ≤ b_k`` with ``J_k q̇ = ż_k`` and ``M_k ≻ 0``, so braking hard
+(``u = −k q̇``, k large) satisfies every row.  What goes wrong is that every leaf's own V must
+decay, the obstacle's included, so robots may not approach a barrier and stall short of their
+goals; and near contact the barrier rows are so ill-conditioned that DAQP fails, which is
+reported as infeasible (the fallback then applies the unfiltered nominal, with no guarantee).
+The slack relaxation trades the constraints against the nominal and gives up the guarantee.
 """
 
 from __future__ import annotations

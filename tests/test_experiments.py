@@ -106,7 +106,7 @@ def test_2d_every_controller_reaches_the_goal(experiments):
 
 def test_multi_robot_spiral_beats_gds_deadlock(experiments):
     """From the exactly symmetric start the spiral robots all arrive (≈ 36 s); the GDS robots
-    are still stuck near the centre when the quick run ends (45 s; they need ≈ 122 s)."""
+    are still stuck near the centre when the quick run ends (45 s; they need ≈ 110–125 s)."""
     _, results = experiments
     runs = results["multi_robot"]["runs"]
     spiral, gds = runs["clf_spiral/symmetric"], runs["gds/symmetric"]

@@ -32,7 +32,7 @@ from .metrics import (
 
 NAME = "multi_robot"
 CONTROLLERS = {"clf_spiral": "spiral", "gds": None}
-DURATION = 150.0          # long enough for GDS to leave the symmetric deadlock (≈ 122 s)
+DURATION = 150.0          # long enough for GDS to leave the symmetric deadlock (≈ 110–125 s)
 QUICK_DURATION = 45.0     # spiral arrives at ≈ 36 s; GDS is still stuck
 CENTRE_RADIUS = 3.0
 STALL_SPEED = 0.1
