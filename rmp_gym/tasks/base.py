@@ -184,6 +184,20 @@ class Task:
         return self.simulator.step(q, qd, t, actions, lyapunov=lyapunov)
 
 
+class RobotTeamTask(Task):
+    """A task of several robots that keep ``params.safety_distance`` (centre to centre) on
+    every pair in ``self.pairs``."""
+
+    pairs: np.ndarray
+
+    def clearance(self, q):
+        d = pairwise_distances(self.positions(q), self.pairs)
+        return d.min(axis=1) - self.params.safety_distance
+
+    def collision_message(self):
+        return f"start positions overlap (two robots closer than {self.params.safety_distance})"
+
+
 def rejection_sample(rng: np.random.Generator, n: int, draw, accept, tries: int = 1000):
     """Draw ``n`` samples with ``draw(rng, m) -> arrays`` until ``accept(*arrays)`` holds."""
     out = None

@@ -26,7 +26,14 @@ from ..rmp import (
     PairwiseDistance,
     Select,
 )
-from .base import ControlParams, RewardParams, Task, all_pairs, pairwise_distances, rejection_sample
+from .base import (
+    ControlParams,
+    RewardParams,
+    RobotTeamTask,
+    all_pairs,
+    pairwise_distances,
+    rejection_sample,
+)
 
 EDGES = ((0, 1), (0, 2), (0, 3), (0, 4), (1, 2), (2, 3), (3, 4))
 
@@ -61,7 +68,7 @@ def pentagon(circumradius: float, center, heading) -> np.ndarray:
     return np.asarray(center, dtype=float)[..., None, :] + vertices
 
 
-class FormationPreservation(Task):
+class FormationPreservation(RobotTeamTask):
     """Five robots, one leader goal leaf, formation and collision leaves, dampers."""
 
     num_robots = 5
@@ -100,13 +107,6 @@ class FormationPreservation(Task):
         root.add(PairwiseDistance(5, self.edges, offset=self.edge_lengths, scale=1.0),
                  DistancePreservation(p.formation, name="formation"))
         return root
-
-    def clearance(self, q):
-        d = pairwise_distances(self.positions(q), self.pairs)
-        return d.min(axis=1) - self.params.safety_distance
-
-    def collision_message(self):
-        return f"start positions overlap (two robots closer than {self.params.safety_distance})"
 
     def leader_position(self, q):
         return q[:, 2 * self.params.leader: 2 * self.params.leader + 2]

@@ -19,7 +19,14 @@ from ..rmp import (
     Offset,
     PairwiseDistance,
 )
-from .base import ControlParams, RewardParams, Task, all_pairs, pairwise_distances, rejection_sample
+from .base import (
+    ControlParams,
+    RewardParams,
+    RobotTeamTask,
+    all_pairs,
+    pairwise_distances,
+    rejection_sample,
+)
 
 
 @dataclass(frozen=True)
@@ -51,7 +58,7 @@ class MultiRobotParams:
         return max(10.0, 0.3 * self.num_robots) if self.radius is None else float(self.radius)
 
 
-class MultiRobotGoalReaching(Task):
+class MultiRobotGoalReaching(RobotTeamTask):
     """N robots, each with a goal leaf (K = N blocks) and pairwise collision avoidance."""
 
     def __init__(self, batch=1, params: MultiRobotParams | None = None, **kwargs):
@@ -85,13 +92,6 @@ class MultiRobotGoalReaching(Task):
         root.add(PairwiseDistance(self.num_robots, self.pairs, offset=R, scale=R),
                  CollisionAvoidance(p.collision, name="collision"))
         return root
-
-    def clearance(self, q):
-        d = pairwise_distances(self.positions(q), self.pairs)
-        return d.min(axis=1) - self.params.safety_distance
-
-    def collision_message(self):
-        return f"start positions overlap (two robots closer than {self.params.safety_distance})"
 
     def goal_error(self, q):
         return self.positions(q) - self.goal
