@@ -61,10 +61,13 @@ def evaluate_controller(name: str, env_id: str, episodes: int, seed: int,
                        **kwargs)
     qp = None if qp_kind is None else attach_qp_controller(env.unwrapped.task, qp_kind)
     space = env.single_action_space
-    metrics = rollout(env, lambda obs: agent.act(obs, space), seed, qp=qp)
+    certified = bool(kwargs.get("projection", True)) and qp is None
+    # an uncertified controller may fling robots off (the episode then ends as diverged and
+    # its V rises are counted); numpy's overflow warnings on the way would only be noise
+    with np.errstate(all="warn" if certified else "ignore"):
+        metrics = rollout(env, lambda obs: agent.act(obs, space), seed, qp=qp)
     env.close()
-    row = {"controller": name, "env": env_id, "projection": bool(kwargs.get("projection", True))
-           and qp_kind is None}
+    row = {"controller": name, "env": env_id, "projection": certified}
     row.update(summarize(metrics))
     return row
 
