@@ -115,9 +115,9 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
 
 
 def train(cfg: dict, seed: int, out, env_id: str | None = None, projection: bool = True,
-          progress_bar: bool = True, config_path: str = "CONFIG") -> Path:
-    """Train (or resume) a PPO agent as ``cfg`` says (read from ``config_path``); returns the
-    output folder."""
+          progress_bar: bool = True, config_path: str | None = None) -> Path:
+    """Train (or resume) a PPO agent as ``cfg`` says (read from ``config_path``, if from a
+    file); returns the output folder."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
@@ -150,8 +150,9 @@ def train(cfg: dict, seed: int, out, env_id: str | None = None, projection: bool
                     tensorboard_log=str(out / "tb"), verbose=0, **p)
     remaining = total - model.num_timesteps
     record = {"env": env_id, "env_kwargs": env_kwargs, "seed": seed, "config": cfg,
-              "command": f"python -m train.ppo --config {config_path} --seed {seed} --out {out}"
-                         + ("" if projection else " --no-projection")}
+              "command": None if config_path is None else
+              f"python -m train.ppo --config {config_path} --seed {seed} --out {out}"
+              + ("" if projection else " --no-projection")}
     (out / "agent.json").write_text(json.dumps(record, indent=2))
     start = time.time()
     if remaining > 0:

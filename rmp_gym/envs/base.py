@@ -62,15 +62,8 @@ class RMPEnv(gym.Env):
                 single_info(info))
 
     def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() was called without a render_mode; create the env with "
-                            "render_mode='rgb_array'")
-            return None
-        if self._renderer is None:
-            from .rendering import Renderer
-
-            self._renderer = Renderer(self.core)
-        return self._renderer.draw(0)
+        renderer = _renderer(self)
+        return None if renderer is None else renderer.draw(0)
 
     def close(self):
         if self._renderer is not None:
@@ -189,17 +182,23 @@ class RMPVectorEnv(VectorEnv):
 
     def render(self):
         """One ``rgb_array`` frame per instance (a list of ``num_envs`` arrays)."""
-        if self.render_mode is None:
-            gym.logger.warn("render() was called without a render_mode; create the env with "
-                            "render_mode='rgb_array'")
-            return None
-        if self._renderer is None:
-            from .rendering import Renderer
-
-            self._renderer = Renderer(self.core)
-        return [self._renderer.draw(i) for i in range(self.num_envs)]
+        renderer = _renderer(self)
+        return None if renderer is None else [renderer.draw(i) for i in range(self.num_envs)]
 
     def close_extras(self, **kwargs):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _renderer(env):
+    """The env's renderer, made on first use; ``None`` (with a warning) without a render mode."""
+    if env.render_mode is None:
+        gym.logger.warn("render() was called without a render_mode; create the env with "
+                        "render_mode='rgb_array'")
+        return None
+    if env._renderer is None:
+        from .rendering import Renderer
+
+        env._renderer = Renderer(env.core)
+    return env._renderer

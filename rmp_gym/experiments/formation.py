@@ -10,14 +10,13 @@ and ``formation.json``.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from ..tasks import FormationPreservation
 from . import plots
-from .metrics import group_performance, jsonable, merge_performance, rollout, run_metrics
+from .metrics import group_performance, merge_performance, rollout, run_metrics, write_result
 
 NAME = "formation"
 CONTROLLERS = {"clf_spiral": "spiral", "gds": None}
@@ -145,6 +144,4 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
         "performance": {"groups": groups, "total": merge_performance(list(groups.values()))},
         "figures": figures,
     }
-    result = jsonable(result)
-    (out / f"{NAME}.json").write_text(json.dumps(result, indent=2))
-    return result
+    return write_result(out, NAME, result)

@@ -8,14 +8,13 @@ Writes ``goal_reaching_2d_start{k}.png`` (one trajectory figure per start),
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from ..tasks import GoalReaching2D
 from . import plots
-from .metrics import group_performance, jsonable, merge_performance, rollout, run_metrics
+from .metrics import group_performance, merge_performance, rollout, run_metrics, write_result
 
 NAME = "goal_reaching_2d"
 # (start, start velocity): the reference start first, then the reference's other starts.
@@ -81,6 +80,4 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
         "performance": {"groups": groups, "total": merge_performance(list(groups.values()))},
         "figures": figures,
     }
-    result = jsonable(result)
-    (out / f"{NAME}.json").write_text(json.dumps(result, indent=2))
-    return result
+    return write_result(out, NAME, result)

@@ -250,3 +250,12 @@ def jsonable(obj):
     if isinstance(obj, np.floating | float):
         return float(obj) if math.isfinite(obj) else None
     return obj
+
+
+def write_result(out, name: str, result: dict) -> dict:
+    """``result`` made JSON-safe and written to ``out/<name>.json``; returns the safe copy."""
+    import json
+
+    result = jsonable(result)
+    (out / f"{name}.json").write_text(json.dumps(result, indent=2))
+    return result

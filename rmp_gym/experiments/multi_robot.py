@@ -14,7 +14,6 @@ Writes ``multi_robot_trajectories.png`` (two panels as in Fig. 3), ``multi_robot
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +23,10 @@ from . import plots
 from .metrics import (
     first_time,
     group_performance,
-    jsonable,
     merge_performance,
     rollout,
     run_metrics,
+    write_result,
 )
 
 NAME = "multi_robot"
@@ -162,6 +161,4 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
         "performance": {"groups": groups, "total": merge_performance(list(groups.values()))},
         "figures": figures,
     }
-    result = jsonable(result)
-    (out / f"{NAME}.json").write_text(json.dumps(result, indent=2))
-    return result
+    return write_result(out, NAME, result)
