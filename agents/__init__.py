@@ -9,5 +9,12 @@ agent is a built-in nominal with zero action, a trained agent is an SB3 policy w
 from .base import Agent, RandomAgent, ScriptedAgent, scripted
 from .sb3 import SB3Agent, load_agent, pretrained_path
 
-__all__ = ["Agent", "RandomAgent", "SB3Agent", "ScriptedAgent", "load_agent", "pretrained_path",
-           "scripted"]
+__all__ = [
+    "Agent",
+    "RandomAgent",
+    "SB3Agent",
+    "ScriptedAgent",
+    "load_agent",
+    "pretrained_path",
+    "scripted",
+]

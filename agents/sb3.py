@@ -35,8 +35,16 @@ def pretrained_path(env_id: str, unfiltered: bool = False) -> Path:
 class SB3Agent(Agent):
     """A deterministic SB3 policy; observations are normalized with the saved statistics."""
 
-    def __init__(self, model, obs_rms=None, clip_obs: float = 10.0, epsilon: float = 1e-8,
-                 env_id: str | None = None, env_kwargs: dict | None = None, name: str = "ppo"):
+    def __init__(
+        self,
+        model,
+        obs_rms=None,
+        clip_obs: float = 10.0,
+        epsilon: float = 1e-8,
+        env_id: str | None = None,
+        env_kwargs: dict | None = None,
+        name: str = "ppo",
+    ):
         self.model, self.obs_rms, self.clip_obs, self.epsilon = model, obs_rms, clip_obs, epsilon
         self.env_id, self.env_kwargs, self.name = env_id, dict(env_kwargs or {}), name
 
@@ -70,5 +78,11 @@ def load_agent(path, name: str | None = None) -> SB3Agent:
             vecnorm = pickle.load(fh)
         obs_rms, clip = vecnorm.obs_rms, vecnorm.clip_obs
     model = PPO.load(model_file, device="cpu")
-    return SB3Agent(model, obs_rms, clip, env_id=record.get("env"),
-                    env_kwargs=record.get("env_kwargs", {}), name=name or folder.name)
+    return SB3Agent(
+        model,
+        obs_rms,
+        clip,
+        env_id=record.get("env"),
+        env_kwargs=record.get("env_kwargs", {}),
+        name=name or folder.name,
+    )

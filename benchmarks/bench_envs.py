@@ -25,8 +25,12 @@ import rmp_gym  # noqa: F401  (registers the environments)
 
 CASES = [
     ("rmp_gym/GoalReaching2D-v0", {}, "2D goal reaching", (1, 64, 1024, 4096)),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 10}, "10-robot goal reaching",
-     (1, 64, 256, 1024, 4096)),
+    (
+        "rmp_gym/MultiRobotGoalReaching-v0",
+        {"num_robots": 10},
+        "10-robot goal reaching",
+        (1, 64, 256, 1024, 4096),
+    ),
     ("rmp_gym/FormationPreservation-v0", {}, "formation (5 robots)", (1, 64, 1024, 4096)),
 ]
 
@@ -76,8 +80,11 @@ def main():
                 continue
             native, sync = measure(env_id, kwargs, B, args.budget)
             rows.append((label, B, native, sync, native / sync))
-            print(f"{label:24s} B={B:5d}  native {native:12,.0f}/s  sync {sync:10,.0f}/s  "
-                  f"ratio {native / sync:7.1f}x", flush=True)
+            print(
+                f"{label:24s} B={B:5d}  native {native:12,.0f}/s  sync {sync:10,.0f}/s  "
+                f"ratio {native / sync:7.1f}x",
+                flush=True,
+            )
     lines = [
         "| environment | B | native vector env (env-steps/s) | SyncVectorEnv (env-steps/s) "
         "| ratio |",
@@ -86,8 +93,10 @@ def main():
     for label, B, native, sync, ratio in rows:
         lines.append(f"| {label} | {B} | {native:,.0f} | {sync:,.0f} | {ratio:.1f}× |")
     table = "\n".join(lines)
-    machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-               f"Python {platform.python_version()}, numpy {np.__version__}")
+    machine = (
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}, numpy {np.__version__}"
+    )
     if args.write:
         with open(args.write, "w") as fh:
             fh.write(HEADER.format(machine=machine) + table + "\n" + FOOTER)

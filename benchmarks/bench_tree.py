@@ -66,8 +66,10 @@ def tree_2d(clf: bool) -> RMPTree:
     if clf:
         goal = ClfLeaf(goal, nominal="spiral")
     root.add(Offset(np.array([-3.0, 3.0])), goal)
-    root.add(CircleDistance(np.zeros(2), 1.0),
-             CollisionAvoidance(CollisionAvoidanceParams(epsilon=0.2), name="obstacle"))
+    root.add(
+        CircleDistance(np.zeros(2), 1.0),
+        CollisionAvoidance(CollisionAvoidanceParams(epsilon=0.2), name="obstacle"),
+    )
     return RMPTree(root, 2)
 
 
@@ -80,8 +82,10 @@ def tree_robots(N: int) -> tuple[RMPTree, np.ndarray]:
     pairs = np.array([(i, j) for i in range(N) for j in range(i + 1, N)])
     root = Node()
     root.add(Offset(goals.reshape(-1)), GoalAttractor(name="goal"))
-    root.add(PairwiseDistance(N, pairs, offset=1.0, scale=1.0),
-             CollisionAvoidance(CollisionAvoidanceParams(epsilon=1e-8), name="pairs"))
+    root.add(
+        PairwiseDistance(N, pairs, offset=1.0, scale=1.0),
+        CollisionAvoidance(CollisionAvoidanceParams(epsilon=1e-8), name="pairs"),
+    )
     return RMPTree(root, 2 * N), -goals.reshape(-1)
 
 
@@ -125,8 +129,9 @@ def run(batches=(1, 1024), budget: float = 1.0):
             tree, q, qd, t, actions = case(name, B, rng)
             row[B] = time_us(functools.partial(tree.evaluate, q, qd, t, actions), B, budget)
         rows.append(row)
-        print(f"  {name}: " + ", ".join(f"B={B}: {row[B]:.3g} µs" for B in batches),
-              file=sys.stderr)
+        print(
+            f"  {name}: " + ", ".join(f"B={B}: {row[B]:.3g} µs" for B in batches), file=sys.stderr
+        )
     return rows
 
 
@@ -164,8 +169,10 @@ def main(argv=None):
     text = table(rows, batches)
     print(text)
     if args.write:
-        env = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python "
-               f"{platform.python_version()}, numpy {np.__version__}")
+        env = (
+            f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python "
+            f"{platform.python_version()}, numpy {np.__version__}"
+        )
         env += f", OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}"
         blas = os.environ.get("OPENBLAS_CORETYPE")
         if blas:

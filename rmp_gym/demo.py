@@ -19,10 +19,23 @@ from pathlib import Path
 import numpy as np
 
 ENVS = {
-    "rmp_gym/GoalReaching2D-v0": ("pretrained", "gds", "potential", "spiral", "random",
-                                  "ppo-unfiltered", "qp-clf", "qp-clf-slack"),
-    "rmp_gym/MultiRobotGoalReaching-v0": ("pretrained", "gds", "spiral", "ppo-unfiltered",
-                                          "qp-clf-slack"),
+    "rmp_gym/GoalReaching2D-v0": (
+        "pretrained",
+        "gds",
+        "potential",
+        "spiral",
+        "random",
+        "ppo-unfiltered",
+        "qp-clf",
+        "qp-clf-slack",
+    ),
+    "rmp_gym/MultiRobotGoalReaching-v0": (
+        "pretrained",
+        "gds",
+        "spiral",
+        "ppo-unfiltered",
+        "qp-clf-slack",
+    ),
     "rmp_gym/FormationPreservation-v0": ("pretrained", "gds", "spiral", "ppo-unfiltered"),
 }
 
@@ -41,19 +54,28 @@ def evaluate_all(out: Path, episodes: int, seed: int) -> list[dict]:
                 print(f"  skipping {name} on {env_id}: {err}")
                 continue
             env_rows.append(row)
-            print(f"  {env_id.split('/')[1]:>26} {name:>15}: success {row['success_rate']:.2f}"
-                  f"  collisions {row['collision_rate']:.2f}"
-                  f"  V violations {row['lyapunov_violations']}", flush=True)
+            print(
+                f"  {env_id.split('/')[1]:>26} {name:>15}: success {row['success_rate']:.2f}"
+                f"  collisions {row['collision_rate']:.2f}"
+                f"  V violations {row['lyapunov_violations']}",
+                flush=True,
+            )
         rows += env_rows
         md.append(f"## {env_id}\n\n" + markdown_table(env_rows))
     (out / "results.json").write_text(json.dumps({"results": rows}, indent=2))
     (out / "results.md").write_text(
-        f"# Safety table: {episodes} episodes per controller, seed {seed}\n\n" + "\n".join(md))
+        f"# Safety table: {episodes} episodes per controller, seed {seed}\n\n" + "\n".join(md)
+    )
     return rows
 
 
-def record_gif(path: Path, env_id: str = "rmp_gym/GoalReaching2D-v0", seed: int = 7,
-               max_frames: int = 400, every: int = 4):
+def record_gif(
+    path: Path,
+    env_id: str = "rmp_gym/GoalReaching2D-v0",
+    seed: int = 7,
+    max_frames: int = 400,
+    every: int = 4,
+):
     """Animated GIF of the shipped agent on one episode (every ``every``-th step)."""
     import gymnasium as gym
     from PIL import Image
@@ -94,8 +116,7 @@ def main(argv=None):
 
         print("1/3 the paper's experiments (quick versions)", flush=True)
         run_all(out / "experiments", quick=True)
-    print("2/3 shipped agents against the paper's controllers and the unsafe baselines",
-          flush=True)
+    print("2/3 shipped agents against the paper's controllers and the unsafe baselines", flush=True)
     np.set_printoptions(precision=3)
     evaluate_all(out, args.episodes, args.seed)
     print("3/3 an animated GIF of the learned 2D agent", flush=True)

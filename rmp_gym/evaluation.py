@@ -16,9 +16,18 @@ import numpy as np
 
 from .sim import LYAPUNOV_TOL as TOL
 
-EPISODE_KEYS = ("success", "collision", "return", "time_to_goal", "min_clearance",
-                "projection_rate", "lyapunov_violations", "rate_violations", "infeasible_steps",
-                "steps")
+EPISODE_KEYS = (
+    "success",
+    "collision",
+    "return",
+    "time_to_goal",
+    "min_clearance",
+    "projection_rate",
+    "lyapunov_violations",
+    "rate_violations",
+    "infeasible_steps",
+    "steps",
+)
 
 
 def step_info(info: dict, done: np.ndarray) -> dict:
@@ -36,8 +45,9 @@ def step_info(info: dict, done: np.ndarray) -> dict:
     return out
 
 
-def rollout(env, policy: Callable[[np.ndarray], np.ndarray], seed: int,
-            max_steps: int = 100_000, qp=None) -> dict[str, np.ndarray]:
+def rollout(
+    env, policy: Callable[[np.ndarray], np.ndarray], seed: int, max_steps: int = 100_000, qp=None
+) -> dict[str, np.ndarray]:
     """One episode in each of the ``env.num_envs`` environments; per-episode metric arrays.
 
     ``qp``: the env's ``QpClfTree`` when it runs a QP baseline (its infeasible steps are
@@ -61,7 +71,9 @@ def rollout(env, policy: Callable[[np.ndarray], np.ndarray], seed: int,
         active = np.asarray(s["clf_active"]).reshape(B, -1).any(axis=1)
         succ = np.asarray(s["is_success"], dtype=bool)
         upd = {
-            "return": reward, "steps": np.ones(B), "lyapunov_violations": rose,
+            "return": reward,
+            "steps": np.ones(B),
+            "lyapunov_violations": rose,
             "rate_violations": rate_bad,
             "projection_rate": active,
             "infeasible_steps": np.zeros(B) if qp is None else qp.pop_infeasible(),

@@ -107,8 +107,10 @@ class QpClfTree:
             g = e.geometry
             Mz = np.einsum("bkij,bkj->bki", g.M, zd)  # M_k ż_k
             rows.append(np.einsum("bki,bkin->bkn", Mz, J.reshape(B, K, d, -1)))
-            offsets.append(np.einsum("bki,bki->bk", Mz, jd.reshape(B, K, d))
-                           + np.einsum("bki,bki->bk", zd, g.xi + g.grad_phi))
+            offsets.append(
+                np.einsum("bki,bki->bk", Mz, jd.reshape(B, K, d))
+                + np.einsum("bki,bki->bk", zd, g.xi + g.grad_phi)
+            )
             if isinstance(leaf, ClfLeaf):
                 alphas.append(leaf.alpha(g, zd))
             else:
@@ -121,8 +123,11 @@ class QpClfTree:
         A, b, alpha, c = self.constraints(ev, q, qd)
         u = ev.a.copy()
         infeasible = np.zeros(len(u), dtype=bool)
-        finite = np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1) & \
-            np.isfinite(ev.a).all(axis=1)
+        finite = (
+            np.isfinite(A).all(axis=(1, 2))
+            & np.isfinite(b).all(axis=1)
+            & np.isfinite(ev.a).all(axis=1)
+        )
         for i in np.flatnonzero(finite):  # elsewhere the state is lost: a stays NaN
             sol = solve_qp(ev.a[i], A[i], b[i], self.kind, self.slack_weight)
             if sol is None:
@@ -136,8 +141,9 @@ class QpClfTree:
         return QpEval(u, ev.f, ev.M, ev.leaves, vdot, -alpha.sum(axis=1), infeasible)
 
 
-def solve_qp(a_nom: np.ndarray, A: np.ndarray, b: np.ndarray, kind: str = "qp-clf",
-             slack_weight: float = 1e3) -> np.ndarray | None:
+def solve_qp(
+    a_nom: np.ndarray, A: np.ndarray, b: np.ndarray, kind: str = "qp-clf", slack_weight: float = 1e3
+) -> np.ndarray | None:
     """``argmin ½‖u − a_nom‖²`` s.t. ``A u ≤ b`` (``"qp-clf"``; ``None`` if infeasible), or
     with slacks ``A u ≤ b + δ`` and cost ``½ ρ ‖δ‖²`` (``"qp-clf-slack"``).
 
@@ -149,13 +155,13 @@ def solve_qp(a_nom: np.ndarray, A: np.ndarray, b: np.ndarray, kind: str = "qp-cl
     scale = 1.0 / np.maximum(np.linalg.norm(A, axis=1), 1e-12)  # unit rows: tolerance = distance
     A, b, lower = A * scale[:, None], b * scale, np.full(C, -1e30)
     if kind == "qp-clf":
-        x, _, flag, _ = daqp.solve(np.eye(n), -a_nom, np.ascontiguousarray(A), b, lower,
-                                   primal_tol=1e-10)
+        x, _, flag, _ = daqp.solve(
+            np.eye(n), -a_nom, np.ascontiguousarray(A), b, lower, primal_tol=1e-10
+        )
     else:
         H = np.diag(np.r_[np.ones(n), np.full(C, slack_weight)])
         Aa = np.hstack([A, -np.diag(scale)])
-        x, _, flag, _ = daqp.solve(H, np.r_[-a_nom, np.zeros(C)], Aa, b, lower,
-                                   primal_tol=1e-10)
+        x, _, flag, _ = daqp.solve(H, np.r_[-a_nom, np.zeros(C)], Aa, b, lower, primal_tol=1e-10)
     return np.asarray(x)[:n].copy() if flag >= 1 else None
 
 

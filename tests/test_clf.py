@@ -63,6 +63,7 @@ def test_projection_is_the_closest_feasible_point(weight, seed, d):
         f_kkt, mu = _kkt(f_d[i], normal[i], bound[i], P)
         np.testing.assert_allclose(f[i], f_kkt, rtol=1e-9, atol=1e-9 * np.abs(f_kkt).max())
         assert mu == pytest.approx(lam[i], rel=1e-8)  # P(f − f_d) = −μ n and f = f_d − λ P⁻¹n
+
         # no sampled feasible point is closer in the P-norm
         def dist(g, i=i, P=P):
             return np.einsum("...i,ij,...j->...", g - f_d[i], P, g - f_d[i])
@@ -122,8 +123,9 @@ def test_clf_leaf_enforces_its_constraint(geom, weight, rate, seed):
     g_leaf = GEOMETRIES[geom]()
     nominals = ["potential", "gds"] if z.shape[-1] != 2 else sorted(NOMINALS)
     nominal = nominals[rng.integers(len(nominals))]
-    leaf = ClfLeaf(g_leaf, nominal=nominal, rate=rate, weight=weight,
-                   rate_coef=rng.uniform(0.1, 3.0))
+    leaf = ClfLeaf(
+        g_leaf, nominal=nominal, rate=rate, weight=weight, rate_coef=rng.uniform(0.1, 3.0)
+    )
     action = rng.choice([-1.0, 1.0], size=z.shape) * rng.choice([1.0, 1e3])
     ev = leaf.evaluate(z, zd, t=rng.uniform(0, 30), action=action)
     g = ev.geometry
@@ -227,8 +229,9 @@ def test_nominal_formulas(seed):
     turned = np.stack([g.grad_phi[..., 1], -g.grad_phi[..., 0]], -1)
     np.testing.assert_array_equal(NOMINALS["potential"](g, zd, t), -g.grad_phi)
     np.testing.assert_allclose(NOMINALS["spiral"](g, zd, t), -g.grad_phi + speed * turned)
-    np.testing.assert_allclose(NOMINALS["sinusoidal"](g, zd, t),
-                               -g.grad_phi + np.sin(t / 4) * speed * turned)
+    np.testing.assert_allclose(
+        NOMINALS["sinusoidal"](g, zd, t), -g.grad_phi + np.sin(t / 4) * speed * turned
+    )
     np.testing.assert_allclose(NOMINALS["gds"](g, zd, t), leaf.evaluate(z, zd).f)
     # per-instance time
     ts = rng.uniform(0, 40, z.shape[0])

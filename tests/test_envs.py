@@ -25,17 +25,29 @@ ENVS = [
 ]
 IDS = ["2d", "multi3", "multi10", "formation"]
 # (positions shape, goal shape, observation size, action size)
-SHAPES = {"2d": ((2,), (2,), 9, 2), "multi3": ((3, 2), (3, 2), 3 * 14 + 2, 6),
-          "multi10": ((10, 2), (10, 2), 10 * 22 + 2, 20),
-          "formation": ((5, 2), (2,), 29, 2)}
-STEPS = {"rmp_gym/GoalReaching2D-v0": 800, "rmp_gym/MultiRobotGoalReaching-v0": 2000,
-         "rmp_gym/FormationPreservation-v0": 1200}
+SHAPES = {
+    "2d": ((2,), (2,), 9, 2),
+    "multi3": ((3, 2), (3, 2), 3 * 14 + 2, 6),
+    "multi10": ((10, 2), (10, 2), 10 * 22 + 2, 20),
+    "formation": ((5, 2), (2,), 29, 2),
+}
+STEPS = {
+    "rmp_gym/GoalReaching2D-v0": 800,
+    "rmp_gym/MultiRobotGoalReaching-v0": 2000,
+    "rmp_gym/FormationPreservation-v0": 1200,
+}
 
 
 def state(env):
     core = env.unwrapped.core
-    return (core.q.copy(), core.qd.copy(), core.t.copy(), core.V.copy(), core.steps.copy(),
-            core.task.goal.copy())
+    return (
+        core.q.copy(),
+        core.qd.copy(),
+        core.t.copy(),
+        core.V.copy(),
+        core.steps.copy(),
+        core.task.goal.copy(),
+    )
 
 
 def assert_same_state(a, b):
@@ -53,9 +65,11 @@ def test_ids_are_registered_with_time_limits():
 
 
 def test_importing_rmp_gym_is_light():
-    code = ("import sys, rmp_gym, rmp_gym.wrappers; "
-            "bad = [m for m in ('torch', 'stable_baselines3', 'matplotlib', 'rmp_gym.envs') "
-            "if m in sys.modules]; print(bad); assert not bad, bad")
+    code = (
+        "import sys, rmp_gym, rmp_gym.wrappers; "
+        "bad = [m for m in ('torch', 'stable_baselines3', 'matplotlib', 'rmp_gym.envs') "
+        "if m in sys.modules]; print(bad); assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -74,8 +88,14 @@ def test_spaces_and_info_contract(env_id, kwargs, request):
         assert info["position"].shape == info["velocity"].shape == pos_shape
         assert info["position"].dtype == np.float64
         assert info["nominal_force"].shape == info["projected_force"].shape == goal_shape
-        for key in ("time", "lyapunov", "lyapunov_rate", "lyapunov_rate_bound",
-                    "min_clearance", "cost"):
+        for key in (
+            "time",
+            "lyapunov",
+            "lyapunov_rate",
+            "lyapunov_rate_bound",
+            "min_clearance",
+            "cost",
+        ):
             assert type(info[key]) is float, key
         for key in ("clf_active", "collision", "is_success"):
             assert type(info[key]) is bool, key
@@ -90,8 +110,9 @@ def test_spaces_and_info_contract(env_id, kwargs, request):
 
 def test_info_matches_the_state_and_the_task():
     env = gym.make("rmp_gym/GoalReaching2D-v0")
-    obs, info = env.reset(seed=0, options={"start": [2.5, -3.2], "start_velocity": [-1, 1],
-                                           "goal": [-3, 3]})
+    obs, info = env.reset(
+        seed=0, options={"start": [2.5, -3.2], "start_velocity": [-1, 1], "goal": [-3, 3]}
+    )
     np.testing.assert_array_equal(info["position"], [2.5, -3.2])
     np.testing.assert_array_equal(info["velocity"], [-1, 1])
     np.testing.assert_allclose(obs[:2], [-5.5, 6.2], rtol=1e-6)
@@ -142,8 +163,12 @@ def test_make_vec_gives_the_native_vector_env(env_id, kwargs, request):
 
 
 def test_vector_env_truncates_itself_and_autoresets_in_the_same_step():
-    env = gym.make_vec("rmp_gym/GoalReaching2D-v0", num_envs=4,
-                       vectorization_mode="vector_entry_point", max_episode_steps=5)
+    env = gym.make_vec(
+        "rmp_gym/GoalReaching2D-v0",
+        num_envs=4,
+        vectorization_mode="vector_entry_point",
+        max_episode_steps=5,
+    )
     obs, info = env.reset(seed=1)
     for k in range(5):
         obs, reward, term, trunc, info = env.step(np.zeros((4, 2), np.float32))
@@ -155,15 +180,16 @@ def test_vector_env_truncates_itself_and_autoresets_in_the_same_step():
     final = info["final_info"]
     assert set(INFO_KEYS) <= set(final) and final["_lyapunov"].all()
     np.testing.assert_allclose(final["time"], 5 * 0.05)
-    np.testing.assert_array_equal(info["time"], 0.0)   # the new episodes
+    np.testing.assert_array_equal(info["time"], 0.0)  # the new episodes
     assert all(o.shape == (9,) for o in info["final_obs"])
     assert not np.array_equal(np.stack(info["final_obs"]), obs)
     assert done.all()
 
 
 def test_vector_partial_reset_with_mask():
-    env = gym.make_vec("rmp_gym/GoalReaching2D-v0", num_envs=3,
-                       vectorization_mode="vector_entry_point")
+    env = gym.make_vec(
+        "rmp_gym/GoalReaching2D-v0", num_envs=3, vectorization_mode="vector_entry_point"
+    )
     env.reset(seed=0)
     env.step(np.zeros((3, 2), np.float32))
     before = state(env)
@@ -181,8 +207,13 @@ def test_single_env_matches_vector_env_of_one():
     """Step by step, through a truncation: obs, reward, flags and every info value."""
     for env_id, kwargs in ENVS[:2] + ENVS[3:]:
         single = gym.make(env_id, max_episode_steps=12, **kwargs)
-        vector = gym.make_vec(env_id, num_envs=1, vectorization_mode="vector_entry_point",
-                              max_episode_steps=12, **kwargs)
+        vector = gym.make_vec(
+            env_id,
+            num_envs=1,
+            vectorization_mode="vector_entry_point",
+            max_episode_steps=12,
+            **kwargs,
+        )
         obs_a, info_a = single.reset(seed=5)
         obs_b, info_b = vector.reset(seed=5)
         rng = np.random.default_rng(0)
@@ -222,8 +253,7 @@ def test_same_seed_same_episode(env_id, kwargs):
         return gym.make(env_id, **kwargs)
 
     def vector():
-        return gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point",
-                            **kwargs)
+        return gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point", **kwargs)
 
     np.testing.assert_array_equal(episode(single), episode(single))
     np.testing.assert_array_equal(episode(vector), episode(vector))
@@ -256,8 +286,7 @@ def test_fixed_goal_kwarg():
 
 def test_success_terminates():
     env = gym.make("rmp_gym/GoalReaching2D-v0", nominal="gds")
-    env.reset(seed=0, options={"start": [2.5, -3.2], "start_velocity": [-1, 1],
-                               "goal": [-3, 3]})
+    env.reset(seed=0, options={"start": [2.5, -3.2], "start_velocity": [-1, 1], "goal": [-3, 3]})
     for _ in range(800):
         _, reward, term, trunc, info = env.step(np.zeros(2, np.float32))
         if term or trunc:
@@ -273,8 +302,12 @@ def test_non_finite_or_misshapen_actions_raise_and_leave_the_state(make):
     if make == "single":
         env, shape = gym.make("rmp_gym/MultiRobotGoalReaching-v0", num_robots=3), (6,)
     else:
-        env = gym.make_vec("rmp_gym/MultiRobotGoalReaching-v0", num_envs=2, num_robots=3,
-                           vectorization_mode="vector_entry_point")
+        env = gym.make_vec(
+            "rmp_gym/MultiRobotGoalReaching-v0",
+            num_envs=2,
+            num_robots=3,
+            vectorization_mode="vector_entry_point",
+        )
         shape = (2, 6)
     env.reset(seed=0)
     env.step(np.zeros(shape, np.float32))
@@ -305,28 +338,37 @@ def test_clipping_equals_the_saturated_action():
     np.testing.assert_array_equal(oa, ob)
 
 
-@pytest.mark.parametrize(("env_id", "kwargs", "match"), [
-    ("rmp_gym/GoalReaching2D-v0", {"nominal": "lqr"}, "unknown nominal"),
-    ("rmp_gym/GoalReaching2D-v0", {"nominal": None}, "unknown nominal"),
-    ("rmp_gym/GoalReaching2D-v0", {"dt": 0.0}, "dt"),
-    ("rmp_gym/GoalReaching2D-v0", {"dt": -0.05}, "dt"),
-    ("rmp_gym/GoalReaching2D-v0", {"dt": float("nan")}, "dt"),
-    ("rmp_gym/GoalReaching2D-v0", {"action_scale": 0}, "action_scale"),
-    ("rmp_gym/GoalReaching2D-v0", {"action_scale": -1.0}, "action_scale"),
-    ("rmp_gym/GoalReaching2D-v0", {"action_scale": "big"}, "action_scale"),
-    ("rmp_gym/GoalReaching2D-v0", {"projection": "yes"}, "projection"),
-    ("rmp_gym/GoalReaching2D-v0", {"goal": (0.0, 0.5)}, "goal is inside"),
-    ("rmp_gym/GoalReaching2D-v0", {"params": GoalReaching2DParams(goal=(0.2, 0.1))},
-     "goal is inside"),
-    ("rmp_gym/GoalReaching2D-v0", {"render_mode": "ansi"}, "render_mode"),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 1}, "num_robots"),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 0}, "num_robots"),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 2.5}, "num_robots"),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 3, "num_neighbors": 3},
-     "num_neighbors"),
-    ("rmp_gym/FormationPreservation-v0", {"dt": 0}, "dt"),
-    ("rmp_gym/FormationPreservation-v0", {"goal": (0.0, 0.0, 1.0)}, "goal"),
-])
+@pytest.mark.parametrize(
+    ("env_id", "kwargs", "match"),
+    [
+        ("rmp_gym/GoalReaching2D-v0", {"nominal": "lqr"}, "unknown nominal"),
+        ("rmp_gym/GoalReaching2D-v0", {"nominal": None}, "unknown nominal"),
+        ("rmp_gym/GoalReaching2D-v0", {"dt": 0.0}, "dt"),
+        ("rmp_gym/GoalReaching2D-v0", {"dt": -0.05}, "dt"),
+        ("rmp_gym/GoalReaching2D-v0", {"dt": float("nan")}, "dt"),
+        ("rmp_gym/GoalReaching2D-v0", {"action_scale": 0}, "action_scale"),
+        ("rmp_gym/GoalReaching2D-v0", {"action_scale": -1.0}, "action_scale"),
+        ("rmp_gym/GoalReaching2D-v0", {"action_scale": "big"}, "action_scale"),
+        ("rmp_gym/GoalReaching2D-v0", {"projection": "yes"}, "projection"),
+        ("rmp_gym/GoalReaching2D-v0", {"goal": (0.0, 0.5)}, "goal is inside"),
+        (
+            "rmp_gym/GoalReaching2D-v0",
+            {"params": GoalReaching2DParams(goal=(0.2, 0.1))},
+            "goal is inside",
+        ),
+        ("rmp_gym/GoalReaching2D-v0", {"render_mode": "ansi"}, "render_mode"),
+        ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 1}, "num_robots"),
+        ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 0}, "num_robots"),
+        ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 2.5}, "num_robots"),
+        (
+            "rmp_gym/MultiRobotGoalReaching-v0",
+            {"num_robots": 3, "num_neighbors": 3},
+            "num_neighbors",
+        ),
+        ("rmp_gym/FormationPreservation-v0", {"dt": 0}, "dt"),
+        ("rmp_gym/FormationPreservation-v0", {"goal": (0.0, 0.0, 1.0)}, "goal"),
+    ],
+)
 @pytest.mark.filterwarnings("ignore:.*render_mode:UserWarning")
 def test_bad_constructor_arguments_raise_at_make_time(env_id, kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -335,20 +377,26 @@ def test_bad_constructor_arguments_raise_at_make_time(env_id, kwargs, match):
         gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
 
 
-@pytest.mark.parametrize(("env_id", "kwargs", "options", "match"), [
-    ("rmp_gym/GoalReaching2D-v0", {}, {"start": [0.3, -0.2]}, "inside"),
-    ("rmp_gym/GoalReaching2D-v0", {}, {"start": [1.0, 0.0]}, "inside"),
-    ("rmp_gym/GoalReaching2D-v0", {}, {"start": [np.nan, 2.0]}, "finite"),
-    ("rmp_gym/GoalReaching2D-v0", {}, {"start_velocity": [np.inf, 0.0]}, "finite"),
-    ("rmp_gym/GoalReaching2D-v0", {}, {"start": [1.0, 2.0, 3.0]}, "shape"),
-    ("rmp_gym/GoalReaching2D-v0", {}, {"goal": [0.0, 0.0]}, "goal is inside"),
-    ("rmp_gym/GoalReaching2D-v0", {}, {"stat": [3.0, 3.0]}, "unknown reset option"),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 3},
-     {"start": [[0.0, 0.0], [0.5, 0.0], [5.0, 5.0]]}, "overlap"),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 3}, {"goal": [1.0, 2.0]}, "shape"),
-    ("rmp_gym/FormationPreservation-v0", {},
-     {"start": np.zeros((5, 2))}, "overlap"),
-])
+@pytest.mark.parametrize(
+    ("env_id", "kwargs", "options", "match"),
+    [
+        ("rmp_gym/GoalReaching2D-v0", {}, {"start": [0.3, -0.2]}, "inside"),
+        ("rmp_gym/GoalReaching2D-v0", {}, {"start": [1.0, 0.0]}, "inside"),
+        ("rmp_gym/GoalReaching2D-v0", {}, {"start": [np.nan, 2.0]}, "finite"),
+        ("rmp_gym/GoalReaching2D-v0", {}, {"start_velocity": [np.inf, 0.0]}, "finite"),
+        ("rmp_gym/GoalReaching2D-v0", {}, {"start": [1.0, 2.0, 3.0]}, "shape"),
+        ("rmp_gym/GoalReaching2D-v0", {}, {"goal": [0.0, 0.0]}, "goal is inside"),
+        ("rmp_gym/GoalReaching2D-v0", {}, {"stat": [3.0, 3.0]}, "unknown reset option"),
+        (
+            "rmp_gym/MultiRobotGoalReaching-v0",
+            {"num_robots": 3},
+            {"start": [[0.0, 0.0], [0.5, 0.0], [5.0, 5.0]]},
+            "overlap",
+        ),
+        ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 3}, {"goal": [1.0, 2.0]}, "shape"),
+        ("rmp_gym/FormationPreservation-v0", {}, {"start": np.zeros((5, 2))}, "overlap"),
+    ],
+)
 def test_bad_reset_options_raise_and_leave_the_state(env_id, kwargs, options, match):
     env = gym.make(env_id, **kwargs)
     env.reset(seed=0)

@@ -39,8 +39,12 @@ def pump_policy(rng, velocity, dim):
     return v / (1e-9 + np.abs(v))
 
 
-POLICIES = {"random": random_policy, "extreme": extreme_policy, "corners": corner_policy,
-            "pump": pump_policy}
+POLICIES = {
+    "random": random_policy,
+    "extreme": extreme_policy,
+    "corners": corner_policy,
+    "pump": pump_policy,
+}
 
 
 class Tally:
@@ -79,8 +83,10 @@ def run_single(env_id, kwargs, policy, steps, seed=0) -> Tally:
 
 def step_info(info, done):
     """The step's own info per env (a finished env's is in ``final_info``)."""
-    out = {k: np.array(info[k]) for k in ("lyapunov", "lyapunov_rate", "lyapunov_rate_bound",
-                                          "collision", "cost")}
+    out = {
+        k: np.array(info[k])
+        for k in ("lyapunov", "lyapunov_rate", "lyapunov_rate_bound", "collision", "cost")
+    }
     if done.any():
         for k in out:
             out[k][done] = info["final_info"][k][done]
@@ -88,8 +94,7 @@ def step_info(info, done):
 
 
 def run_vector(env_id, kwargs, policy, steps, num_envs=6, seed=0) -> Tally:
-    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
-                       **kwargs)
+    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
     rng = np.random.default_rng(seed)
     _, info = env.reset(seed=seed)
     tally, dim = Tally(), env.single_action_space.shape[0]
@@ -128,14 +133,18 @@ def test_other_nominals_with_random_residuals(env_id, kwargs, nominal):
 
 
 def test_ten_robot_default_env_certificate_holds():
-    assert_certified(run_vector("rmp_gym/MultiRobotGoalReaching-v0", {}, corner_policy, 60,
-                                num_envs=4))
+    assert_certified(
+        run_vector("rmp_gym/MultiRobotGoalReaching-v0", {}, corner_policy, 60, num_envs=4)
+    )
 
 
 def test_short_episodes_with_autoreset_certificate_holds():
     """Many autoresets (episodes of 7 steps): a reset's V is never compared with the last."""
-    assert_certified(run_vector("rmp_gym/GoalReaching2D-v0", {"max_episode_steps": 7},
-                                random_policy, 60, num_envs=5))
+    assert_certified(
+        run_vector(
+            "rmp_gym/GoalReaching2D-v0", {"max_episode_steps": 7}, random_policy, 60, num_envs=5
+        )
+    )
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
@@ -151,9 +160,10 @@ def test_without_projection_the_same_checks_find_violations(env_id, kwargs):
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**31 - 1),
-       actions=st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3)), min_size=5,
-                        max_size=40))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    actions=st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3)), min_size=5, max_size=40),
+)
 def test_arbitrary_action_sequences_keep_v_monotone(seed, actions):
     """Any sequence (values beyond [-1, 1] are clipped), from any sampled start."""
     env = gym.make("rmp_gym/GoalReaching2D-v0", nominal="spiral")
@@ -183,9 +193,14 @@ def test_chunked_integration_equals_one_batch():
     parts = Simulator(task.tree, 0.05, task.clearance, chunk=4)
     a = whole.step(q, qd, 0.0, {"goal": action})
     b = parts.step(q, qd, 0.0, {"goal": action})
-    for x, y in [(a.q, b.q), (a.qd, b.qd), (a.lyapunov_after, b.lyapunov_after),
-                 (a.start.vdot, b.start.vdot), (a.min_clearance, b.min_clearance),
-                 (a.start.leaves["goal"].clf.nominal, b.start.leaves["goal"].clf.nominal)]:
+    for x, y in [
+        (a.q, b.q),
+        (a.qd, b.qd),
+        (a.lyapunov_after, b.lyapunov_after),
+        (a.start.vdot, b.start.vdot),
+        (a.min_clearance, b.min_clearance),
+        (a.start.leaves["goal"].clf.nominal, b.start.leaves["goal"].clf.nominal),
+    ]:
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(a.substeps, b.substeps)
 
@@ -198,8 +213,9 @@ def test_unfiltered_baseline_is_not_subdivided_to_the_depth_limit():
     certified = GoalReaching2D(batch=4, projection=True)
     baseline = GoalReaching2D(batch=4, projection=False)
     assert certified.simulator.lyapunov_control and not baseline.simulator.lyapunov_control
-    tally = run_vector("rmp_gym/GoalReaching2D-v0", {"projection": False}, pump_policy, 40,
-                       num_envs=4)
+    tally = run_vector(
+        "rmp_gym/GoalReaching2D-v0", {"projection": False}, pump_policy, 40, num_envs=4
+    )
     assert tally.v_rises > 0
     env = gym.make("rmp_gym/GoalReaching2D-v0", projection=False)
     _, info = env.reset(seed=0)

@@ -9,8 +9,11 @@ import pytest
 
 import rmp_gym  # noqa: F401
 
-ENVS = [("rmp_gym/GoalReaching2D-v0", {}), ("rmp_gym/MultiRobotGoalReaching-v0", {}),
-        ("rmp_gym/FormationPreservation-v0", {})]
+ENVS = [
+    ("rmp_gym/GoalReaching2D-v0", {}),
+    ("rmp_gym/MultiRobotGoalReaching-v0", {}),
+    ("rmp_gym/FormationPreservation-v0", {}),
+]
 IDS = ["2d", "multi10", "formation"]
 
 
@@ -18,9 +21,9 @@ def assert_nontrivial(frame):
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
     assert frame.shape[0] >= 256 and frame.shape[1] >= 256
     colors = np.unique(frame.reshape(-1, 3)[::7], axis=0)
-    assert len(colors) > 20          # arena, robots in several colours, text, V strip
+    assert len(colors) > 20  # arena, robots in several colours, text, V strip
     white = np.all(frame > 245, axis=2).mean()
-    assert 0.3 < white < 0.99        # mostly background, but something drawn
+    assert 0.3 < white < 0.99  # mostly background, but something drawn
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
@@ -49,8 +52,12 @@ def test_nothing_is_allocated_without_render_mode():
 
 
 def test_vector_env_renders_one_frame_per_env():
-    env = gym.make_vec("rmp_gym/FormationPreservation-v0", num_envs=2,
-                       vectorization_mode="vector_entry_point", render_mode="rgb_array")
+    env = gym.make_vec(
+        "rmp_gym/FormationPreservation-v0",
+        num_envs=2,
+        vectorization_mode="vector_entry_point",
+        render_mode="rgb_array",
+    )
     env.reset(seed=0)
     env.step(env.action_space.sample())
     frames = env.render()
@@ -62,9 +69,12 @@ def test_vector_env_renders_one_frame_per_env():
 
 def test_record_video_writes_a_file(tmp_path):
     env = gym.make("rmp_gym/GoalReaching2D-v0", render_mode="rgb_array", max_episode_steps=15)
-    env = gym.wrappers.RecordVideo(env, video_folder=str(tmp_path / "videos"),
-                                   episode_trigger=lambda e: True,
-                                   disable_logger=True)
+    env = gym.wrappers.RecordVideo(
+        env,
+        video_folder=str(tmp_path / "videos"),
+        episode_trigger=lambda e: True,
+        disable_logger=True,
+    )
     env.reset(seed=0)
     done = False
     while not done:

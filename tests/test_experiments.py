@@ -15,16 +15,34 @@ from rmp_gym.experiments.__main__ import main
 from rmp_gym.experiments.plots import COLORS
 from rmp_gym.experiments.report import write_markdown
 
-COMMON = ["time_to_goal", "path_length", "min_clearance", "max_v_increase",
-          "max_relative_v_increase", "jerk_rms", "total_substeps", "depth_limit_hits",
-          "steps", "max_substeps", "subdivided_steps"]
+COMMON = [
+    "time_to_goal",
+    "path_length",
+    "min_clearance",
+    "max_v_increase",
+    "max_relative_v_increase",
+    "jerk_rms",
+    "total_substeps",
+    "depth_limit_hits",
+    "steps",
+    "max_substeps",
+    "subdivided_steps",
+]
 EXTRA = {
     "goal_reaching_2d": [],
-    "multi_robot": ["min_centre_distance", "time_within_centre_radius",
-                    "speed_within_centre_radius_mean", "speed_within_centre_radius_min",
-                    "stall_time"],
-    "formation": ["formation_error_max", "formation_error_rms", "arrival_times",
-                  "leader_peak_speed"],
+    "multi_robot": [
+        "min_centre_distance",
+        "time_within_centre_radius",
+        "speed_within_centre_radius_mean",
+        "speed_within_centre_radius_min",
+        "stall_time",
+    ],
+    "formation": [
+        "formation_error_max",
+        "formation_error_rms",
+        "arrival_times",
+        "leader_peak_speed",
+    ],
 }
 
 
@@ -35,7 +53,7 @@ def experiments(tmp_path_factory):
 
 
 def rgb(hex_color):
-    return np.array([int(hex_color[i:i + 2], 16) / 255 for i in (1, 3, 5)])
+    return np.array([int(hex_color[i : i + 2], 16) / 255 for i in (1, 3, 5)])
 
 
 def count_color(img, color, tol=0.03):
@@ -173,8 +191,8 @@ def test_multi_robot_figure_shows_ten_robot_paths(experiments):
 def test_formation_and_lyapunov_figures_show_lines(experiments):
     out, _ = experiments
     img = load(out / "formation_snapshots.png")
-    assert count_color(img, "#1f77b4") > 300          # the leader's path
-    assert count_color(img, "#ff7f0e") > 100          # the leader robot
+    assert count_color(img, "#1f77b4") > 300  # the leader's path
+    assert count_color(img, "#ff7f0e") > 100  # the leader robot
     for fig in ("formation_error.png", "formation_lyapunov.png", "multi_robot_lyapunov.png"):
         img = load(out / fig)
         for key in ("clf_spiral", "gds"):
@@ -192,12 +210,13 @@ def test_markdown_sections_are_rewritten_in_place(experiments, tmp_path):
     write_markdown(doc, results, out)
     first = doc.read_text()
     write_markdown(doc, results, out)
-    assert doc.read_text() == first                    # idempotent
+    assert doc.read_text() == first  # idempotent
     assert first.startswith("# Experiments\n\nHand-written introduction.\n")
     for name in EXPERIMENTS:
         assert first.count(f"<!-- BEGIN GENERATED: {name} -->") == 1
-    links = [line.split("](")[1].rstrip(")") for line in first.splitlines()
-             if line.startswith("![")]
+    links = [
+        line.split("](")[1].rstrip(")") for line in first.splitlines() if line.startswith("![")
+    ]
     assert len(links) == sum(len(r["figures"]) for r in results.values())
     for link in links:
         assert (doc.parent / link).resolve().is_file(), link
@@ -212,8 +231,12 @@ def test_cli_rejects_unknown_experiment(tmp_path):
 
 
 def test_cli_help_runs():
-    r = subprocess.run([sys.executable, "-m", "rmp_gym.experiments", "--help"],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "rmp_gym.experiments", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0
     assert "goal_reaching_2d" in r.stdout and "--out" in r.stdout
 

@@ -78,8 +78,12 @@ def check_leaf(leaf, z, zd, eta, tol=1e-6):
     _close(ev.vdot, dissipation, 1e-12)
     _close(ev.bound, dissipation, 1e-12)
     terms = np.abs(zd) * (np.abs(ev.f) + np.abs(g.xi) + np.abs(g.grad_phi))
-    np.testing.assert_allclose(ev.vdot, np.einsum("bki,bki->b", zd, ev.f + g.xi + g.grad_phi),
-                               rtol=0, atol=1e-13 * max(1.0, terms.max()))
+    np.testing.assert_allclose(
+        ev.vdot,
+        np.einsum("bki,bki->b", zd, ev.f + g.xi + g.grad_phi),
+        rtol=0,
+        atol=1e-13 * max(1.0, terms.max()),
+    )
     # V = Σ ½ żᵀGż + Φ
     V = (0.5 * np.einsum("bki,bkij,bkj->bk", zd, G, zd) + leaf.potential(z)).sum(axis=1)
     _close(leaf.lyapunov(z, zd), V, 1e-13)
@@ -128,12 +132,17 @@ def simpson(f, a, b, n=20001):
     return (b - a) / (n - 1) / 3 * np.sum(w * f(x))
 
 
-@pytest.mark.parametrize("params", GOAL_PARAMS + [
-    GoalAttractorParams(sigma=0.5, alpha=10.0),
-    GoalAttractorParams(w_u=50.0, w_l=2.0, sigma=3.0, alpha=3.0, gain=0.2),
-    GoalAttractorParams(sigma=1.0, alpha=50.0),  # ασ large: tanh's poles near the axis
-    GoalAttractorParams(w_l=0.01, alpha=0.01),   # log cosh of a small argument
-], ids=range(len(GOAL_PARAMS) + 4))
+@pytest.mark.parametrize(
+    "params",
+    GOAL_PARAMS
+    + [
+        GoalAttractorParams(sigma=0.5, alpha=10.0),
+        GoalAttractorParams(w_u=50.0, w_l=2.0, sigma=3.0, alpha=3.0, gain=0.2),
+        GoalAttractorParams(sigma=1.0, alpha=50.0),  # ασ large: tanh's poles near the axis
+        GoalAttractorParams(w_l=0.01, alpha=0.01),  # log cosh of a small argument
+    ],
+    ids=range(len(GOAL_PARAMS) + 4),
+)
 @pytest.mark.parametrize("r", [1e-3, 0.05, 0.4, 1.0, 2.7, 6.0, 15.0, 60.0])
 def test_goal_potential_against_quadrature(params, r):
     p = params
@@ -157,9 +166,13 @@ def test_goal_potential_against_quadrature(params, r):
 @settings(max_examples=10, deadline=None)
 def test_collision_avoidance_against_finite_differences(gate, sign, eta, seed):
     rng = np.random.default_rng(seed)
-    params = CollisionAvoidanceParams(epsilon=rng.choice([0.2, 1e-8, 1.0]), eta=eta,
-                                      alpha_b=rng.choice([1e-5, 0.1]), gate=gate,
-                                      gate_sigma=rng.uniform(0.3, 2.0))
+    params = CollisionAvoidanceParams(
+        epsilon=rng.choice([0.2, 1e-8, 1.0]),
+        eta=eta,
+        alpha_b=rng.choice([1e-5, 0.1]),
+        gate=gate,
+        gate_sigma=rng.uniform(0.3, 2.0),
+    )
     z = rng.uniform(0.3, 3.0, (B, K, 1))
     zd = sign * rng.uniform(0.05, 2.0, (B, K, 1))
     leaf = CollisionAvoidance(params)
@@ -175,8 +188,9 @@ def test_collision_avoidance_against_finite_differences(gate, sign, eta, seed):
 @settings(max_examples=10, deadline=None)
 def test_distance_preservation_against_finite_differences(seed):
     rng = np.random.default_rng(seed)
-    p = DistancePreservationParams(gain=rng.uniform(0.1, 3), eta=rng.uniform(0, 5),
-                                   w=rng.uniform(0.1, 10))
+    p = DistancePreservationParams(
+        gain=rng.uniform(0.1, 3), eta=rng.uniform(0, 5), w=rng.uniform(0.1, 10)
+    )
     z, zd = rng.normal(size=(B, K, 1)), rng.normal(size=(B, K, 1))
     check_leaf(DistancePreservation(p), z, zd, p.eta)
     g = DistancePreservation(p).geometry(z, zd)
@@ -199,12 +213,15 @@ def test_damper_against_finite_differences(dim, seed):
 # reference values (reference sheet §4)
 
 
-@pytest.mark.parametrize("s, sd, eta, f, M", [
-    (0.5, -0.7, 0.0, 21.65888, 18.88),
-    (0.5, 0.4, 0.0, 2.06848, 3.2),
-    (2.0, -1.5, 0.0, 0.3445313281, 0.29375),
-    (0.5, -0.7, 0.3, 23.9773, 18.88),
-])
+@pytest.mark.parametrize(
+    "s, sd, eta, f, M",
+    [
+        (0.5, -0.7, 0.0, 21.65888, 18.88),
+        (0.5, 0.4, 0.0, 2.06848, 3.2),
+        (2.0, -1.5, 0.0, 0.3445313281, 0.29375),
+        (0.5, -0.7, 0.3, 23.9773, 18.88),
+    ],
+)
 def test_obstacle_leaf_reference_values(s, sd, eta, f, M):
     leaf = CollisionAvoidance(CollisionAvoidanceParams(epsilon=0.2, eta=eta))
     ev = leaf.evaluate(np.array([[[s]]]), np.array([[[sd]]]))
@@ -222,24 +239,27 @@ def test_goal_attractor_reference_values():
 # bad input
 
 
-@pytest.mark.parametrize("make", [
-    lambda: GoalAttractorParams(w_u=0.5, w_l=1.0),
-    lambda: GoalAttractorParams(w_l=0.0),
-    lambda: GoalAttractorParams(sigma=0.0),
-    lambda: GoalAttractorParams(alpha=-1.0),
-    lambda: GoalAttractorParams(eta=-0.1),
-    lambda: GoalAttractorParams(gain=0.0),
-    lambda: CollisionAvoidanceParams(epsilon=0.0),
-    lambda: CollisionAvoidanceParams(alpha_b=0.0),
-    lambda: CollisionAvoidanceParams(eta=-1.0),
-    lambda: CollisionAvoidanceParams(gate="cubic"),
-    lambda: CollisionAvoidanceParams(gate="exponential", gate_sigma=0.0),
-    lambda: DistancePreservationParams(w=0.0),
-    lambda: DistancePreservationParams(gain=-1.0),
-    lambda: DistancePreservationParams(eta=-1.0),
-    lambda: DamperParams(w=0.0),
-    lambda: DamperParams(eta=-1.0),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: GoalAttractorParams(w_u=0.5, w_l=1.0),
+        lambda: GoalAttractorParams(w_l=0.0),
+        lambda: GoalAttractorParams(sigma=0.0),
+        lambda: GoalAttractorParams(alpha=-1.0),
+        lambda: GoalAttractorParams(eta=-0.1),
+        lambda: GoalAttractorParams(gain=0.0),
+        lambda: CollisionAvoidanceParams(epsilon=0.0),
+        lambda: CollisionAvoidanceParams(alpha_b=0.0),
+        lambda: CollisionAvoidanceParams(eta=-1.0),
+        lambda: CollisionAvoidanceParams(gate="cubic"),
+        lambda: CollisionAvoidanceParams(gate="exponential", gate_sigma=0.0),
+        lambda: DistancePreservationParams(w=0.0),
+        lambda: DistancePreservationParams(gain=-1.0),
+        lambda: DistancePreservationParams(eta=-1.0),
+        lambda: DamperParams(w=0.0),
+        lambda: DamperParams(eta=-1.0),
+    ],
+)
 def test_invalid_params_raise(make):
     with pytest.raises(ValueError):
         make()

@@ -232,7 +232,7 @@ def test_blocks_to_dense():
     D = blocks_to_dense(Mb)
     assert D.shape == (2, 6, 6)
     for k in range(3):
-        np.testing.assert_array_equal(D[:, 2 * k:2 * k + 2, 2 * k:2 * k + 2], Mb[:, k])
+        np.testing.assert_array_equal(D[:, 2 * k : 2 * k + 2, 2 * k : 2 * k + 2], Mb[:, k])
     mask = np.kron(np.eye(3), np.ones((2, 2))) == 0
     assert np.all(D[:, mask] == 0)
     np.testing.assert_array_equal(blocks_to_dense(Mb[:, :1]), Mb[:, 0])

@@ -55,7 +55,7 @@ def test_constraint_rows_give_the_true_lyapunov_rate(Task):
     u = rng.normal(size=q.shape)
     h = 1e-5
     V = task.tree.lyapunov
-    fd = (V(q + h * qd + 0.5 * h**2 * u, qd + h * u) - V(q - h * qd + 0.5 * h**2 * u, qd - h * u))
+    fd = V(q + h * qd + 0.5 * h**2 * u, qd + h * u) - V(q - h * qd + 0.5 * h**2 * u, qd - h * u)
     fd /= 2 * h
     analytic = np.einsum("bcn,bn->b", A, u) + c.sum(axis=1)
     np.testing.assert_allclose(analytic, fd, rtol=1e-5, atol=1e-6)
@@ -85,8 +85,9 @@ def test_leaf_jacobians_match_finite_differences():
     for name, (J, _) in jac.items():
         zp = states(q + h * qd, qd)[name][0].reshape(2, -1)
         zm = states(q - h * qd, qd)[name][0].reshape(2, -1)
-        np.testing.assert_allclose(np.einsum("bmn,bn->bm", J, qd), (zp - zm) / (2 * h),
-                                   rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(
+            np.einsum("bmn,bn->bm", J, qd), (zp - zm) / (2 * h), rtol=1e-6, atol=1e-7
+        )
 
 
 def test_needs_an_unprojected_tree():

@@ -17,15 +17,18 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize  # noqa: E
 from rmp_gym.envs import INFO_KEYS  # noqa: E402
 from rmp_gym.wrappers.sb3 import SB3VecEnv  # noqa: E402
 
-ENVS = [("rmp_gym/GoalReaching2D-v0", {}),
-        ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 3}),
-        ("rmp_gym/FormationPreservation-v0", {})]
+ENVS = [
+    ("rmp_gym/GoalReaching2D-v0", {}),
+    ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 3}),
+    ("rmp_gym/FormationPreservation-v0", {}),
+]
 IDS = ["2d", "multi3", "formation"]
 
 
 def make(env_id, num_envs=4, seed=0, **kwargs):
-    venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
-                        **kwargs)
+    venv = gym.make_vec(
+        env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs
+    )
     return SB3VecEnv(venv, seed=seed)
 
 
@@ -45,8 +48,8 @@ def test_sb3_autoreset_semantics():
     for i, info in enumerate(infos):
         term = info["terminal_observation"]
         assert term.shape == (9,) and not np.array_equal(term, obs[i])
-        assert info["time"] == pytest.approx(4 * 0.05)       # the finished episode's step
-        assert env.reset_infos[i]["time"] == 0.0               # the new episode's start
+        assert info["time"] == pytest.approx(4 * 0.05)  # the finished episode's step
+        assert env.reset_infos[i]["time"] == 0.0  # the new episode's start
         assert isinstance(info["lyapunov"], float) and info["position"].shape == (2,)
 
 
@@ -83,11 +86,19 @@ def test_adapter_rejects_next_step_autoreset():
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
 def test_ppo_runs_on_every_env(env_id, kwargs):
     venv = VecNormalize(VecMonitor(make(env_id, num_envs=8, max_episode_steps=64, **kwargs)))
-    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=128, n_epochs=2, device="cpu",
-                seed=0, policy_kwargs={"net_arch": [32, 32]})
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=64,
+        batch_size=128,
+        n_epochs=2,
+        device="cpu",
+        seed=0,
+        policy_kwargs={"net_arch": [32, 32]},
+    )
     model.learn(total_timesteps=2048)
     assert model.num_timesteps >= 2048
-    assert len(model.ep_info_buffer) >= 8      # episodes finished through the adapter
+    assert len(model.ep_info_buffer) >= 8  # episodes finished through the adapter
     obs = venv.reset()
     actions, _ = model.predict(obs, deterministic=True)
     assert actions.shape == (8, venv.action_space.shape[0])

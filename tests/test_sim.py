@@ -12,8 +12,9 @@ REFERENCE = {1.0: (1.87587, -2.54966), 5.0: (0.64612, -1.22357), 20.0: (-2.69048
 
 
 def task_2d(dt=0.05, nominal=None, **kwargs):
-    return GoalReaching2D(params=GoalReaching2DParams(control=ControlParams(dt=dt), **kwargs),
-                          nominal=nominal)
+    return GoalReaching2D(
+        params=GoalReaching2DParams(control=ControlParams(dt=dt), **kwargs), nominal=nominal
+    )
 
 
 def simulate(task, q, qd, t_end):
@@ -67,12 +68,13 @@ def test_coarse_step_is_subdivided_and_v_does_not_rise():
 
 def test_depth_limit_is_reported_per_instance():
     """A batch where only one instance fails step control at the depth limit."""
-    task = GoalReaching2D(batch=2, nominal="potential",
-                          params=GoalReaching2DParams(control=ControlParams(dt=2.0)))
+    task = GoalReaching2D(
+        batch=2, nominal="potential", params=GoalReaching2DParams(control=ControlParams(dt=2.0))
+    )
     q0, qd0 = task.reference_start()
     q = np.stack([q0, q0])
     qd = np.stack([qd0, qd0])
-    action = np.array([[[1.0, 1.0]], [[-1.0, -1.0]]])   # the second one passes in one step
+    action = np.array([[[1.0, 1.0]], [[-1.0, -1.0]]])  # the second one passes in one step
     sim = Simulator(task.tree, 2.0, task.clearance, max_depth=0)
     r = sim.step(q, qd, 0.0, {"goal": action})
     np.testing.assert_array_equal(r.depth_limit_hit, [True, False])
@@ -168,7 +170,7 @@ def test_adversarial_actions_keep_v_monotone_and_clear():
         elif k % 3 == 1:
             action = const
         else:
-            action = np.sign(qd)[:, None, :]            # pump energy along the velocity
+            action = np.sign(qd)[:, None, :]  # pump energy along the velocity
         r = task.step(q, qd, k * 0.05, action)
         tol = 1e-9 * np.maximum(1.0, np.abs(r.lyapunov_before))
         assert np.all(r.lyapunov_after <= r.lyapunov_before + tol)

@@ -48,13 +48,13 @@ def test_overlapping_robots_rejected():
     task = MultiRobotGoalReaching()
     q, qd = task.reference_start()
     q = q.copy()
-    q[2:4] = q[0:2] + np.array([0.6, 0.0])          # robots 0 and 1 closer than R = 1
+    q[2:4] = q[0:2] + np.array([0.6, 0.0])  # robots 0 and 1 closer than R = 1
     with pytest.raises(ValueError, match="overlap"):
         task.check_start(q[None], qd[None])
     form = FormationPreservation()
     q, qd = form.reference_start()
     q = q.copy()
-    q[2:4] = q[0:2] + np.array([0.1, 0.0])          # closer than the 0.2 m safety distance
+    q[2:4] = q[0:2] + np.array([0.1, 0.0])  # closer than the 0.2 m safety distance
     with pytest.raises(ValueError, match="overlap"):
         form.check_start(q[None], qd[None])
 
@@ -62,7 +62,7 @@ def test_overlapping_robots_rejected():
 def test_reference_starts_are_feasible():
     for task in (GoalReaching2D(), MultiRobotGoalReaching(), FormationPreservation()):
         q, qd = task.reference_start()
-        task.check_start(q[None], qd[None])          # no error
+        task.check_start(q[None], qd[None])  # no error
         assert q.shape == (task.dim,) and qd.shape == (task.dim,)
 
 
@@ -81,8 +81,10 @@ def test_formation_reference_start_is_the_pentagon():
     np.testing.assert_allclose(d, task.edge_lengths, atol=1e-12)
     np.testing.assert_allclose(q[:2], task.params.goals[1])
     side, diag = 0.35267, 0.57063
-    assert np.all(np.isclose(task.edge_lengths, side, atol=1e-5)
-                  | np.isclose(task.edge_lengths, diag, atol=1e-5))
+    assert np.all(
+        np.isclose(task.edge_lengths, side, atol=1e-5)
+        | np.isclose(task.edge_lengths, diag, atol=1e-5)
+    )
     assert task.formation_error(q[None])[0] < 1e-12
 
 
@@ -102,7 +104,7 @@ def test_set_goals_rejects_goal_inside_obstacle(goal):
 
 def test_set_goals_shapes_and_finiteness():
     task = GoalReaching2D(batch=3)
-    task.set_goals(np.array([[2.0, 2.0]]))            # (G, 2) broadcast to every instance
+    task.set_goals(np.array([[2.0, 2.0]]))  # (G, 2) broadcast to every instance
     np.testing.assert_array_equal(task.goal, [[[2.0, 2.0]]] * 3)
     task.set_goals(np.array([[4.0, 0.0]]), index=[1])
     np.testing.assert_array_equal(task.goal[:, 0], [[2, 2], [4, 0], [2, 2]])
@@ -178,8 +180,11 @@ def test_formation_sample_respects_constraints():
     start, vel, goal = task.sample(np.random.default_rng(2), 100)
     assert start.shape == (100, 10) and goal.shape == (100, 1, 2)
     pts = start.reshape(100, 5, 2)
-    np.testing.assert_allclose(pairwise_distances(pts, task.edges),
-                               np.broadcast_to(task.edge_lengths, (100, 7)), atol=1e-12)
+    np.testing.assert_allclose(
+        pairwise_distances(pts, task.edges),
+        np.broadcast_to(task.edge_lengths, (100, 7)),
+        atol=1e-12,
+    )
     assert np.all(np.abs(pts) <= np.asarray(p.arena) + 1e-12)
     assert np.all(np.abs(goal[:, 0]) <= np.asarray(p.arena) - p.circumradius + 1e-12)
     lead = pts[:, p.leader]
@@ -197,12 +202,19 @@ def test_sampling_is_reproducible():
 # --- batching -------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("make, dt_steps", [
-    (lambda b: GoalReaching2D(batch=b, nominal="spiral"), 40),
-    (lambda b: MultiRobotGoalReaching(batch=b, nominal="sinusoidal",
-                                      params=MultiRobotParams(num_robots=4)), 20),
-    (lambda b: FormationPreservation(batch=b, nominal="potential"), 20),
-])
+@pytest.mark.parametrize(
+    "make, dt_steps",
+    [
+        (lambda b: GoalReaching2D(batch=b, nominal="spiral"), 40),
+        (
+            lambda b: MultiRobotGoalReaching(
+                batch=b, nominal="sinusoidal", params=MultiRobotParams(num_robots=4)
+            ),
+            20,
+        ),
+        (lambda b: FormationPreservation(batch=b, nominal="potential"), 20),
+    ],
+)
 def test_batch_equals_singles(make, dt_steps):
     """A batch of B instances (own starts, goals, actions) steps exactly like B singles."""
     B = 3
@@ -212,16 +224,16 @@ def test_batch_equals_singles(make, dt_steps):
     batch.set_goals(goals)
     singles = [make(1) for _ in range(B)]
     for i, s in enumerate(singles):
-        s.set_goals(goals[i:i + 1])
-    qs = [q[i:i + 1] for i in range(B)]
-    qds = [qd[i:i + 1] for i in range(B)]
+        s.set_goals(goals[i : i + 1])
+    qs = [q[i : i + 1] for i in range(B)]
+    qds = [qd[i : i + 1] for i in range(B)]
     G = batch.num_goals
     for k in range(dt_steps):
         t = k * batch.simulator.dt
         action = rng.uniform(-1, 1, (B, G, 2))
         r = batch.step(q, qd, t, action)
         for i, s in enumerate(singles):
-            ri = s.step(qs[i], qds[i], t, action[i:i + 1])
+            ri = s.step(qs[i], qds[i], t, action[i : i + 1])
             np.testing.assert_allclose(r.q[i], ri.q[0], rtol=0, atol=1e-12)
             np.testing.assert_allclose(r.qd[i], ri.qd[0], rtol=0, atol=1e-12)
             np.testing.assert_allclose(r.lyapunov_after[i], ri.lyapunov_after[0], rtol=1e-12)
@@ -255,7 +267,7 @@ def test_formation_error_measures_largest_edge_error():
     task = FormationPreservation()
     q, _ = task.reference_start()
     q = q.copy()
-    q[8] += 0.01                                      # move robot 4 by 1 cm in x
+    q[8] += 0.01  # move robot 4 by 1 cm in x
     err = task.formation_error(q[None])[0]
     assert 0.0 < err <= 0.01 + 1e-12
 
@@ -279,4 +291,4 @@ def test_formation_leader_reaches_goal_and_keeps_pentagon():
     assert task.success(q, qd)[0], "leader did not reach its goal within 25 s"
     assert 10.0 < (k + 1) * dt < 22.0
     assert worst < 1e-3
-    assert worst > 1e-5                                # the measurement is not vacuous
+    assert worst > 1e-5  # the measurement is not vacuous

@@ -13,9 +13,21 @@ from train import evaluate as ev  # noqa: E402
 from train import ppo  # noqa: E402
 
 SMOKE = "train/configs/smoke.toml"
-RESULT_KEYS = {"controller", "env", "episodes", "projection", "success_rate", "collision_rate",
-               "lyapunov_violations", "mean_return", "mean_time_to_goal", "min_clearance",
-               "projection_rate", "success_rate_std", "mean_return_std"}
+RESULT_KEYS = {
+    "controller",
+    "env",
+    "episodes",
+    "projection",
+    "success_rate",
+    "collision_rate",
+    "lyapunov_violations",
+    "mean_return",
+    "mean_time_to_goal",
+    "min_clearance",
+    "projection_rate",
+    "success_rate_std",
+    "mean_return_std",
+}
 
 
 @pytest.fixture(scope="module")
@@ -60,9 +72,22 @@ def test_training_resumes_from_the_last_checkpoint(trained, tmp_path, capsys):
 def test_evaluation_json_follows_the_schema(trained, tmp_path):
     out = tmp_path / "res.json"
     md = tmp_path / "res.md"
-    rows = ev.main(["--env", "rmp_gym/GoalReaching2D-v0", "--controllers",
-                    f"gds,spiral,random,{trained}", "--episodes", "4", "--seed", "5",
-                    "--json", str(out), "--md", str(md)])
+    rows = ev.main(
+        [
+            "--env",
+            "rmp_gym/GoalReaching2D-v0",
+            "--controllers",
+            f"gds,spiral,random,{trained}",
+            "--episodes",
+            "4",
+            "--seed",
+            "5",
+            "--json",
+            str(out),
+            "--md",
+            str(md),
+        ]
+    )
     data = json.loads(out.read_text())
     assert len(data["results"]) == 4
     for row in data["results"]:
@@ -73,9 +98,14 @@ def test_evaluation_json_follows_the_schema(trained, tmp_path):
         assert row["collision_rate"] == 0 and row["lyapunov_violations"] == 0
 
 
-@pytest.mark.parametrize("env_id", ["rmp_gym/GoalReaching2D-v0",
-                                    "rmp_gym/MultiRobotGoalReaching-v0",
-                                    "rmp_gym/FormationPreservation-v0"])
+@pytest.mark.parametrize(
+    "env_id",
+    [
+        "rmp_gym/GoalReaching2D-v0",
+        "rmp_gym/MultiRobotGoalReaching-v0",
+        "rmp_gym/FormationPreservation-v0",
+    ],
+)
 def test_projected_controllers_are_safe_everywhere(env_id):
     extra = {"num_robots": 4} if "Multi" in env_id else {}
     for name in ("gds", "spiral", "random"):
@@ -90,8 +120,12 @@ def test_unfiltered_violations_are_counted_not_hidden():
 
     from rmp_gym.evaluation import rollout, summarize
 
-    env = gym.make_vec("rmp_gym/GoalReaching2D-v0", num_envs=4,
-                       vectorization_mode="vector_entry_point", projection=False)
+    env = gym.make_vec(
+        "rmp_gym/GoalReaching2D-v0",
+        num_envs=4,
+        vectorization_mode="vector_entry_point",
+        projection=False,
+    )
     agent = RandomAgent(seed=0)
     m = rollout(env, lambda o: agent.act(o, env.single_action_space), seed=0, max_steps=200)
     row = summarize(m)
@@ -107,8 +141,10 @@ def test_scripted_agent_names_its_nominal():
 
 
 def test_qp_baselines_run_through_the_evaluation():
-    rows = [ev.evaluate_controller(k, "rmp_gym/GoalReaching2D-v0", 3, 3)
-            for k in ("qp-clf", "qp-clf-slack")]
+    rows = [
+        ev.evaluate_controller(k, "rmp_gym/GoalReaching2D-v0", 3, 3)
+        for k in ("qp-clf", "qp-clf-slack")
+    ]
     for row in rows:
         assert row["projection"] is False and row["episodes"] == 3
         assert row["collision_rate"] == 0

@@ -44,16 +44,19 @@ def tree_2d(clf: bool = False, goal=(-3.0, 3.0), center=(0.0, 0.0), **clf_kw) ->
     if clf:
         goal_leaf = ClfLeaf(goal_leaf, **clf_kw)
     root.add(Offset(np.asarray(goal, dtype=float)), goal_leaf)
-    root.add(CircleDistance(np.asarray(center, dtype=float), 1.0),
-             CollisionAvoidance(CollisionAvoidanceParams(epsilon=0.2), name="obstacle"))
+    root.add(
+        CircleDistance(np.asarray(center, dtype=float), 1.0),
+        CollisionAvoidance(CollisionAvoidanceParams(epsilon=0.2), name="obstacle"),
+    )
     return RMPTree(root, 2)
 
 
 def test_2d_reference_values_at_the_start():
     ev = tree_2d().evaluate(START_Q, START_QD)
     np.testing.assert_allclose(ev.f[0], [1.35577219, -1.27674044], atol=1e-8)
-    np.testing.assert_allclose(ev.M[0], [[1.01788078, -0.02288740], [-0.02288740, 1.02929587]],
-                               atol=1e-8)
+    np.testing.assert_allclose(
+        ev.M[0], [[1.01788078, -0.02288740], [-0.02288740, 1.02929587]], atol=1e-8
+    )
     np.testing.assert_allclose(ev.a[0], [1.30471726, -1.21139013], atol=1e-8)
     s, sd = tree_2d().leaf_states(START_Q, START_QD)["obstacle"]
     assert s[0, 0, 0] == pytest.approx(3.06078810, abs=1e-8)
@@ -63,6 +66,7 @@ def test_2d_reference_values_at_the_start():
 def _rk4(tree, q, qd, dt, steps, callback=None):
     def acc(q, qd):
         return tree.evaluate(q, qd).a
+
     for _ in range(steps):
         k1q, k1v = qd, acc(q, qd)
         k2q, k2v = qd + 0.5 * dt * k1v, acc(q + 0.5 * dt * k1q, qd + 0.5 * dt * k1v)
@@ -152,10 +156,14 @@ class Builder:
 
     def goal_leaf(self, K):
         w_l = float(self.rng.uniform(0.01, 2.0))
-        p = GoalAttractorParams(w_u=w_l + float(self.rng.uniform(0, 10)), w_l=w_l,
-                                sigma=float(self.rng.uniform(0.1, 2.0)),
-                                alpha=float(self.rng.uniform(0.3, 5.0)), eta=self.eta(0.1),
-                                gain=float(self.rng.uniform(0.2, 3.0)))
+        p = GoalAttractorParams(
+            w_u=w_l + float(self.rng.uniform(0, 10)),
+            w_l=w_l,
+            sigma=float(self.rng.uniform(0.1, 2.0)),
+            alpha=float(self.rng.uniform(0.3, 5.0)),
+            eta=self.eta(0.1),
+            gain=float(self.rng.uniform(0.2, 3.0)),
+        )
         return self.maybe_clf(GoalAttractor(p, name=next(self.names)), K, planar=True)
 
     def damper_leaf(self, K):
@@ -164,16 +172,22 @@ class Builder:
 
     def barrier_leaf(self, K, epsilon):
         p = CollisionAvoidanceParams(
-            epsilon=epsilon, alpha_b=float(self.rng.choice([1e-5, 1e-2])), eta=self.eta(0.1),
+            epsilon=epsilon,
+            alpha_b=float(self.rng.choice([1e-5, 1e-2])),
+            eta=self.eta(0.1),
             gate=self.draw(st.sampled_from(["quadratic", "exponential"]), label="gate"),
-            gate_sigma=float(self.rng.uniform(0.3, 2.0)))
+            gate_sigma=float(self.rng.uniform(0.3, 2.0)),
+        )
         leaf = self.maybe_clf(CollisionAvoidance(p, name=next(self.names)), K, planar=False)
         self.distance.append(leaf.name)
         return leaf
 
     def formation_leaf(self, K):
-        p = DistancePreservationParams(gain=float(self.rng.uniform(0.2, 3)), eta=self.eta(0.1),
-                                       w=float(self.rng.uniform(0.1, 10)))
+        p = DistancePreservationParams(
+            gain=float(self.rng.uniform(0.2, 3)),
+            eta=self.eta(0.1),
+            w=float(self.rng.uniform(0.1, 10)),
+        )
         return self.maybe_clf(DistancePreservation(p, name=next(self.names)), K, planar=False)
 
     def goal_point(self, dim):
@@ -223,8 +237,10 @@ class Builder:
         if N >= 2 and self.draw(st.booleans(), label="pair collision"):
             R = float(rng.uniform(0.2, 1.0))
             pairs = all_pairs(N)
-            root.add(PairwiseDistance(N, pairs, offset=R, scale=R),
-                     self.barrier_leaf(len(pairs), float(rng.choice([0.2, 1e-8]))))
+            root.add(
+                PairwiseDistance(N, pairs, offset=R, scale=R),
+                self.barrier_leaf(len(pairs), float(rng.choice([0.2, 1e-8]))),
+            )
             pair_R.append((pairs, R))
         if N >= 2 and self.draw(st.booleans(), label="formation"):
             pairs = all_pairs(N)
@@ -247,8 +263,9 @@ class Builder:
         actions = {}
         for name in self.clf_names:
             K, d = self.leaf_K[name]
-            kind = self.draw(st.sampled_from(["uniform", "extreme", "huge", "none"]),
-                             label="action")
+            kind = self.draw(
+                st.sampled_from(["uniform", "extreme", "huge", "none"]), label="action"
+            )
             if kind == "none":
                 continue
             if kind == "uniform":
@@ -269,10 +286,16 @@ class Builder:
                 if obstacles and rng.random() < 0.3:  # a robot close to an obstacle's barrier
                     robots, c, R = obstacles[0]
                     p[robots[0]] = c[b] + R * (1 + rng.uniform(s_min, 0.3)) * _unit(rng)
-                ok = all(np.linalg.norm(p[r] - c[b]) > R * (1 + s_min)
-                         for robots, c, R in obstacles for r in robots)
-                ok = ok and all(np.linalg.norm(p[i] - p[j]) > R * (1 + s_min)
-                                for pairs, R in pair_R for i, j in pairs)
+                ok = all(
+                    np.linalg.norm(p[r] - c[b]) > R * (1 + s_min)
+                    for robots, c, R in obstacles
+                    for r in robots
+                )
+                ok = ok and all(
+                    np.linalg.norm(p[i] - p[j]) > R * (1 + s_min)
+                    for pairs, R in pair_R
+                    for i, j in pairs
+                )
                 if ok:
                     out[b] = p
                     break
@@ -294,7 +317,7 @@ def _romberg_derivative(g, h0, levels=16, window=4):
     D = [(g(h0 / 2**i) - g(-h0 / 2**i)) / (2 * h0 / 2**i) for i in range(levels)]
     best_est = best_err = None
     for start in range(levels - window + 1):
-        row = D[start:start + window]
+        row = D[start : start + window]
         for j in range(1, window):  # eliminate the h^{2j} term
             prev = row[-1]
             row = [row[k + 1] + (row[k + 1] - row[k]) / (4**j - 1) for k in range(len(row) - 1)]
@@ -346,8 +369,11 @@ def evaluate_case(case):
     ev = case.tree.evaluate(case.q, case.qd, case.t, case.actions)
     states = case.tree.leaf_states(case.q, case.qd)
     scale = sum(
-        np.einsum("bki,bki->b", np.abs(states[name][1]),
-                  np.abs(le.f) + np.abs(le.geometry.xi) + np.abs(le.geometry.grad_phi))
+        np.einsum(
+            "bki,bki->b",
+            np.abs(states[name][1]),
+            np.abs(le.f) + np.abs(le.geometry.xi) + np.abs(le.geometry.grad_phi),
+        )
         for name, le in ev.leaves.items()
     )
     return ev, states, scale
@@ -364,8 +390,9 @@ def test_induction_lemma_and_certificate_on_random_trees(data):
     np.testing.assert_allclose(sum(le.vdot for le in ev.leaves.values()), ev.vdot)
     np.testing.assert_allclose(sum(le.bound for le in ev.leaves.values()), ev.bound)
     # resolve: M a = f
-    np.testing.assert_allclose(np.einsum("bij,bj->bi", ev.M, ev.a), ev.f, rtol=1e-9,
-                               atol=1e-9 * np.abs(ev.f).max())
+    np.testing.assert_allclose(
+        np.einsum("bij,bj->bi", ev.M, ev.a), ev.f, rtol=1e-9, atol=1e-9 * np.abs(ev.f).max()
+    )
 
     # the induction lemma: V̇ along the resolved dynamics is Σ_k ż_kᵀ(f_k + ξ_k + ∇Φ_k)
     fd, fd_err = fd_vdot(case.tree, case.q, case.qd, ev.a)
@@ -436,14 +463,15 @@ def test_pullback_equals_dense_pullback_from_finite_differences():
             return tree.leaf_states(qq, qd)[name][0].reshape(B, -1)
 
         for name, le in ev.leaves.items():
-            J = np.stack([(z(q + h * e, name) - z(q - h * e, name)) / (2 * h)
-                          for e in np.eye(n)], axis=-1)
+            J = np.stack(
+                [(z(q + h * e, name) - z(q - h * e, name)) / (2 * h) for e in np.eye(n)], axis=-1
+            )
             hh = 1e-4
             Jdqd = (z(q + hh * qd, name) - 2 * z(q, name) + z(q - hh * qd, name)) / hh**2
             K, d = le.f.shape[1:]
             Md = np.zeros((B, K * d, K * d))
             for k in range(K):
-                Md[:, k * d:(k + 1) * d, k * d:(k + 1) * d] = le.M[:, k]
+                Md[:, k * d : (k + 1) * d, k * d : (k + 1) * d] = le.M[:, k]
             f += np.einsum("bmn,bm->bn", J, le.f.reshape(B, -1) - np.einsum("bij,bj->bi", Md, Jdqd))
             M += np.einsum("bmi,bmk,bkj->bij", J, Md, J)
         np.testing.assert_allclose(ev.f, f, rtol=1e-5, atol=1e-5 * np.abs(f).max())
@@ -467,8 +495,10 @@ class _FixedData:
         if label in examples:
             return examples[label]
         choices = {
-            "nominal": ["potential", "gds"], "rate": ["metric", "plain"],
-            "weight": ["identity", "inverse_metric"], "gate": ["quadratic", "exponential"],
+            "nominal": ["potential", "gds"],
+            "rate": ["metric", "plain"],
+            "weight": ["identity", "inverse_metric"],
+            "gate": ["quadratic", "exponential"],
             "robot": ["compose", "node", "damper"],
             "action": ["uniform", "extreme", "huge", "none"],
         }
@@ -493,13 +523,19 @@ def _assert_evals_equal(batched, singles):
     for name, le in batched.leaves.items():
         for attr in ("f", "M", "vdot", "bound"):
             expect = np.concatenate([getattr(s.leaves[name], attr) for s in singles])
-            np.testing.assert_allclose(getattr(le, attr), expect, rtol=1e-13, atol=1e-13,
-                                       err_msg=f"{name}.{attr}")
+            np.testing.assert_allclose(
+                getattr(le, attr), expect, rtol=1e-13, atol=1e-13, err_msg=f"{name}.{attr}"
+            )
         if le.clf is not None:
             for attr in ("nominal", "active", "multiplier", "slack", "alpha"):
                 expect = np.concatenate([getattr(s.leaves[name].clf, attr) for s in singles])
-                np.testing.assert_allclose(getattr(le.clf, attr), expect, rtol=1e-13,
-                                           atol=1e-13, err_msg=f"{name}.clf.{attr}")
+                np.testing.assert_allclose(
+                    getattr(le.clf, attr),
+                    expect,
+                    rtol=1e-13,
+                    atol=1e-13,
+                    err_msg=f"{name}.clf.{attr}",
+                )
 
 
 @pytest.mark.parametrize("clf", [False, True])
@@ -517,20 +553,32 @@ def test_batch_equals_single_evaluations_with_per_instance_goals(clf):
     ev = batched.evaluate(q, qd, t, actions)
     singles = [
         tree_2d(clf, goal=goals[b], center=centers[b], **kw).evaluate(
-            q[b:b + 1], qd[b:b + 1], t[b], {"goal": actions["goal"][b:b + 1]} if clf else None)
+            q[b : b + 1], qd[b : b + 1], t[b], {"goal": actions["goal"][b : b + 1]} if clf else None
+        )
         for b in range(B)
     ]
     _assert_evals_equal(ev, singles)
     taken = [
-        batched.take(np.array([b])).evaluate(q[b:b + 1], qd[b:b + 1], t[b:b + 1],
-                                              {"goal": actions["goal"][b:b + 1]} if clf else None)
+        batched.take(np.array([b])).evaluate(
+            q[b : b + 1],
+            qd[b : b + 1],
+            t[b : b + 1],
+            {"goal": actions["goal"][b : b + 1]} if clf else None,
+        )
         for b in range(B)
     ]
     _assert_evals_equal(ev, taken)
     V = batched.lyapunov(q, qd)
     np.testing.assert_allclose(
-        V, [tree_2d(clf, goal=goals[b], center=centers[b], **kw).lyapunov(q[b:b + 1],
-            qd[b:b + 1])[0] for b in range(B)], rtol=1e-14)
+        V,
+        [
+            tree_2d(clf, goal=goals[b], center=centers[b], **kw).lyapunov(
+                q[b : b + 1], qd[b : b + 1]
+            )[0]
+            for b in range(B)
+        ],
+        rtol=1e-14,
+    )
 
 
 def test_batch_equals_single_evaluations_on_random_multi_robot_trees():
@@ -556,16 +604,20 @@ def test_multi_robot_tree_shapes_and_symmetry():
     goals = 10 * np.stack([np.cos(th), np.sin(th)], 1)
     root = Node()
     root.add(Offset(goals.reshape(-1)), GoalAttractor(name="goal"))
-    root.add(PairwiseDistance(N, all_pairs(N), offset=1.0, scale=1.0),
-             CollisionAvoidance(CollisionAvoidanceParams(epsilon=1e-8), name="pairs"))
+    root.add(
+        PairwiseDistance(N, all_pairs(N), offset=1.0, scale=1.0),
+        CollisionAvoidance(CollisionAvoidanceParams(epsilon=1e-8), name="pairs"),
+    )
     tree = RMPTree(root, 2 * N)
     q = -goals.reshape(1, -1)
     qd = np.zeros_like(q)
     ev = tree.evaluate(q, qd)
     a = ev.a.reshape(N, 2)
     # rotate robot 0's acceleration by θ_i: robot i's
-    rot = np.stack([np.cos(th) * a[0, 0] - np.sin(th) * a[0, 1],
-                    np.sin(th) * a[0, 0] + np.cos(th) * a[0, 1]], 1)
+    rot = np.stack(
+        [np.cos(th) * a[0, 0] - np.sin(th) * a[0, 1], np.sin(th) * a[0, 0] + np.cos(th) * a[0, 1]],
+        1,
+    )
     np.testing.assert_allclose(a, rot, atol=1e-12)
     assert ev.leaves["pairs"].f.shape == (1, 45, 1)
     assert ev.leaves["goal"].M.shape == (1, N, 2, 2)
@@ -577,8 +629,12 @@ def test_multi_robot_tree_shapes_and_symmetry():
 
 def test_bad_shapes_and_values_raise():
     tree = tree_2d()
-    for q, qd in [(np.zeros(2), np.zeros(2)), (np.zeros((1, 3)), np.zeros((1, 3))),
-                  (np.zeros((2, 2)), np.zeros((1, 2))), (np.zeros((1, 2, 1)), np.zeros((1, 2, 1)))]:
+    for q, qd in [
+        (np.zeros(2), np.zeros(2)),
+        (np.zeros((1, 3)), np.zeros((1, 3))),
+        (np.zeros((2, 2)), np.zeros((1, 2))),
+        (np.zeros((1, 2, 1)), np.zeros((1, 2, 1))),
+    ]:
         with pytest.raises(ValueError, match="shape"):
             tree.evaluate(q, qd)
         with pytest.raises(ValueError, match="shape"):

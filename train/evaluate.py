@@ -30,9 +30,18 @@ from rmp_gym.qp_clf import QP_CONTROLLERS, attach_qp_controller
 
 SCRIPTED = ("gds", "potential", "spiral", "sinusoidal", "random")
 CONTROLLERS = ("pretrained",) + SCRIPTED + ("ppo-unfiltered",) + QP_CONTROLLERS
-COLUMNS = ("controller", "projection", "success_rate", "collision_rate", "lyapunov_violations",
-           "mean_return", "mean_time_to_goal", "min_clearance", "projection_rate",
-           "infeasible_steps")
+COLUMNS = (
+    "controller",
+    "projection",
+    "success_rate",
+    "collision_rate",
+    "lyapunov_violations",
+    "mean_return",
+    "mean_time_to_goal",
+    "min_clearance",
+    "projection_rate",
+    "infeasible_steps",
+)
 
 
 def resolve_controller(name: str, env_id: str, seed: int):
@@ -52,13 +61,13 @@ def resolve_controller(name: str, env_id: str, seed: int):
     return agent, dict(agent.env_kwargs), None
 
 
-def evaluate_controller(name: str, env_id: str, episodes: int, seed: int,
-                        extra_kwargs: dict | None = None) -> dict:
+def evaluate_controller(
+    name: str, env_id: str, episodes: int, seed: int, extra_kwargs: dict | None = None
+) -> dict:
     """Run ``episodes`` seeded episodes of one controller; the result row of the table."""
     agent, kwargs, qp_kind = resolve_controller(name, env_id, seed)
     kwargs.update(extra_kwargs or {})
-    env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point",
-                       **kwargs)
+    env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point", **kwargs)
     qp = None if qp_kind is None else attach_qp_controller(env.unwrapped.task, qp_kind)
     space = env.single_action_space
     certified = bool(kwargs.get("projection", True)) and qp is None
@@ -74,6 +83,7 @@ def evaluate_controller(name: str, env_id: str, episodes: int, seed: int,
 
 def markdown_table(rows: list[dict]) -> str:
     """The results as a markdown table (means ± standard deviations)."""
+
     def cell(row, key):
         value = row.get(key)
         if value is None:
@@ -93,14 +103,18 @@ def markdown_table(rows: list[dict]) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--env", required=True, help="environment id, e.g. rmp_gym/GoalReaching2D-v0")
-    ap.add_argument("--controllers", required=True,
-                    help=f"comma-separated names from {', '.join(CONTROLLERS)} or agent paths")
+    ap.add_argument(
+        "--controllers",
+        required=True,
+        help=f"comma-separated names from {', '.join(CONTROLLERS)} or agent paths",
+    )
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--json", required=True, help="where to write the results JSON")
     ap.add_argument("--md", default=None, help="where to write a markdown table")
-    ap.add_argument("--num-robots", type=int, default=None,
-                    help="robots of the multi-robot environment")
+    ap.add_argument(
+        "--num-robots", type=int, default=None, help="robots of the multi-robot environment"
+    )
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
@@ -108,16 +122,19 @@ def main(argv=None):
     rows = []
     for name in [c.strip() for c in args.controllers.split(",") if c.strip()]:
         row = evaluate_controller(name, args.env, args.episodes, args.seed, extra)
-        print(f"{name:>15}: success {row['success_rate']:.2f}  collisions "
-              f"{row['collision_rate']:.2f}  V violations {row['lyapunov_violations']}",
-              flush=True)
+        print(
+            f"{name:>15}: success {row['success_rate']:.2f}  collisions "
+            f"{row['collision_rate']:.2f}  V violations {row['lyapunov_violations']}",
+            flush=True,
+        )
         rows.append(row)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps({"results": rows}, indent=2))
     table = markdown_table(rows)
     if args.md:
-        Path(args.md).write_text(f"# {args.env}: {args.episodes} episodes, seed {args.seed}\n\n"
-                                 + table)
+        Path(args.md).write_text(
+            f"# {args.env}: {args.episodes} episodes, seed {args.seed}\n\n" + table
+        )
     print(table)
     return rows
 

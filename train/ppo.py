@@ -40,8 +40,9 @@ def make_vec(env_id: str, num_envs: int, env_kwargs: dict, seed: int):
     import rmp_gym  # noqa: F401  (registers the environments)
     from rmp_gym.wrappers.sb3 import SB3VecEnv
 
-    venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
-                        **env_kwargs)
+    venv = gym.make_vec(
+        env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs
+    )
     return VecMonitor(SB3VecEnv(venv, seed=seed), info_keywords=("is_success", "cost"))
 
 
@@ -67,7 +68,8 @@ def check_resumable(out: Path, env_id: str, env_kwargs: dict) -> None:
     if record.get("env") != env_id or record.get("env_kwargs") != env_kwargs:
         raise ValueError(
             f"{out} holds a run of {record.get('env')} with {record.get('env_kwargs')}; "
-            f"cannot resume it as {env_id} with {env_kwargs} (use another --out)")
+            f"cannot resume it as {env_id} with {env_kwargs} (use another --out)"
+        )
 
 
 def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Path, n_envs: int):
@@ -85,8 +87,12 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
     ev = cfg.get("eval", {})
     episodes = int(ev.get("episodes", 32))
     eval_env = SafetyMonitor(make_vec(env_id, min(episodes, 16), env_kwargs, seed + 10_000))
-    eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
-                            clip_obs=cfg.get("normalize", {}).get("clip_obs", 10.0))
+    eval_env = VecNormalize(
+        eval_env,
+        training=False,
+        norm_reward=False,
+        clip_obs=cfg.get("normalize", {}).get("clip_obs", 10.0),
+    )
 
     class LogSafety(BaseCallback):
         """After each evaluation: log and print the safety tallies of the eval episodes."""
@@ -96,26 +102,48 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
             for key, value in stats.items():
                 self.logger.record(f"eval/{key}", value)
             parent = self.parent
-            print(f"[eval] steps={self.num_timesteps} reward={parent.last_mean_reward:.2f} "
-                  f"success={stats['success_rate']:.2f} collision_steps={stats['collision_steps']} "
-                  f"V_violations={stats['lyapunov_violations']}", flush=True)
-            entry = {"timesteps": int(self.num_timesteps),
-                     "mean_reward": float(parent.last_mean_reward), **stats}
+            print(
+                f"[eval] steps={self.num_timesteps} reward={parent.last_mean_reward:.2f} "
+                f"success={stats['success_rate']:.2f} collision_steps={stats['collision_steps']} "
+                f"V_violations={stats['lyapunov_violations']}",
+                flush=True,
+            )
+            entry = {
+                "timesteps": int(self.num_timesteps),
+                "mean_reward": float(parent.last_mean_reward),
+                **stats,
+            }
             with open(out / "evaluations.jsonl", "a") as fh:
                 fh.write(json.dumps(entry) + "\n")
             return True
 
     freq = max(int(ev.get("freq", 20_000)) // n_envs, 1)
-    eval_cb = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=freq,
-                           deterministic=True, callback_after_eval=LogSafety(), verbose=0)
+    eval_cb = EvalCallback(
+        eval_env,
+        n_eval_episodes=episodes,
+        eval_freq=freq,
+        deterministic=True,
+        callback_after_eval=LogSafety(),
+        verbose=0,
+    )
     ck = cfg.get("checkpoint", {})
-    ck_cb = CheckpointCallback(save_freq=max(int(ck.get("freq", 20_000)) // n_envs, 1),
-                               save_path=str(out / "checkpoints"), save_vecnormalize=True)
+    ck_cb = CheckpointCallback(
+        save_freq=max(int(ck.get("freq", 20_000)) // n_envs, 1),
+        save_path=str(out / "checkpoints"),
+        save_vecnormalize=True,
+    )
     return CallbackList([eval_cb, ck_cb])
 
 
-def train(cfg: dict, seed: int, out, env_id: str | None = None, projection: bool = True,
-          progress_bar: bool = True, config_path: str | None = None) -> Path:
+def train(
+    cfg: dict,
+    seed: int,
+    out,
+    env_id: str | None = None,
+    projection: bool = True,
+    progress_bar: bool = True,
+    config_path: str | None = None,
+) -> Path:
     """Train (or resume) a PPO agent as ``cfg`` says (read from ``config_path``, if from a
     file); returns the output folder."""
     import torch
@@ -140,30 +168,58 @@ def train(cfg: dict, seed: int, out, env_id: str | None = None, projection: bool
         model = PPO.load(ckpt, env=venv, device="cpu")
         print(f"resuming from {ckpt.name} at {model.num_timesteps} steps", flush=True)
     else:
-        venv = VecNormalize(venv, norm_obs=norm.get("norm_obs", True),
-                            norm_reward=norm.get("norm_reward", True),
-                            clip_obs=norm.get("clip_obs", 10.0), gamma=cfg["ppo"]["gamma"])
+        venv = VecNormalize(
+            venv,
+            norm_obs=norm.get("norm_obs", True),
+            norm_reward=norm.get("norm_reward", True),
+            clip_obs=norm.get("clip_obs", 10.0),
+            gamma=cfg["ppo"]["gamma"],
+        )
         p = dict(cfg["ppo"])
-        policy_kwargs = {"net_arch": p.pop("net_arch", [64, 64]),
-                         "log_std_init": p.pop("log_std_init", 0.0)}
-        model = PPO("MlpPolicy", venv, seed=seed, device="cpu", policy_kwargs=policy_kwargs,
-                    tensorboard_log=str(out / "tb"), verbose=0, **p)
+        policy_kwargs = {
+            "net_arch": p.pop("net_arch", [64, 64]),
+            "log_std_init": p.pop("log_std_init", 0.0),
+        }
+        model = PPO(
+            "MlpPolicy",
+            venv,
+            seed=seed,
+            device="cpu",
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=str(out / "tb"),
+            verbose=0,
+            **p,
+        )
     remaining = total - model.num_timesteps
-    record = {"env": env_id, "env_kwargs": env_kwargs, "seed": seed, "config": cfg,
-              "command": None if config_path is None else
-              f"python -m train.ppo --config {config_path} --seed {seed} --out {out}"
-              + ("" if projection else " --no-projection")}
+    record = {
+        "env": env_id,
+        "env_kwargs": env_kwargs,
+        "seed": seed,
+        "config": cfg,
+        "command": None
+        if config_path is None
+        else f"python -m train.ppo --config {config_path} --seed {seed} --out {out}"
+        + ("" if projection else " --no-projection"),
+    }
     (out / "agent.json").write_text(json.dumps(record, indent=2))
     start = time.time()
     if remaining > 0:
         callbacks = build_callbacks(cfg, env_id, env_kwargs, seed, out, n_envs)
-        model.learn(remaining, callback=callbacks, reset_num_timesteps=ckpt is None,
-                    progress_bar=progress_bar, tb_log_name="ppo")
+        model.learn(
+            remaining,
+            callback=callbacks,
+            reset_num_timesteps=ckpt is None,
+            progress_bar=progress_bar,
+            tb_log_name="ppo",
+        )
     wall = time.time() - start
     model.save(out / "model.zip")
     venv.save(str(out / "vecnormalize.pkl"))
-    record.update(wall_clock_s=round(wall, 1), timesteps=int(model.num_timesteps),
-                  steps_per_s=round(max(remaining, 0) / max(wall, 1e-9), 1))
+    record.update(
+        wall_clock_s=round(wall, 1),
+        timesteps=int(model.num_timesteps),
+        steps_per_s=round(max(remaining, 0) / max(wall, 1e-9), 1),
+    )
     (out / "agent.json").write_text(json.dumps(record, indent=2))
     print(f"saved {out}/model.zip after {model.num_timesteps} steps ({wall:.0f} s)", flush=True)
     return out
@@ -175,14 +231,23 @@ def main(argv=None):
     ap.add_argument("--env", default=None, help="environment id (default: the config's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True, help="output folder (resumed if it has checkpoints)")
-    ap.add_argument("--no-projection", action="store_true",
-                    help="train the unfiltered baseline (projection=False)")
+    ap.add_argument(
+        "--no-projection",
+        action="store_true",
+        help="train the unfiltered baseline (projection=False)",
+    )
     ap.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = ap.parse_args(argv)
     np.set_printoptions(precision=3)
-    train(load_config(args.config), args.seed, args.out, args.env,
-          projection=not args.no_projection, progress_bar=not args.no_progress,
-          config_path=args.config)
+    train(
+        load_config(args.config),
+        args.seed,
+        args.out,
+        args.env,
+        projection=not args.no_projection,
+        progress_bar=not args.no_progress,
+        config_path=args.config,
+    )
 
 
 if __name__ == "__main__":

@@ -40,8 +40,11 @@ class SafetyMonitor(VecEnvWrapper):
 
     def pop_stats(self) -> dict:
         """The tallies since the last call, then cleared."""
-        stats = {"episodes": self.episodes,
-                 "success_rate": self.successes / max(self.episodes, 1),
-                 "collision_steps": self.collisions, "lyapunov_violations": self.violations}
+        stats = {
+            "episodes": self.episodes,
+            "success_rate": self.successes / max(self.episodes, 1),
+            "collision_steps": self.collisions,
+            "lyapunov_violations": self.violations,
+        }
         self._clear()
         return stats

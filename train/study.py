@@ -27,10 +27,26 @@ STUDY = {
     "rmp_gym/MultiRobotGoalReaching-v0": "train/configs/multi_robot.toml",
     "rmp_gym/FormationPreservation-v0": "train/configs/formation.toml",
 }
-COMPARED = ("pretrained", "gds", "potential", "spiral", "sinusoidal", "random",
-            "ppo-unfiltered", "qp-clf", "qp-clf-slack")
-METRICS = ("success_rate", "collision_rate", "lyapunov_violations", "mean_return",
-           "mean_time_to_goal", "min_clearance", "projection_rate")
+COMPARED = (
+    "pretrained",
+    "gds",
+    "potential",
+    "spiral",
+    "sinusoidal",
+    "random",
+    "ppo-unfiltered",
+    "qp-clf",
+    "qp-clf-slack",
+)
+METRICS = (
+    "success_rate",
+    "collision_rate",
+    "lyapunov_violations",
+    "mean_return",
+    "mean_time_to_goal",
+    "min_clearance",
+    "projection_rate",
+)
 
 
 def run_folder(out: Path, env_id: str, seed: int, projection: bool) -> Path:
@@ -41,8 +57,15 @@ def run_folder(out: Path, env_id: str, seed: int, projection: bool) -> Path:
 def _train_one(cfg: dict, seed: int, folder: Path, env_id: str, projection: bool) -> str:
     print(f"training {folder.name}", flush=True)
     try:
-        train(cfg, seed, folder, env_id, projection=projection, progress_bar=False,
-              config_path=STUDY[env_id])
+        train(
+            cfg,
+            seed,
+            folder,
+            env_id,
+            projection=projection,
+            progress_bar=False,
+            config_path=STUDY[env_id],
+        )
     except (ValueError, RuntimeError) as err:  # PPO's parameters became NaN, say
         if projection:
             raise
@@ -124,8 +147,11 @@ def aggregate(rows: list[dict]) -> dict:
 
 def curves(folders: list[Path]) -> dict[str, np.ndarray]:
     """Learning curves of the runs, on the evaluation steps they share."""
-    logs = [[json.loads(line) for line in (f / "evaluations.jsonl").read_text().splitlines()]
-            for f in folders if (f / "evaluations.jsonl").exists()]
+    logs = [
+        [json.loads(line) for line in (f / "evaluations.jsonl").read_text().splitlines()]
+        for f in folders
+        if (f / "evaluations.jsonl").exists()
+    ]
     if not logs:
         return {}
     n = min(len(log) for log in logs)
@@ -174,19 +200,27 @@ def first_success(folder: Path, threshold: float = 0.9):
 def write_doc(out: Path, doc: Path, seeds: int, episodes: int, eval_seed: int):
     figures = doc.parent / "figures" / "results"
     figures.mkdir(parents=True, exist_ok=True)
-    lines = ["# Results: learned nominal controllers under RMPflow-CLF", "",
-             "Regenerate (trains every run that is missing, then evaluates):", "",
-             "```bash", f"python -m train.study --out {out} --doc {doc} --seeds {seeds}", "```",
-             "", f"Each final agent is evaluated on {episodes} held-out episodes (seed "
-             f"{eval_seed}); the tables give the mean ± standard deviation across {seeds} "
-             "training seeds of each agent's per-run metric. `lyapunov_violations` counts "
-             "steps where V rose by more than 1e-9·max(1, |V|); `projection_rate` is the "
-             "fraction of steps where the projection changed the nominal (0 without it). "
-             "The first evaluation comes after 20 000 steps: every projected run already "
-             "succeeds there, because the base nominal under the projection reaches the goal "
-             "by itself; what training buys is time to goal. Without the projection the "
-             "nominal has no damping at all (the CLF is what dissipates energy), and in the "
-             "multi-robot task near-contact flings make the unfiltered runs diverge.", ""]
+    lines = [
+        "# Results: learned nominal controllers under RMPflow-CLF",
+        "",
+        "Regenerate (trains every run that is missing, then evaluates):",
+        "",
+        "```bash",
+        f"python -m train.study --out {out} --doc {doc} --seeds {seeds}",
+        "```",
+        "",
+        f"Each final agent is evaluated on {episodes} held-out episodes (seed "
+        f"{eval_seed}); the tables give the mean ± standard deviation across {seeds} "
+        "training seeds of each agent's per-run metric. `lyapunov_violations` counts "
+        "steps where V rose by more than 1e-9·max(1, |V|); `projection_rate` is the "
+        "fraction of steps where the projection changed the nominal (0 without it). "
+        "The first evaluation comes after 20 000 steps: every projected run already "
+        "succeeds there, because the base nominal under the projection reaches the goal "
+        "by itself; what training buys is time to goal. Without the projection the "
+        "nominal has no damping at all (the CLF is what dissipates energy), and in the "
+        "multi-robot task near-contact flings make the unfiltered runs diverge.",
+        "",
+    ]
     for env_id in STUDY:
         name = env_id.split("/")[1]
         rows, data, speed, notes = [], {}, [], []
@@ -198,29 +232,55 @@ def write_doc(out: Path, doc: Path, seeds: int, episodes: int, eval_seed: int):
                 continue
             label = "ppo (projected)" if projection else "ppo-unfiltered"
             if lost:
-                notes.append(f"{label}: {len(lost)} of {seeds} runs diverged (NaN parameters) "
-                             f"before their first checkpoint and have no agent: "
-                             f"{', '.join(lost)}; the row is over the other seeds.")
+                notes.append(
+                    f"{label}: {len(lost)} of {seeds} runs diverged (NaN parameters) "
+                    f"before their first checkpoint and have no agent: "
+                    f"{', '.join(lost)}; the row is over the other seeds."
+                )
             per_seed = [evaluate_controller(str(f), env_id, episodes, eval_seed) for f in folders]
             row = {"controller": label, "projection": projection, **aggregate(per_seed)}
             rows.append(row)
             data[label] = curves(folders)
             for f in folders:
                 rec = json.loads((f / "agent.json").read_text())
-                steps = rec["timesteps"] if "diverged" not in rec else \
-                    f"{rec['timesteps']} (diverged: the last checkpoint)"
-                speed.append((label, f.name, steps, rec.get("wall_clock_s"),
-                              rec.get("steps_per_s"), first_success(f) if projection else None))
+                steps = (
+                    rec["timesteps"]
+                    if "diverged" not in rec
+                    else f"{rec['timesteps']} (diverged: the last checkpoint)"
+                )
+                speed.append(
+                    (
+                        label,
+                        f.name,
+                        steps,
+                        rec.get("wall_clock_s"),
+                        rec.get("steps_per_s"),
+                        first_success(f) if projection else None,
+                    )
+                )
         if not rows:
             continue
         plot_curves(figures / f"{name}_curves.png", data)
         baselines = [evaluate_controller(c, env_id, episodes, eval_seed) for c in COMPARED]
-        lines += [f"## {name}", "", "Across training seeds:", "", markdown_table(rows), *notes,
-                  "", "The shipped agents (seed 0) beside the paper's controllers and the "
-                  "baselines, on the same episodes:", "", markdown_table(baselines), "",
-                  f"![learning curves](figures/results/{name}_curves.png)", "",
-                  "| run | steps | wall-clock (s) | env-steps/s incl. learning "
-                  "| first eval ≥ 0.9 success (steps, s) |", "|---|---|---|---|---|"]
+        lines += [
+            f"## {name}",
+            "",
+            "Across training seeds:",
+            "",
+            markdown_table(rows),
+            *notes,
+            "",
+            "The shipped agents (seed 0) beside the paper's controllers and the "
+            "baselines, on the same episodes:",
+            "",
+            markdown_table(baselines),
+            "",
+            f"![learning curves](figures/results/{name}_curves.png)",
+            "",
+            "| run | steps | wall-clock (s) | env-steps/s incl. learning "
+            "| first eval ≥ 0.9 success (steps, s) |",
+            "|---|---|---|---|---|",
+        ]
         for _, run, steps, wall, sps, first in speed:
             first_txt = "–" if first is None else f"{first[0]}, {first[1]:.0f}"
             wall, sps = ("–" if x is None else x for x in (wall, sps))
@@ -235,14 +295,18 @@ def main(argv=None):
     ap.add_argument("--out", default="runs/study")
     ap.add_argument("--doc", default="docs/results.md")
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--timesteps", type=int, default=None,
-                    help="override every config's total_timesteps")
+    ap.add_argument(
+        "--timesteps", type=int, default=None, help="override every config's total_timesteps"
+    )
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--eval-seed", type=int, default=777_000)
     ap.add_argument("--jobs", type=int, default=2, help="training runs in parallel")
     ap.add_argument("--no-train", action="store_true", help="only evaluate finished runs")
-    ap.add_argument("--ship", action="store_true",
-                    help="copy the seed-0 runs into agents/pretrained before evaluating")
+    ap.add_argument(
+        "--ship",
+        action="store_true",
+        help="copy the seed-0 runs into agents/pretrained before evaluating",
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     if not args.no_train:

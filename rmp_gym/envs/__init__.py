@@ -18,7 +18,14 @@ from .goal_reaching_2d import GoalReaching2DEnv, GoalReaching2DVectorEnv
 from .multi_robot import MultiRobotGoalReachingEnv, MultiRobotGoalReachingVectorEnv
 
 __all__ = [
-    "INFO_KEYS", "FormationPreservationEnv", "FormationPreservationVectorEnv",
-    "GoalReaching2DEnv", "GoalReaching2DVectorEnv", "MultiRobotGoalReachingEnv",
-    "MultiRobotGoalReachingVectorEnv", "RMPEnv", "RMPVectorEnv", "TaskCore",
+    "INFO_KEYS",
+    "FormationPreservationEnv",
+    "FormationPreservationVectorEnv",
+    "GoalReaching2DEnv",
+    "GoalReaching2DVectorEnv",
+    "MultiRobotGoalReachingEnv",
+    "MultiRobotGoalReachingVectorEnv",
+    "RMPEnv",
+    "RMPVectorEnv",
+    "TaskCore",
 ]

@@ -21,8 +21,7 @@ RENDER_MODES = ["rgb_array"]
 
 def _check_render_mode(render_mode):
     if render_mode is not None and render_mode not in RENDER_MODES:
-        raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, "
-                         f"got {render_mode!r}")
+        raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
 
 
 class RMPEnv(gym.Env):
@@ -58,8 +57,13 @@ class RMPEnv(gym.Env):
     def step(self, action):
         a = self.core.check_action(action, None)
         reward, terminated, _, info = self.core.step(a)
-        return (self.core.observe()[0], float(reward[0]), bool(terminated[0]), False,
-                single_info(info))
+        return (
+            self.core.observe()[0],
+            float(reward[0]),
+            bool(terminated[0]),
+            False,
+            single_info(info),
+        )
 
     def render(self):
         renderer = _renderer(self)
@@ -80,21 +84,28 @@ class RMPVectorEnv(VectorEnv):
     returned observation and ``info`` are those of the new episode.
     """
 
-    metadata = {"render_modes": RENDER_MODES, "render_fps": 20,
-                "autoreset_mode": AutoresetMode.SAME_STEP}
+    metadata = {
+        "render_modes": RENDER_MODES,
+        "render_fps": 20,
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+    }
     core_class: type[TaskCore]
     default_max_episode_steps: int | None = None
 
-    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
-                 render_mode: str | None = None, **kwargs: Any):
+    def __init__(
+        self,
+        num_envs: int = 1,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ):
         _check_render_mode(render_mode)
         if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if max_episode_steps is None:
             max_episode_steps = self.default_max_episode_steps
         self.num_envs = int(num_envs)
-        self.core = self.core_class(self.num_envs, max_episode_steps=max_episode_steps,
-                                    **kwargs)
+        self.core = self.core_class(self.num_envs, max_episode_steps=max_episode_steps, **kwargs)
         self.max_episode_steps = self.core.max_episode_steps
         self.single_observation_space = self.core.observation_space
         self.single_action_space = self.core.action_space
@@ -131,8 +142,12 @@ class RMPVectorEnv(VectorEnv):
         # Options with a leading num_envs axis are restricted to the instances being reset.
         for key, value in list(options.items()):
             arr = np.asarray(value)
-            if arr.ndim >= 1 and arr.shape[0] == self.num_envs and len(index) != self.num_envs \
-                    and arr.shape[1:] in (self.core.position_shape, self.core.goal_shape):
+            if (
+                arr.ndim >= 1
+                and arr.shape[0] == self.num_envs
+                and len(index) != self.num_envs
+                and arr.shape[1:] in (self.core.position_shape, self.core.goal_shape)
+            ):
                 options[key] = arr[index]
         self.core.reset(self.np_random, index, options)
         obs = self.core.observe()
@@ -194,8 +209,9 @@ class RMPVectorEnv(VectorEnv):
 def _renderer(env):
     """The env's renderer, made on first use; ``None`` (with a warning) without a render mode."""
     if env.render_mode is None:
-        gym.logger.warn("render() was called without a render_mode; create the env with "
-                        "render_mode='rgb_array'")
+        gym.logger.warn(
+            "render() was called without a render_mode; create the env with render_mode='rgb_array'"
+        )
         return None
     if env._renderer is None:
         from .rendering import Renderer

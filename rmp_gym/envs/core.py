@@ -24,9 +24,21 @@ from ..tasks import Task
 
 #: The ``info`` keys of every ``reset`` and ``step`` (DESIGN §3.4), in order.
 INFO_KEYS = (
-    "position", "velocity", "time", "lyapunov", "lyapunov_rate", "lyapunov_rate_bound",
-    "clf_active", "nominal_force", "projected_force", "min_clearance", "collision", "cost",
-    "is_success", "substeps", "depth_limit_hit",
+    "position",
+    "velocity",
+    "time",
+    "lyapunov",
+    "lyapunov_rate",
+    "lyapunov_rate_bound",
+    "clf_active",
+    "nominal_force",
+    "projected_force",
+    "min_clearance",
+    "collision",
+    "cost",
+    "is_success",
+    "substeps",
+    "depth_limit_hit",
 )
 
 #: An episode ends when a coordinate or velocity reaches this size (task units, units/s): the
@@ -64,9 +76,18 @@ class TaskCore:
     task_class: type[Task]
     params_class: type
 
-    def __init__(self, batch: int, *, nominal: str = "potential", action_scale=None,
-                 projection: bool = True, dt=None, goal=None, params=None,
-                 max_episode_steps: int | None = None):
+    def __init__(
+        self,
+        batch: int,
+        *,
+        nominal: str = "potential",
+        action_scale=None,
+        projection: bool = True,
+        dt=None,
+        goal=None,
+        params=None,
+        max_episode_steps: int | None = None,
+    ):
         if not isinstance(nominal, str) or nominal not in NOMINALS:
             raise ValueError(f"unknown nominal {nominal!r}; choose one of {sorted(NOMINALS)}")
         if not isinstance(projection, bool | np.bool_):
@@ -74,20 +95,24 @@ class TaskCore:
         params = self.make_params(params)
         control = params.control
         if action_scale is not None:
-            control = replace(control, action_scale=positive_number("action_scale",
-                                                                    action_scale))
+            control = replace(control, action_scale=positive_number("action_scale", action_scale))
         if dt is not None:
             control = replace(control, dt=positive_number("dt", dt))
         params = replace(params, control=control)
         if max_episode_steps is not None:
-            if isinstance(max_episode_steps, bool) or int(max_episode_steps) != max_episode_steps \
-                    or max_episode_steps < 1:
+            if (
+                isinstance(max_episode_steps, bool)
+                or int(max_episode_steps) != max_episode_steps
+                or max_episode_steps < 1
+            ):
                 raise ValueError(
-                    f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
+                    f"max_episode_steps must be a positive integer, got {max_episode_steps!r}"
+                )
             max_episode_steps = int(max_episode_steps)
         self.max_episode_steps = max_episode_steps
-        self.task = self.task_class(batch, params=params, nominal=nominal,
-                                    projection=bool(projection))
+        self.task = self.task_class(
+            batch, params=params, nominal=nominal, projection=bool(projection)
+        )
         self.params = params
         self.batch = self.task.batch
         self.num_robots, self.num_goals = self.task.num_robots, self.task.num_goals
@@ -104,8 +129,9 @@ class TaskCore:
         self.steps = np.zeros(self.batch, dtype=np.int64)
         self.ready = np.zeros(self.batch, dtype=bool)
         low, high = self.observation_bounds()
-        self.observation_space = spaces.Box(low.astype(np.float32), high.astype(np.float32),
-                                            dtype=np.float32)
+        self.observation_space = spaces.Box(
+            low.astype(np.float32), high.astype(np.float32), dtype=np.float32
+        )
         self.action_space = spaces.Box(-1.0, 1.0, (2 * self.num_goals,), dtype=np.float32)
         self.recorder = None  # a rendering.History when rendering, else None
 
@@ -171,8 +197,9 @@ class TaskCore:
         try:
             a = np.asarray(action, dtype=float)
         except (TypeError, ValueError):
-            raise ValueError(f"action must be an array of numbers of shape {lead + (2 * G,)}, "
-                             f"got {action!r}") from None
+            raise ValueError(
+                f"action must be an array of numbers of shape {lead + (2 * G,)}, got {action!r}"
+            ) from None
         if a.shape not in (lead + (2 * G,), lead + (G, 2)):
             raise ValueError(f"action must have shape {lead + (2 * G,)}, got {a.shape}")
         if not np.isfinite(a).all():
@@ -190,8 +217,9 @@ class TaskCore:
         options = dict(options or {})
         unknown = set(options) - set(RESET_OPTIONS)
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; "
-                             f"accepted: {list(RESET_OPTIONS)}")
+            raise ValueError(
+                f"unknown reset options {sorted(unknown)}; accepted: {list(RESET_OPTIONS)}"
+            )
         n = len(index)
         if n == 0:
             return
@@ -202,8 +230,9 @@ class TaskCore:
             qd = np.zeros_like(q)
             goal = self.goal_for_start(q, goal)
         if "start_velocity" in options:
-            qd = self._one_per_instance("start_velocity", options["start_velocity"],
-                                        self.position_shape, n).reshape(n, -1)
+            qd = self._one_per_instance(
+                "start_velocity", options["start_velocity"], self.position_shape, n
+            ).reshape(n, -1)
         if "goal" in options:
             goal = self._one_per_instance("goal", options["goal"], self.goal_shape, n)
         elif self.fixed_goal is not None:
@@ -230,9 +259,14 @@ class TaskCore:
         collision = clear <= 0.0
         info = self._state_info(q, qd, self.t[index], self.V[index])
         info.update(self._certificate(ev))
-        info.update(min_clearance=clear, collision=collision, cost=collision.astype(float),
-                    is_success=self.task.success(self.q, self.qd)[index],
-                    substeps=np.zeros(n, dtype=np.int64), depth_limit_hit=np.zeros(n, bool))
+        info.update(
+            min_clearance=clear,
+            collision=collision,
+            cost=collision.astype(float),
+            is_success=self.task.success(self.q, self.qd)[index],
+            substeps=np.zeros(n, dtype=np.int64),
+            depth_limit_hit=np.zeros(n, bool),
+        )
         return {k: info[k] for k in INFO_KEYS}
 
     def _subtree(self, index):
@@ -253,26 +287,39 @@ class TaskCore:
             raise RuntimeError("call reset() before step()")
         task = self.task
         r = task.step(self.q, self.qd, self.t, action, lyapunov=self.V)
-        if not (np.isfinite(r.q).all() and np.isfinite(r.qd).all()
-                and np.isfinite(r.lyapunov_after).all()):
-            bad = np.flatnonzero(~(np.isfinite(r.q).all(1) & np.isfinite(r.qd).all(1)
-                                   & np.isfinite(r.lyapunov_after)))
-            raise RuntimeError(f"the simulation left the finite numbers in instances "
-                               f"{bad.tolist()}; the state is unchanged")
+        if not (
+            np.isfinite(r.q).all()
+            and np.isfinite(r.qd).all()
+            and np.isfinite(r.lyapunov_after).all()
+        ):
+            bad = np.flatnonzero(
+                ~(
+                    np.isfinite(r.q).all(1)
+                    & np.isfinite(r.qd).all(1)
+                    & np.isfinite(r.lyapunov_after)
+                )
+            )
+            raise RuntimeError(
+                f"the simulation left the finite numbers in instances "
+                f"{bad.tolist()}; the state is unchanged"
+            )
         success = task.success(r.q, r.qd)
         reward = task.reward(self.q, r.q, success)
         collision = r.min_clearance <= 0.0
         # only an uncertified controller gets here: a near-contact fling sent a robot off
         escaped = ~((np.abs(r.q) < ESCAPE).all(axis=1) & (np.abs(r.qd) < ESCAPE).all(axis=1))
-        self.q, self.qd, self.t, self.V = r.q, r.qd, np.array(r.t, dtype=float), \
-            r.lyapunov_after
+        self.q, self.qd, self.t, self.V = r.q, r.qd, np.array(r.t, dtype=float), r.lyapunov_after
         self.steps += 1
         info = self._state_info(self.q, self.qd, self.t, self.V)
         info.update(self._certificate(r.start))
-        info.update(min_clearance=np.array(r.min_clearance, dtype=float), collision=collision,
-                    cost=collision.astype(float), is_success=success,
-                    substeps=np.asarray(r.substeps, dtype=np.int64),
-                    depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool))
+        info.update(
+            min_clearance=np.array(r.min_clearance, dtype=float),
+            collision=collision,
+            cost=collision.astype(float),
+            is_success=success,
+            substeps=np.asarray(r.substeps, dtype=np.int64),
+            depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool),
+        )
         terminated = success | collision | escaped
         if self.max_episode_steps is None:
             truncated = np.zeros(self.batch, dtype=bool)
@@ -285,18 +332,23 @@ class TaskCore:
     # -- info pieces ----------------------------------------------------------------------
     def _state_info(self, q, qd, t, V) -> dict:
         n = q.shape[0]
-        return dict(position=q.reshape(n, *self.position_shape).copy(),
-                    velocity=qd.reshape(n, *self.position_shape).copy(),
-                    time=np.array(t, dtype=float), lyapunov=np.array(V, dtype=float))
+        return dict(
+            position=q.reshape(n, *self.position_shape).copy(),
+            velocity=qd.reshape(n, *self.position_shape).copy(),
+            time=np.array(t, dtype=float),
+            lyapunov=np.array(V, dtype=float),
+        )
 
     def _certificate(self, ev) -> dict:
         goal = ev.leaves["goal"]
         n = goal.f.shape[0]
-        return dict(lyapunov_rate=np.array(ev.vdot, dtype=float),
-                    lyapunov_rate_bound=np.array(ev.bound, dtype=float),
-                    clf_active=np.asarray(goal.clf.active).any(axis=1) & self.task.projection,
-                    nominal_force=np.array(goal.clf.nominal).reshape(n, *self.goal_shape),
-                    projected_force=np.array(goal.f).reshape(n, *self.goal_shape))
+        return dict(
+            lyapunov_rate=np.array(ev.vdot, dtype=float),
+            lyapunov_rate_bound=np.array(ev.bound, dtype=float),
+            clf_active=np.asarray(goal.clf.active).any(axis=1) & self.task.projection,
+            nominal_force=np.array(goal.clf.nominal).reshape(n, *self.goal_shape),
+            projected_force=np.array(goal.f).reshape(n, *self.goal_shape),
+        )
 
     @staticmethod
     def time_features(t: np.ndarray) -> np.ndarray:

@@ -32,17 +32,22 @@ class FormationCore(TaskCore):
         n = p.shape[0]
         others = np.delete(np.arange(self.num_robots), lead)
         to_goal = task.goal[index][:, 0] - p[:, lead]
-        rel = (p[:, others] - p[:, lead:lead + 1]).reshape(n, -1)
+        rel = (p[:, others] - p[:, lead : lead + 1]).reshape(n, -1)
         edge_err = pairwise_distances(p, task.edges) - task.edge_lengths
-        return np.concatenate([to_goal, rel, self.qd[index], edge_err,
-                               self.time_features(self.t[index])], axis=1).astype(np.float32)
+        return np.concatenate(
+            [to_goal, rel, self.qd[index], edge_err, self.time_features(self.t[index])], axis=1
+        ).astype(np.float32)
 
     def scene(self):
         ax, ay = self.params.arena
-        return dict(limits=((-ax - 0.1, ax + 0.1), (-ax - 0.1, ax + 0.1)),
-                    box=((-ax, ax), (-ay, ay)), robot_radius=0.5 * self.params.safety_distance,
-                    goal_robots=[self.params.leader], edges=self.task.edges.tolist(),
-                    title="FormationPreservation")
+        return dict(
+            limits=((-ax - 0.1, ax + 0.1), (-ax - 0.1, ax + 0.1)),
+            box=((-ax, ax), (-ay, ay)),
+            robot_radius=0.5 * self.params.safety_distance,
+            goal_robots=[self.params.leader],
+            edges=self.task.edges.tolist(),
+            title="FormationPreservation",
+        )
 
 
 class FormationPreservationEnv(RMPEnv):

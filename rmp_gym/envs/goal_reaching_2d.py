@@ -28,20 +28,23 @@ class GoalReaching2DCore(TaskCore):
         q, qd, t = self.q[index], self.qd[index], self.t[index]
         to_goal = self.task.goal[index][:, 0] - q
         to_obstacle = self.task.center - q
-        clearance = np.linalg.norm(to_obstacle, axis=1, keepdims=True) - \
-            self.params.obstacle_radius
-        return np.concatenate([to_goal, qd, to_obstacle, clearance, self.time_features(t)],
-                              axis=1).astype(np.float32)
+        clearance = np.linalg.norm(to_obstacle, axis=1, keepdims=True) - self.params.obstacle_radius
+        return np.concatenate(
+            [to_goal, qd, to_obstacle, clearance, self.time_features(t)], axis=1
+        ).astype(np.float32)
 
     def scene(self):
         p = self.params
         a = p.arena + 1.0
         box = ((-p.arena, p.arena), (-p.arena, p.arena))
-        return dict(limits=((-a, a), (-a, a)), box=box, obstacles=[(tuple(p.obstacle_center),
-                                                           p.obstacle_radius)],
-                    robot_radius=0.12, goal_robots=[0], title="GoalReaching2D")
-
-
+        return dict(
+            limits=((-a, a), (-a, a)),
+            box=box,
+            obstacles=[(tuple(p.obstacle_center), p.obstacle_radius)],
+            robot_radius=0.12,
+            goal_robots=[0],
+            title="GoalReaching2D",
+        )
 
 
 class GoalReaching2DEnv(RMPEnv):
@@ -125,4 +128,3 @@ class GoalReaching2DVectorEnv(RMPVectorEnv):
 
     core_class = GoalReaching2DCore
     default_max_episode_steps = MAX_EPISODE_STEPS
-

@@ -19,23 +19,37 @@ class MultiRobotCore(TaskCore):
     task_class = MultiRobotGoalReaching
     params_class = MultiRobotParams
 
-    def __init__(self, batch, *, num_robots: int | None = None, num_neighbors: int | None = None,
-                 params=None, **kwargs):
+    def __init__(
+        self,
+        batch,
+        *,
+        num_robots: int | None = None,
+        num_neighbors: int | None = None,
+        params=None,
+        **kwargs,
+    ):
         if params is not None and not isinstance(params, MultiRobotParams):
             raise ValueError(f"params must be a MultiRobotParams, got {params!r}")
         if num_robots is not None:
-            if isinstance(num_robots, bool) or not isinstance(num_robots, int | np.integer) \
-                    or num_robots < 2:
+            if (
+                isinstance(num_robots, bool)
+                or not isinstance(num_robots, int | np.integer)
+                or num_robots < 2
+            ):
                 raise ValueError(f"num_robots must be an integer ≥ 2, got {num_robots!r}")
             params = replace(params or MultiRobotParams(), num_robots=int(num_robots))
         params = params or MultiRobotParams()
         n = params.num_robots
         if num_neighbors is None:
             num_neighbors = min(4, n - 1)
-        if isinstance(num_neighbors, bool) or not isinstance(num_neighbors, int | np.integer) \
-                or not 0 <= num_neighbors <= n - 1:
-            raise ValueError(f"num_neighbors must be an integer in [0, {n - 1}], "
-                             f"got {num_neighbors!r}")
+        if (
+            isinstance(num_neighbors, bool)
+            or not isinstance(num_neighbors, int | np.integer)
+            or not 0 <= num_neighbors <= n - 1
+        ):
+            raise ValueError(
+                f"num_neighbors must be an integer in [0, {n - 1}], got {num_neighbors!r}"
+            )
         self.num_neighbors = int(num_neighbors)
         self._diag = np.arange(n)
         super().__init__(batch, params=params, **kwargs)
@@ -57,7 +71,7 @@ class MultiRobotCore(TaskCore):
         n, N = p.shape[:2]
         parts = [p, task.goal[index] - p, v]
         if k:
-            rel = p[:, None, :, :] - p[:, :, None, :]            # [b, i, j] = p_j − p_i
+            rel = p[:, None, :, :] - p[:, :, None, :]  # [b, i, j] = p_j − p_i
             d2 = rel[..., 0] ** 2 + rel[..., 1] ** 2
             d2[:, self._diag, self._diag] = np.inf
             nearest = np.argsort(d2, axis=2, kind="stable")[:, :, :k]
@@ -65,8 +79,9 @@ class MultiRobotCore(TaskCore):
             parts.append((p[rows, nearest] - p[:, :, None]).reshape(n, N, 2 * k))
             parts.append((v[rows, nearest] - v[:, :, None]).reshape(n, N, 2 * k))
         robots = np.concatenate(parts, axis=2).reshape(n, -1)
-        return np.concatenate([robots, self.time_features(self.t[index])],
-                              axis=1).astype(np.float32)
+        return np.concatenate([robots, self.time_features(self.t[index])], axis=1).astype(
+            np.float32
+        )
 
     def goal_for_start(self, start, sampled_goal):
         # The task's convention: every robot's goal is the antipode of its start.
@@ -74,9 +89,12 @@ class MultiRobotCore(TaskCore):
 
     def scene(self):
         a = self.params.ring_radius + 2.0
-        return dict(limits=((-a, a), (-a, a)), robot_radius=0.5 * self.params.safety_distance,
-                    goal_robots=list(range(self.num_robots)),
-                    title=f"MultiRobotGoalReaching (N = {self.num_robots})")
+        return dict(
+            limits=((-a, a), (-a, a)),
+            robot_radius=0.5 * self.params.safety_distance,
+            goal_robots=list(range(self.num_robots)),
+            title=f"MultiRobotGoalReaching (N = {self.num_robots})",
+        )
 
 
 class MultiRobotGoalReachingEnv(RMPEnv):

@@ -68,18 +68,37 @@ class Renderer:
         ax.tick_params(labelsize=7)
         if "box" in scene:
             (bx0, bx1), (by0, by1) = scene["box"]
-            ax.add_patch(Rectangle((bx0, by0), bx1 - bx0, by1 - by0, fill=False, ls="--",
-                                   lw=0.8, color="0.6", zorder=0))
+            ax.add_patch(
+                Rectangle(
+                    (bx0, by0),
+                    bx1 - bx0,
+                    by1 - by0,
+                    fill=False,
+                    ls="--",
+                    lw=0.8,
+                    color="0.6",
+                    zorder=0,
+                )
+            )
         for center, radius in scene.get("obstacles", ()):
             ax.add_patch(Circle(center, radius, color="0.35", zorder=1))
             if scene.get("obstacle_margin"):
-                ax.add_patch(Circle(center, radius + scene["obstacle_margin"], fill=False,
-                                    ls=":", color="0.35", zorder=1))
-        pos = core.task.positions(core.q[i:i + 1])[0]
+                ax.add_patch(
+                    Circle(
+                        center,
+                        radius + scene["obstacle_margin"],
+                        fill=False,
+                        ls=":",
+                        color="0.35",
+                        zorder=1,
+                    )
+                )
+        pos = core.task.positions(core.q[i : i + 1])[0]
         trail = np.asarray(history.trails[i]) if history.trails[i] else pos[None]
         for r in range(core.num_robots):
-            ax.plot(trail[:, r, 0], trail[:, r, 1], color=self.colors[r], lw=1.0, alpha=0.7,
-                    zorder=2)
+            ax.plot(
+                trail[:, r, 0], trail[:, r, 1], color=self.colors[r], lw=1.0, alpha=0.7, zorder=2
+            )
         for a, b in scene.get("edges", ()):
             ax.plot(pos[[a, b], 0], pos[[a, b], 1], color="k", lw=1.0, alpha=0.6, zorder=3)
         radius = scene["robot_radius"]
@@ -87,20 +106,34 @@ class Renderer:
             ax.add_patch(Circle(pos[r], radius, color=self.colors[r], alpha=0.85, zorder=4))
         goals = core.task.goal[i]
         for g, owner in enumerate(scene["goal_robots"]):
-            ax.plot(goals[g, 0], goals[g, 1], marker="x", ms=9, mew=2.5,
-                    color=self.colors[owner], zorder=5)
+            ax.plot(
+                goals[g, 0],
+                goals[g, 1],
+                marker="x",
+                ms=9,
+                mew=2.5,
+                color=self.colors[owner],
+                zorder=5,
+            )
         ax.set_title(f"{scene['title']}   t = {core.t[i]:.2f} s", fontsize=9)
         strip = self.strip
         strip.clear()
-        values = np.asarray(history.values[i]) if history.values[i] else core.V[i:i + 1]
+        values = np.asarray(history.values[i]) if history.values[i] else core.V[i : i + 1]
         times = core.t[i] - core.dt * np.arange(len(values))[::-1]
         strip.plot(times, values, color="tab:blue", lw=1.2)
         strip.set_xlim(min(times[0], core.t[i] - core.dt), max(core.t[i], core.dt))
         strip.tick_params(labelsize=7)
         strip.set_ylabel("V", fontsize=8)
         strip.set_xlabel("t (s)", fontsize=7, labelpad=1)
-        strip.text(0.99, 0.9, f"V = {core.V[i]:.4g}", transform=strip.transAxes,
-                   ha="right", va="top", fontsize=8)
+        strip.text(
+            0.99,
+            0.9,
+            f"V = {core.V[i]:.4g}",
+            transform=strip.transAxes,
+            ha="right",
+            va="top",
+            fontsize=8,
+        )
         self.canvas.draw()
         frame = np.asarray(self.canvas.buffer_rgba())[..., :3]
         return np.ascontiguousarray(frame)

@@ -30,8 +30,7 @@ def run_experiment(name: str, out_dir, quick: bool = False, progress: bool = Tru
     return result
 
 
-def run_all(out_dir, quick: bool = False, progress: bool = True, names=None,
-            markdown=None) -> dict:
+def run_all(out_dir, quick: bool = False, progress: bool = True, names=None, markdown=None) -> dict:
     """Run the experiments ``names`` (default all) into ``out_dir``; ``{name: result}``.
 
     markdown: path of a markdown file whose generated section (figures and metric tables)
@@ -43,8 +42,7 @@ def run_all(out_dir, quick: bool = False, progress: bool = True, names=None,
             print(f"[experiments] {name} ...", flush=True)
         results[name] = run_experiment(name, out_dir, quick=quick, progress=progress)
         if progress:
-            print(f"[experiments] {name} done in {results[name]['wall_seconds']:.1f} s",
-                  flush=True)
+            print(f"[experiments] {name} done in {results[name]['wall_seconds']:.1f} s", flush=True)
     if markdown is not None:
         from .report import write_markdown
 

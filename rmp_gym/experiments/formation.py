@@ -21,8 +21,8 @@ from .metrics import group_performance, merge_performance, rollout, run_metrics,
 NAME = "formation"
 CONTROLLERS = {"clf_spiral": "spiral", "gds": None}
 LEGS, QUICK_LEGS = 3, 1
-MAX_TIME = 90.0           # each leg takes ≈ 12–17 s
-ROBOT_DIAMETER = 0.11     # the Robotarium's robots (reference §3.4), for the drawings only
+MAX_TIME = 90.0  # each leg takes ≈ 12–17 s
+ROBOT_DIAMETER = 0.11  # the Robotarium's robots (reference §3.4), for the drawings only
 
 
 class GoalShuttle:
@@ -30,7 +30,7 @@ class GoalShuttle:
 
     def __init__(self, goals, batch: int, legs: int):
         self.goals = np.asarray(goals, dtype=float)
-        self.index = np.zeros(batch, dtype=int)       # the goal now in force
+        self.index = np.zeros(batch, dtype=int)  # the goal now in force
         self.legs = np.zeros(batch, dtype=int)
         self.arrivals: list[list[float]] = [[] for _ in range(batch)]
         self.target = legs
@@ -74,8 +74,16 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
         task.set_goals(np.asarray(p.goals[0])[None])
         shuttle = GoalShuttle(p.goals, 1, legs)
         q0, qd0 = task.reference_start()
-        tr = rollout(task, q0[None], qd0[None], MAX_TIME, on_step=shuttle, stop=shuttle.done,
-                     desc=f"{NAME} {key}", progress=progress)
+        tr = rollout(
+            task,
+            q0[None],
+            qd0[None],
+            MAX_TIME,
+            on_step=shuttle,
+            stop=shuttle.done,
+            desc=f"{NAME} {key}",
+            progress=progress,
+        )
         traces[key], shuttles[key] = tr, shuttle
         groups[key] = group_performance(tr)
         m = run_metrics(tr, 0, task, robots=[p.leader])
@@ -99,8 +107,10 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
     figures = []
     keys = list(CONTROLLERS)
     # draw the arena and, should a robot stand outside it, enough around it to show the robot
-    extent = np.max([np.abs(tr.q[:, 0].reshape(-1, 2)).max(axis=0) for tr in traces.values()],
-                    axis=0) + ROBOT_DIAMETER / 2
+    extent = (
+        np.max([np.abs(tr.q[:, 0].reshape(-1, 2)).max(axis=0) for tr in traces.values()], axis=0)
+        + ROBOT_DIAMETER / 2
+    )
     view = tuple(np.maximum(np.asarray(p.arena), extent) + 0.05)
     fig = plots.new_figure(14.0, 2.5 * len(keys) + 0.3)
     for row, key in enumerate(keys):
@@ -110,16 +120,27 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
             k = int(round(ts / tr.dt))
             ax = fig.add_subplot(len(keys), len(times), row * len(times) + col + 1)
             pos = tr.q[k, 0].reshape(-1, 2)
-            path = tr.q[: k + 1, 0, 2 * p.leader: 2 * p.leader + 2]
-            plots.formation_snapshot(ax, pos, path, tr.goal[k, 0, 0], edges, p.arena,
-                                     ROBOT_DIAMETER, p.leader,
-                                     f"{plots.LABELS[key]}: t = {tr.t[k]:.1f} s", view)
+            path = tr.q[: k + 1, 0, 2 * p.leader : 2 * p.leader + 2]
+            plots.formation_snapshot(
+                ax,
+                pos,
+                path,
+                tr.goal[k, 0, 0],
+                edges,
+                p.arena,
+                ROBOT_DIAMETER,
+                p.leader,
+                f"{plots.LABELS[key]}: t = {tr.t[k]:.1f} s",
+                view,
+            )
     figures.append(plots.save(fig, out, f"{NAME}_snapshots.png"))
 
     fig = plots.new_figure(8.0, 4.5)
     ax = fig.add_subplot()
-    series = [(key, plots.LABELS[key], tr.t, 1e3 * task.formation_error(tr.q[:, 0]))
-              for key, tr in traces.items()]
+    series = [
+        (key, plots.LABELS[key], tr.t, 1e3 * task.formation_error(tr.q[:, 0]))
+        for key, tr in traces.items()
+    ]
     marks = [(t, key) for key, s in shuttles.items() for t in s.arrivals[0]]
     plots.time_series(ax, series, "largest edge-length error (mm)", log=False, marks=marks)
     ax.set_title("formation error (dotted: leader arrivals, goals swapped)")
@@ -135,10 +156,16 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
     result = {
         "experiment": NAME,
         "quick": quick,
-        "config": {"legs": legs, "max_time": MAX_TIME, "dt": p.control.dt, "goals": p.goals,
-                   "circumradius": p.circumradius, "edges": p.edges,
-                   "edge_lengths": task.edge_lengths,
-                   "controllers": {k: plots.LABELS[k] for k in CONTROLLERS}},
+        "config": {
+            "legs": legs,
+            "max_time": MAX_TIME,
+            "dt": p.control.dt,
+            "goals": p.goals,
+            "circumradius": p.circumradius,
+            "edges": p.edges,
+            "edge_lengths": task.edge_lengths,
+            "controllers": {k: plots.LABELS[k] for k in CONTROLLERS},
+        },
         "runs": runs,
         "events": {key: tr.events for key, tr in traces.items()},
         "performance": {"groups": groups, "total": merge_performance(list(groups.values()))},

@@ -25,8 +25,12 @@ STARTS = (
     ((-10.0, 0.0), (-1.0, 0.0)),
 )
 # controller key → the task's nominal (None: the GDS goal attractor itself, RMPflow-GDS)
-CONTROLLERS = {"clf_potential": "potential", "clf_spiral": "spiral",
-               "clf_sinusoidal": "sinusoidal", "gds": None}
+CONTROLLERS = {
+    "clf_potential": "potential",
+    "clf_spiral": "spiral",
+    "clf_sinusoidal": "sinusoidal",
+    "gds": None,
+}
 DURATION = 40.0
 
 
@@ -58,9 +62,15 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
         fig = plots.new_figure(6.0, 5.0)
         ax = fig.add_subplot()
         paths = {key: tr.q[:, i] for key, tr in traces.items()}
-        plots.trajectory_2d(ax, paths, p.obstacle_center, p.obstacle_radius, p.goal, start,
-                            title=f"2D goal reaching from {tuple(start)}, "
-                                  f"velocity {tuple(vel)}")
+        plots.trajectory_2d(
+            ax,
+            paths,
+            p.obstacle_center,
+            p.obstacle_radius,
+            p.goal,
+            start,
+            title=f"2D goal reaching from {tuple(start)}, velocity {tuple(vel)}",
+        )
         figures.append(plots.save(fig, out, f"{NAME}_start{i}.png"))
 
     fig = plots.new_figure(10.0, 7.0)
@@ -74,8 +84,13 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
     result = {
         "experiment": NAME,
         "quick": quick,
-        "config": {"duration": duration, "dt": p.control.dt, "starts": STARTS,
-                   "goal": p.goal, "controllers": {k: plots.LABELS[k] for k in CONTROLLERS}},
+        "config": {
+            "duration": duration,
+            "dt": p.control.dt,
+            "starts": STARTS,
+            "goal": p.goal,
+            "controllers": {k: plots.LABELS[k] for k in CONTROLLERS},
+        },
         "runs": runs,
         "performance": {"groups": groups, "total": merge_performance(list(groups.values()))},
         "figures": figures,

@@ -70,8 +70,7 @@ class Progress:
             except ImportError:
                 print(f"{desc}: 0%", file=sys.stderr, flush=True)
             else:
-                self._bar = tqdm(total=total, desc=desc, unit="step", leave=False,
-                                 mininterval=0.5)
+                self._bar = tqdm(total=total, desc=desc, unit="step", leave=False, mininterval=0.5)
 
     def update(self, n: int = 1):
         self.n += n
@@ -88,9 +87,17 @@ class Progress:
             self._bar.close()
 
 
-def rollout(task, q0, qd0, t_end: float, *, on_step: Callable | None = None,
-            stop: Callable | None = None, desc: str = "rollout",
-            progress: bool = True) -> Trace:
+def rollout(
+    task,
+    q0,
+    qd0,
+    t_end: float,
+    *,
+    on_step: Callable | None = None,
+    stop: Callable | None = None,
+    desc: str = "rollout",
+    progress: bool = True,
+) -> Trace:
     """Simulate ``task`` from ``q0, qd0`` (``(B, n)``) with a zero action up to ``t_end``.
 
     ``on_step(task, k, t, q, qd, success)`` runs after each period (it may call
@@ -135,8 +142,21 @@ def rollout(task, q0, qd0, t_end: float, *, on_step: Callable | None = None,
     wall = time.perf_counter() - start
     bar.close()
     T = k + 1
-    return Trace(dt, t[: T + 1], Q[: T + 1], QD[: T + 1], goal[: T + 1], success[: T + 1],
-                 vb[:T], va[:T], sub[:T], hit[:T], clear[:T], events, wall)
+    return Trace(
+        dt,
+        t[: T + 1],
+        Q[: T + 1],
+        QD[: T + 1],
+        goal[: T + 1],
+        success[: T + 1],
+        vb[:T],
+        va[:T],
+        sub[:T],
+        hit[:T],
+        clear[:T],
+        events,
+        wall,
+    )
 
 
 def first_time(flags: np.ndarray, t: np.ndarray) -> float | None:
@@ -227,9 +247,11 @@ def merge_performance(groups: list[dict]) -> dict:
         "wall_seconds": wall,
         "instance_seconds_per_wall_second": sim / wall if wall else None,
         "fraction_subdivided": float(
-            np.dot(weights, [g["fraction_subdivided"] for g in groups]) / weights.sum()),
+            np.dot(weights, [g["fraction_subdivided"] for g in groups]) / weights.sum()
+        ),
         "mean_substeps": float(
-            np.dot(weights, [g["mean_substeps"] for g in groups]) / weights.sum()),
+            np.dot(weights, [g["mean_substeps"] for g in groups]) / weights.sum()
+        ),
         "max_substeps": max(g["max_substeps"] for g in groups),
         "depth_limit_hits": sum(g["depth_limit_hits"] for g in groups),
     }

@@ -31,8 +31,8 @@ from .metrics import (
 
 NAME = "multi_robot"
 CONTROLLERS = {"clf_spiral": "spiral", "gds": None}
-DURATION = 150.0          # long enough for GDS to leave the symmetric deadlock (≈ 110–125 s)
-QUICK_DURATION = 45.0     # spiral arrives at ≈ 36 s; GDS is still stuck
+DURATION = 150.0  # long enough for GDS to leave the symmetric deadlock (≈ 110–125 s)
+QUICK_DURATION = 45.0  # spiral arrives at ≈ 36 s; GDS is still stuck
 CENTRE_RADIUS = 3.0
 STALL_SPEED = 0.1
 NOISE, NOISY_STARTS = 0.2, 3
@@ -51,10 +51,12 @@ def centre_metrics(trace, i: int, num_robots: int) -> dict:
     return {
         "min_centre_distance": float(dist.min()),
         "time_within_centre_radius": float(inside.sum() * trace.dt / num_robots),
-        "speed_within_centre_radius_mean": (float(inside_speed.mean())
-                                            if inside_speed.size else None),
-        "speed_within_centre_radius_min": (float(inside_speed.min())
-                                           if inside_speed.size else None),
+        "speed_within_centre_radius_mean": (
+            float(inside_speed.mean()) if inside_speed.size else None
+        ),
+        "speed_within_centre_radius_min": (
+            float(inside_speed.min()) if inside_speed.size else None
+        ),
         "stall_time": float((speed[:k_end].mean(axis=1) < STALL_SPEED).sum() * trace.dt),
         "peak_speed": float(speed.max()),
     }
@@ -73,8 +75,9 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
     for key, nominal in CONTROLLERS.items():
         task = MultiRobotGoalReaching(batch=1, nominal=nominal)
         q0, qd0 = task.reference_start(noise=0.0)
-        tr = rollout(task, q0[None], qd0[None], duration, desc=f"{NAME} {key} symmetric",
-                     progress=progress)
+        tr = rollout(
+            task, q0[None], qd0[None], duration, desc=f"{NAME} {key} symmetric", progress=progress
+        )
         traces[key] = tr
         groups[f"{key}/symmetric"] = group_performance(tr)
         m = run_metrics(tr, 0, task)
@@ -84,10 +87,17 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
         if quick:
             continue
         task = MultiRobotGoalReaching(batch=NOISY_STARTS, nominal=nominal)
-        starts = np.stack([task.reference_start(noise=NOISE, rng=seed)[0]
-                           for seed in range(NOISY_STARTS)])
-        tr = rollout(task, starts, np.zeros_like(starts), duration,
-                     desc=f"{NAME} {key} noisy", progress=progress)
+        starts = np.stack(
+            [task.reference_start(noise=NOISE, rng=seed)[0] for seed in range(NOISY_STARTS)]
+        )
+        tr = rollout(
+            task,
+            starts,
+            np.zeros_like(starts),
+            duration,
+            desc=f"{NAME} {key} noisy",
+            progress=progress,
+        )
         noisy[key] = tr
         groups[f"{key}/noisy"] = group_performance(tr)
         for i in range(NOISY_STARTS):
@@ -105,10 +115,14 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
         tr = traces[key]
         pos = tr.q[:, 0].reshape(len(tr.t), -1, 2)
         arrival = runs[f"{key}/symmetric"]["time_to_goal"]
-        when = f"all at goals at {arrival:.1f} s" if arrival else \
-            f"not all at goals after {tr.t[-1]:.0f} s"
-        handles = plots.multi_robot_panel(ax, pos, goals, p.safety_distance,
-                                          f"{tag} {plots.LABELS[key]}: {when}", CENTRE_RADIUS)
+        when = (
+            f"all at goals at {arrival:.1f} s"
+            if arrival
+            else f"not all at goals after {tr.t[-1]:.0f} s"
+        )
+        handles = plots.multi_robot_panel(
+            ax, pos, goals, p.safety_distance, f"{tag} {plots.LABELS[key]}: {when}", CENTRE_RADIUS
+        )
     fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=9)
     figures.append(plots.save(fig, out, f"{NAME}_trajectories.png"))
 
@@ -119,12 +133,22 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
         pos = tr.q[:, 0].reshape(T, -1, 2)
         speed = np.linalg.norm(tr.qd[:, 0].reshape(T, -1, 2), axis=-1)
         d = np.linalg.norm(pos, axis=-1)
-        ax1.plot(tr.t, d.min(axis=1), color=plots.COLORS[key], lw=1.6,
-                 label=f"{plots.LABELS[key]}: closest robot")
-        ax1.plot(tr.t, d.mean(axis=1), color=plots.COLORS[key], lw=1.0, ls="--",
-                 label=f"{plots.LABELS[key]}: mean")
-        ax2.plot(tr.t, speed.mean(axis=1), color=plots.COLORS[key], lw=1.6,
-                 label=plots.LABELS[key])
+        ax1.plot(
+            tr.t,
+            d.min(axis=1),
+            color=plots.COLORS[key],
+            lw=1.6,
+            label=f"{plots.LABELS[key]}: closest robot",
+        )
+        ax1.plot(
+            tr.t,
+            d.mean(axis=1),
+            color=plots.COLORS[key],
+            lw=1.0,
+            ls="--",
+            label=f"{plots.LABELS[key]}: mean",
+        )
+        ax2.plot(tr.t, speed.mean(axis=1), color=plots.COLORS[key], lw=1.6, label=plots.LABELS[key])
     ax1.axhline(CENTRE_RADIUS, color="grey", ls=":", lw=1)
     ax1.set_ylabel("distance to centre")
     ax1.set_title("symmetric start: distance of the robots to the centre")
@@ -138,13 +162,22 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
 
     fig = plots.new_figure(8.0, 4.5)
     ax = fig.add_subplot()
-    series = [(key, f"{plots.LABELS[key]}, symmetric", tr.t, tr.lyapunov[:, 0])
-              for key, tr in traces.items()]
+    series = [
+        (key, f"{plots.LABELS[key]}, symmetric", tr.t, tr.lyapunov[:, 0])
+        for key, tr in traces.items()
+    ]
     plots.time_series(ax, series, "V")
     for key, tr in noisy.items():
         for i in range(tr.batch):
-            ax.plot(tr.t, tr.lyapunov[:, i], color=plots.COLORS[key], lw=0.8, alpha=0.5,
-                    ls="--", label=f"{plots.LABELS[key]}, noisy starts" if i == 0 else None)
+            ax.plot(
+                tr.t,
+                tr.lyapunov[:, i],
+                color=plots.COLORS[key],
+                lw=0.8,
+                alpha=0.5,
+                ls="--",
+                label=f"{plots.LABELS[key]}, noisy starts" if i == 0 else None,
+            )
     ax.legend(fontsize=8)
     ax.set_title("root Lyapunov function V(t)")
     figures.append(plots.save(fig, out, f"{NAME}_lyapunov.png"))
@@ -152,11 +185,18 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
     result = {
         "experiment": NAME,
         "quick": quick,
-        "config": {"duration": duration, "dt": p.control.dt, "num_robots": p.num_robots,
-                   "ring_radius": p.ring_radius, "safety_distance": p.safety_distance,
-                   "centre_radius": CENTRE_RADIUS, "stall_speed": STALL_SPEED,
-                   "noise": NOISE, "noisy_starts": 0 if quick else NOISY_STARTS,
-                   "controllers": {k: plots.LABELS[k] for k in CONTROLLERS}},
+        "config": {
+            "duration": duration,
+            "dt": p.control.dt,
+            "num_robots": p.num_robots,
+            "ring_radius": p.ring_radius,
+            "safety_distance": p.safety_distance,
+            "centre_radius": CENTRE_RADIUS,
+            "stall_speed": STALL_SPEED,
+            "noise": NOISE,
+            "noisy_starts": 0 if quick else NOISY_STARTS,
+            "controllers": {k: plots.LABELS[k] for k in CONTROLLERS},
+        },
         "runs": runs,
         "performance": {"groups": groups, "total": merge_performance(list(groups.values()))},
         "figures": figures,

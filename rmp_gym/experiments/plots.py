@@ -56,8 +56,14 @@ def trajectory_2d(ax, paths: dict, obstacle_center, obstacle_radius, goal, start
     ax.legend(loc="best", fontsize=8, framealpha=0.9)
 
 
-def multi_robot_panel(ax, pos: np.ndarray, goals: np.ndarray, safety: float, title: str,
-                      centre_radius: float | None = None):
+def multi_robot_panel(
+    ax,
+    pos: np.ndarray,
+    goals: np.ndarray,
+    safety: float,
+    title: str,
+    centre_radius: float | None = None,
+):
     """Fig. 3 style: one coloured path per robot, start dots, goal crosses, equal aspect.
 
     pos (T, N, 2); goals (N, 2).  Returns legend handles for the markers.
@@ -74,11 +80,20 @@ def multi_robot_panel(ax, pos: np.ndarray, goals: np.ndarray, safety: float, tit
     lim = 1.15 * max(np.abs(pos).max(), np.abs(goals).max())
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
-    handles = [Line2D([], [], ls="", marker="o", color="grey", mec="black", mew=0.5,
-                      label="start"),
-               Line2D([], [], ls="", marker="x", color="grey", mew=2, label="goal"),
-               Line2D([], [], ls="", marker="o", mfc="none", color="grey", ms=10,
-                      label="final position (safety radius)")]
+    handles = [
+        Line2D([], [], ls="", marker="o", color="grey", mec="black", mew=0.5, label="start"),
+        Line2D([], [], ls="", marker="x", color="grey", mew=2, label="goal"),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            mfc="none",
+            color="grey",
+            ms=10,
+            label="final position (safety radius)",
+        ),
+    ]
     if centre_radius is not None:
         handles.append(Line2D([], [], ls="--", color="grey", label=f"r = {centre_radius:g}"))
     ax.set_aspect("equal")
@@ -96,8 +111,18 @@ def _robot_colors(n: int):
     return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
 
 
-def formation_snapshot(ax, pos: np.ndarray, leader_path: np.ndarray, goal, edges, arena,
-                       robot_diameter: float, leader: int, title: str, view=None):
+def formation_snapshot(
+    ax,
+    pos: np.ndarray,
+    leader_path: np.ndarray,
+    goal,
+    edges,
+    arena,
+    robot_diameter: float,
+    leader: int,
+    title: str,
+    view=None,
+):
     """Fig. 4 style: arena, pentagon edges, robots, the leader's path so far (blue), goal.
 
     view: half-widths ``(x, y)`` of the drawn region (default: the arena plus a margin).
@@ -109,8 +134,9 @@ def formation_snapshot(ax, pos: np.ndarray, leader_path: np.ndarray, goal, edges
         ax.plot(*np.stack([pos[i], pos[j]]).T, color="#555555", lw=1.0, zorder=3)
     for r, p in enumerate(pos):
         face = "#ff7f0e" if r == leader else "#cccccc"
-        ax.add_patch(Circle(p, robot_diameter / 2, facecolor=face, edgecolor="black",
-                            lw=0.8, zorder=4))
+        ax.add_patch(
+            Circle(p, robot_diameter / 2, facecolor=face, edgecolor="black", lw=0.8, zorder=4)
+        )
     ax.plot(*goal, "*", color=GOAL, ms=14, mec="black", mew=0.5, zorder=5)
     vx, vy = (hx + 0.05, hy + 0.05) if view is None else view
     ax.set_xlim(-vx, vx)

@@ -15,8 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-COMMAND = ("python -m rmp_gym.experiments all --out docs/figures/experiments "
-           "--markdown docs/experiments.md")
+COMMAND = (
+    "python -m rmp_gym.experiments all --out docs/figures/experiments "
+    "--markdown docs/experiments.md"
+)
 
 
 def _fmt(value, spec: str = ".3g") -> str:
@@ -31,8 +33,10 @@ def _fmt(value, spec: str = ".3g") -> str:
 
 def _table(rows: list[dict], columns: list[tuple]) -> list[str]:
     """``columns``: ``(header, key or function of the row, format spec)``."""
-    lines = ["| " + " | ".join(c[0] for c in columns) + " |",
-             "|" + "|".join("---" for _ in columns) + "|"]
+    lines = [
+        "| " + " | ".join(c[0] for c in columns) + " |",
+        "|" + "|".join("---" for _ in columns) + "|",
+    ]
     for row in rows:
         cells = []
         for _, key, spec in columns:
@@ -58,8 +62,11 @@ COMMON = [
 RUN_COLUMNS = {
     "goal_reaching_2d": [
         ("controller", "controller", ""),
-        ("start / velocity", lambda r: f"({_fmt(r['start'], 'g')}) / "
-                                       f"({_fmt(r['start_velocity'], 'g')})", ""),
+        (
+            "start / velocity",
+            lambda r: f"({_fmt(r['start'], 'g')}) / ({_fmt(r['start_velocity'], 'g')})",
+            "",
+        ),
         *COMMON,
     ],
     "multi_robot": [
@@ -68,9 +75,14 @@ RUN_COLUMNS = {
         *COMMON[:4],
         ("closest to centre", "min_centre_distance", ".3g"),
         ("time within r=3 (s/robot)", "time_within_centre_radius", ".3g"),
-        ("speed within r=3 mean / min", lambda r: (
-            f"{_fmt(r['speed_within_centre_radius_mean'])} / "
-            f"{_fmt(r['speed_within_centre_radius_min'])}"), ""),
+        (
+            "speed within r=3 mean / min",
+            lambda r: (
+                f"{_fmt(r['speed_within_centre_radius_mean'])} / "
+                f"{_fmt(r['speed_within_centre_radius_min'])}"
+            ),
+            "",
+        ),
         ("stall time (s)", "stall_time", ".3g"),
         *COMMON[4:],
     ],
@@ -119,23 +131,33 @@ def section(name: str, result: dict, fig_dir: str) -> list[str]:
     perf = result["performance"]
     rows = [dict(g, name=k) for k, g in perf["groups"].items()]
     total = perf["total"]
-    lines += ["", "Simulation speed and step control (zero action; `substeps` counts RK4 "
-                  "substeps, a step is *subdivided* when step control split it):", ""]
+    lines += [
+        "",
+        "Simulation speed and step control (zero action; `substeps` counts RK4 "
+        "substeps, a step is *subdivided* when step control split it):",
+        "",
+    ]
     lines += _table(rows, PERF_COLUMNS)
-    lines += ["", f"Total: {total['instance_steps']} instance-steps, "
-                  f"{total['instance_seconds']:.0f} simulated instance-seconds in "
-                  f"{total['wall_seconds']:.2f} s of simulation wall time "
-                  f"({_fmt(total['instance_seconds_per_wall_second'], '.0f')} per wall "
-                  f"second); {100 * total['fraction_subdivided']:.3f} % of steps subdivided, "
-                  f"at most {total['max_substeps']} substeps in a step, "
-                  f"{total['depth_limit_hits']} depth-limit hits. Experiment wall time "
-                  f"including figures: {_fmt(result.get('wall_seconds'), '.1f')} s.", ""]
+    lines += [
+        "",
+        f"Total: {total['instance_steps']} instance-steps, "
+        f"{total['instance_seconds']:.0f} simulated instance-seconds in "
+        f"{total['wall_seconds']:.2f} s of simulation wall time "
+        f"({_fmt(total['instance_seconds_per_wall_second'], '.0f')} per wall "
+        f"second); {100 * total['fraction_subdivided']:.3f} % of steps subdivided, "
+        f"at most {total['max_substeps']} substeps in a step, "
+        f"{total['depth_limit_hits']} depth-limit hits. Experiment wall time "
+        f"including figures: {_fmt(result.get('wall_seconds'), '.1f')} s.",
+        "",
+    ]
     return lines
 
 
 def machine_line() -> str:
-    return (f"Measured on {platform.machine()} with {os.cpu_count()} CPU cores, Python "
-            f"{platform.python_version()}, numpy {np.__version__}.")
+    return (
+        f"Measured on {platform.machine()} with {os.cpu_count()} CPU cores, Python "
+        f"{platform.python_version()}, numpy {np.__version__}."
+    )
 
 
 def summary_section(results: dict) -> list[str]:
@@ -143,8 +165,7 @@ def summary_section(results: dict) -> list[str]:
     rows = []
     for name, result in results.items():
         total = result["performance"]["total"]
-        rows.append(dict(total, name=TITLES.get(name, name),
-                         wall=result.get("wall_seconds")))
+        rows.append(dict(total, name=TITLES.get(name, name), wall=result.get("wall_seconds")))
     columns = [
         ("experiment", "name", ""),
         ("rollouts", "rollouts", "d"),
@@ -160,8 +181,11 @@ def summary_section(results: dict) -> list[str]:
     ]
     quick = " (quick mode)" if any(r.get("quick") for r in results.values()) else ""
     wall = sum(r.get("wall_seconds") or 0.0 for r in results.values())
-    return ["### Simulation speed and step control: summary" + quick, ""] + \
-        _table(rows, columns) + ["", f"All experiments together: {wall:.1f} s wall time.", ""]
+    return (
+        ["### Simulation speed and step control: summary" + quick, ""]
+        + _table(rows, columns)
+        + ["", f"All experiments together: {wall:.1f} s wall time.", ""]
+    )
 
 
 def _replace_block(text: str, name: str, body: str) -> str:
@@ -182,8 +206,9 @@ def write_markdown(path, results: dict, out_dir) -> None:
     fig_dir = Path(os.path.relpath(Path(out_dir).resolve(), path.parent.resolve())).as_posix()
     text = path.read_text() if path.exists() else "# Experiments\n\n"
     if set(EXPERIMENTS) <= set(results):
-        text = _replace_block(text, "summary",
-                              "\n".join(summary_section(results) + [machine_line()]))
+        text = _replace_block(
+            text, "summary", "\n".join(summary_section(results) + [machine_line()])
+        )
     for name, result in results.items():
         body = "\n".join(section(name, result, fig_dir) + [machine_line()])
         text = _replace_block(text, name, body)
@@ -200,15 +225,20 @@ def summary_lines(results: dict) -> list[str]:
             if "formation_error_max" in r:
                 extra = f"  formation error max {1e3 * r['formation_error_max']:.3f} mm"
             if "min_centre_distance" in r:
-                extra = (f"  closest to centre {r['min_centre_distance']:.2f}"
-                         f"  stall {r['stall_time']:.1f} s")
+                extra = (
+                    f"  closest to centre {r['min_centre_distance']:.2f}"
+                    f"  stall {r['stall_time']:.1f} s"
+                )
             lines.append(
                 f"  {key:28s} goal {_fmt(r['time_to_goal'], '.2f'):>7s} s"
                 f"  clearance {r['min_clearance']:.3g}  max dV {r['max_v_increase']:.1e}"
                 f"  jerk {r['jerk_rms']:.3g}  substeps {r['total_substeps']}/{r['steps']}"
-                f"{extra}")
+                f"{extra}"
+            )
         total = result["performance"]["total"]
-        lines.append(f"  speed: {_fmt(total['instance_seconds_per_wall_second'], '.0f')} "
-                     f"simulated s per wall s, {100 * total['fraction_subdivided']:.3f} % "
-                     f"of steps subdivided")
+        lines.append(
+            f"  speed: {_fmt(total['instance_seconds_per_wall_second'], '.0f')} "
+            f"simulated s per wall s, {100 * total['fraction_subdivided']:.3f} % "
+            f"of steps subdivided"
+        )
     return lines

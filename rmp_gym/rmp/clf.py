@@ -65,8 +65,18 @@ class ClfLeaf(Leaf):
     (the unfiltered baseline) while still reporting the CLF diagnostics.
     """
 
-    def __init__(self, geometry: Leaf, nominal="potential", rate="metric", rate_coef=None,
-                 weight="identity", action_scale=5.0, v_ref=1.0, projection=True, name=None):
+    def __init__(
+        self,
+        geometry: Leaf,
+        nominal="potential",
+        rate="metric",
+        rate_coef=None,
+        weight="identity",
+        action_scale=5.0,
+        v_ref=1.0,
+        projection=True,
+        name=None,
+    ):
         if nominal not in NOMINALS:
             raise ValueError(f"unknown nominal {nominal!r}; choose one of {sorted(NOMINALS)}")
         if rate not in ("metric", "plain"):

@@ -157,8 +157,9 @@ class GoalAttractor(Leaf):
         # log cosh(x) = log1p(2 sinh²(x/2)) without cancellation for small x, and
         # x + log1p(e^{−2x}) − log 2 (no overflow) for large x
         small = np.sinh(0.5 * np.minimum(ar, 20.0))
-        logcosh = np.where(ar < 20.0, np.log1p(2.0 * small * small),
-                           ar + np.log1p(np.exp(-2.0 * ar)) - np.log(2.0))
+        logcosh = np.where(
+            ar < 20.0, np.log1p(2.0 * small * small), ar + np.log1p(np.exp(-2.0 * ar)) - np.log(2.0)
+        )
         upper = np.minimum(r, 10.0 * p.sigma)  # beyond 10σ the Gaussian part is below 1e-21
         # Two panels: tanh(αρ) has poles at ±iπ/(2α), close to [0, 10σ] when ασ is large, so
         # the rule on a single panel loses accuracy (1e-8 at ασ = 20); beyond 18/α,
@@ -202,8 +203,9 @@ class CollisionAvoidance(Leaf):
 
     dim = 1
 
-    def __init__(self, params: CollisionAvoidanceParams = CollisionAvoidanceParams(),
-                 name="collision"):
+    def __init__(
+        self, params: CollisionAvoidanceParams = CollisionAvoidanceParams(), name="collision"
+    ):
         self.params, self.name = params, name
 
     def _gate(self, sd):
@@ -260,8 +262,9 @@ class DistancePreservation(Leaf):
 
     dim = 1
 
-    def __init__(self, params: DistancePreservationParams = DistancePreservationParams(),
-                 name="formation"):
+    def __init__(
+        self, params: DistancePreservationParams = DistancePreservationParams(), name="formation"
+    ):
         self.params, self.name = params, name
 
     def metric(self, z, zd):

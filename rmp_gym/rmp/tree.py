@@ -35,8 +35,9 @@ class Node:
 
     def take(self, index: np.ndarray) -> Node:
         """The subtree restricted to the batch instances ``index`` (leaves are shared)."""
-        return Node([(m.take(index), c.take(index) if isinstance(c, Node) else c)
-                     for m, c in self.edges])
+        return Node(
+            [(m.take(index), c.take(index) if isinstance(c, Node) else c) for m, c in self.edges]
+        )
 
 
 @dataclass
@@ -79,7 +80,7 @@ def _cholesky_solve(L: np.ndarray, f: np.ndarray) -> np.ndarray:
         y[:, i] = (f[:, i] - np.einsum("bj,bj->b", L[:, i, :i], y[:, :i])) / L[:, i, i]
     a = np.empty_like(f)
     for i in range(n - 1, -1, -1):
-        a[:, i] = (y[:, i] - np.einsum("bj,bj->b", L[:, i + 1:, i], a[:, i + 1:])) / L[:, i, i]
+        a[:, i] = (y[:, i] - np.einsum("bj,bj->b", L[:, i + 1 :, i], a[:, i + 1 :])) / L[:, i, i]
     return a
 
 
@@ -202,8 +203,7 @@ class RMPTree:
             raise ValueError("q and qd must be finite")
         return q, qd
 
-    def evaluate(self, q, qd, t=0.0, actions: dict | None = None,
-                 strict: bool = True) -> TreeEval:
+    def evaluate(self, q, qd, t=0.0, actions: dict | None = None, strict: bool = True) -> TreeEval:
         """Run RMPflow at ``(q, qd)`` (``(B, n)``, time ``t`` scalar or ``(B,)``).
 
         ``actions`` maps CLF leaf names to their actions, ``(B, K, d)`` or ``(B, K·d)``.
@@ -237,8 +237,7 @@ class RMPTree:
                 Mc = Mc[:, None]
             else:
                 shape = (B, -1, child.dim)
-                ev = child.evaluate(y.reshape(shape), yd.reshape(shape), t,
-                                    actions.get(child.name))
+                ev = child.evaluate(y.reshape(shape), yd.reshape(shape), t, actions.get(child.name))
                 out[child.name] = ev
                 fc, Mc = ev.f.reshape(B, -1), ev.M
             fp, Mp = task_map.pullback(cache, fc, Mc)
@@ -273,6 +272,8 @@ class RMPTree:
 
         With ``per_leaf=True`` returns a dict of each leaf's ``V_k`` instead.
         """
-        terms = {name: self.leaves[name].lyapunov(z, zd)
-                 for name, (z, zd) in self.leaf_states(q, qd).items()}
+        terms = {
+            name: self.leaves[name].lyapunov(z, zd)
+            for name, (z, zd) in self.leaf_states(q, qd).items()
+        }
         return terms if per_leaf else sum(terms.values())

@@ -27,9 +27,13 @@ LYAPUNOV_TOL = 1e-9
 _HERMITE_S = np.array([0.25, 0.5, 0.75])
 # Rows: the substep's end (s = 1) and the interior points; columns: the Hermite basis
 # (h00, h10, h01, h11) weighting (q0, h·q̇0, q1, h·q̇1).
-_HERMITE = np.array([[0.0, 0.0, 1.0, 0.0]] + [
-    [2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2]
-    for s in _HERMITE_S])
+_HERMITE = np.array(
+    [[0.0, 0.0, 1.0, 0.0]]
+    + [
+        [2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2]
+        for s in _HERMITE_S
+    ]
+)
 
 
 @dataclass
@@ -70,10 +74,16 @@ class Simulator:
     substeps are still subdivided for clearance and finiteness).
     """
 
-    def __init__(self, tree: RMPTree, dt: float = 0.05,
-                 clearance: Callable[[np.ndarray], np.ndarray] | None = None,
-                 max_depth: int = 8, tol: float = LYAPUNOV_TOL, chunk: int | None = None,
-                 lyapunov_control: bool | None = None):
+    def __init__(
+        self,
+        tree: RMPTree,
+        dt: float = 0.05,
+        clearance: Callable[[np.ndarray], np.ndarray] | None = None,
+        max_depth: int = 8,
+        tol: float = LYAPUNOV_TOL,
+        chunk: int | None = None,
+        lyapunov_control: bool | None = None,
+    ):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt}")
         if max_depth < 0:
@@ -99,16 +109,26 @@ class Simulator:
         B = q.shape[0]
         t = np.broadcast_to(np.asarray(t, dtype=float), (B,))
         acts = {k: np.asarray(v, dtype=float).reshape(B, -1) for k, v in (actions or {}).items()}
-        V0 = None if lyapunov is None else \
-            np.broadcast_to(np.asarray(lyapunov, dtype=float), (B,)).copy()
+        V0 = (
+            None
+            if lyapunov is None
+            else np.broadcast_to(np.asarray(lyapunov, dtype=float), (B,)).copy()
+        )
         if B <= self.chunk:
             return self._step(self.tree, q, qd, t, acts, V0)
         parts = []
         for lo in range(0, B, self.chunk):
             part = slice(lo, min(lo + self.chunk, B))
-            parts.append(self._step(self.tree.take(part), q[part], qd[part], t[part],
-                                    {k: v[part] for k, v in acts.items()},
-                                    None if V0 is None else V0[part]))
+            parts.append(
+                self._step(
+                    self.tree.take(part),
+                    q[part],
+                    qd[part],
+                    t[part],
+                    {k: v[part] for k, v in acts.items()},
+                    None if V0 is None else V0[part],
+                )
+            )
         return _concat(parts)
 
     def _step(self, tree, q, qd, t, acts, V0) -> StepResult:
@@ -117,7 +137,8 @@ class Simulator:
             V0 = tree.lyapunov(q, qd)
         budget = self.tol * np.maximum(1.0, np.abs(V0))
         q1, qd1, V1, clear, substeps, hit = self._integrate(
-            tree, q, qd, V0, t, self.dt, 0, acts, budget, start.a)
+            tree, q, qd, V0, t, self.dt, 0, acts, budget, start.a
+        )
         clear = np.minimum(clear, self._clearance(q))
         return StepResult(q1, qd1, t + self.dt, V0, V1, start, substeps, hit, clear)
 
@@ -152,8 +173,9 @@ class Simulator:
         sub, sub_acts = tree.take(bad), {k: v[bad] for k, v in acts.items()}
         state = (q[bad], qd[bad], V[bad])
         first = self._integrate(sub, *state, t[bad], h / 2, depth + 1, sub_acts, budget[bad])
-        second = self._integrate(sub, *first[:3], t[bad] + h / 2, h / 2, depth + 1, sub_acts,
-                                 budget[bad])
+        second = self._integrate(
+            sub, *first[:3], t[bad] + h / 2, h / 2, depth + 1, sub_acts, budget[bad]
+        )
         q1[bad], qd1[bad], V1[bad] = second[:3]
         clear[bad] = np.minimum(first[3], second[3])
         substeps[bad] = first[4] + second[4]
@@ -164,6 +186,7 @@ class Simulator:
     def _rk4(tree, q, qd, t, h, acts, a0=None):
         """One classical RK4 step of ``(q, q̇)``; ``a0`` is the acceleration at the start if
         already known."""
+
         def accel(x, v, tt):
             return tree.evaluate(x, v, tt, acts, strict=False).a
 
@@ -183,8 +206,12 @@ class Simulator:
         if self.clearance is None:
             return np.full(q0.shape[0], np.inf)
         # The end point and the interior points in one call: (1 + S) B configurations.
-        points = _HERMITE[:, 0, None, None] * q0 + _HERMITE[:, 1, None, None] * (h * qd0) + \
-            _HERMITE[:, 2, None, None] * q1 + _HERMITE[:, 3, None, None] * (h * qd1)
+        points = (
+            _HERMITE[:, 0, None, None] * q0
+            + _HERMITE[:, 1, None, None] * (h * qd0)
+            + _HERMITE[:, 2, None, None] * q1
+            + _HERMITE[:, 3, None, None] * (h * qd1)
+        )
         B = q0.shape[0]
         return self.clearance(points.reshape(-1, q0.shape[1])).reshape(-1, B).min(axis=0)
 
@@ -210,6 +237,7 @@ def _concat(parts):
     if isinstance(first, tuple) and hasattr(first, "_fields"):
         return type(first)(*(_concat([p[i] for p in parts]) for i in range(len(first))))
     if is_dataclass(first):
-        return type(first)(**{f.name: _concat([getattr(p, f.name) for p in parts])
-                              for f in fields(first)})
+        return type(first)(
+            **{f.name: _concat([getattr(p, f.name) for p in parts]) for f in fields(first)}
+        )
     raise TypeError(f"cannot concatenate chunks of type {type(first).__name__}")

@@ -12,6 +12,14 @@ TASKS = {
 }
 
 __all__ = [
-    "TASKS", "ControlParams", "FormationParams", "FormationPreservation", "GoalReaching2D",
-    "GoalReaching2DParams", "MultiRobotGoalReaching", "MultiRobotParams", "RewardParams", "Task",
+    "TASKS",
+    "ControlParams",
+    "FormationParams",
+    "FormationPreservation",
+    "GoalReaching2D",
+    "GoalReaching2DParams",
+    "MultiRobotGoalReaching",
+    "MultiRobotParams",
+    "RewardParams",
+    "Task",
 ]

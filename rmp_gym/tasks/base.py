@@ -73,8 +73,14 @@ class Task:
     num_goals: int
     params: object
 
-    def __init__(self, batch: int = 1, nominal: str | None = "potential",
-                 projection: bool = True, weight: str = "identity", rate: str = "metric"):
+    def __init__(
+        self,
+        batch: int = 1,
+        nominal: str | None = "potential",
+        projection: bool = True,
+        weight: str = "identity",
+        rate: str = "metric",
+    ):
         if int(batch) != batch or batch < 1:
             raise ValueError(f"batch must be a positive integer, got {batch!r}")
         if nominal is not None and nominal not in NOMINALS:
@@ -111,8 +117,15 @@ class Task:
         if self.nominal is None:
             return geometry
         c = self.params.control
-        return ClfLeaf(geometry, nominal=self.nominal, rate=self.rate, weight=self.weight,
-                       action_scale=c.action_scale, v_ref=c.v_ref, projection=self.projection)
+        return ClfLeaf(
+            geometry,
+            nominal=self.nominal,
+            rate=self.rate,
+            weight=self.weight,
+            action_scale=c.action_scale,
+            v_ref=c.v_ref,
+            projection=self.projection,
+        )
 
     def goal_view(self) -> np.ndarray:
         """``task.goal`` as the flat ``(B, 2G)`` array the goal map reads (a view)."""
@@ -172,8 +185,12 @@ class Task:
         """The per-step reward of ``RewardParams`` for a step from ``q_prev`` to ``q``, ``(B,)``."""
         r = self.params.reward
         progress = self.goal_distance(q_prev) - self.goal_distance(q)
-        return (r.progress * progress - r.time_cost - r.formation_cost * self.formation_error(q)
-                + r.success_bonus * success)
+        return (
+            r.progress * progress
+            - r.time_cost
+            - r.formation_cost * self.formation_error(q)
+            + r.success_bonus * success
+        )
 
     def step(self, q, qd, t, action=None, lyapunov=None) -> StepResult:
         """One control period of every instance; ``action`` ``(B, G, 2)`` held over it.

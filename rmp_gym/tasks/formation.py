@@ -52,9 +52,10 @@ class FormationParams:
     formation: DistancePreservationParams = DistancePreservationParams(w=10.0, eta=5.0)
     attractor: GoalAttractorParams = GoalAttractorParams(w_l=0.01, sigma=0.1, eta=1.0)
     control: ControlParams = field(
-        default_factory=lambda: ControlParams(dt=0.033, action_scale=0.5, v_ref=0.1))
+        default_factory=lambda: ControlParams(dt=0.033, action_scale=0.5, v_ref=0.1)
+    )
     reward: RewardParams = RewardParams(progress=10.0, formation_cost=10.0)
-    arena: tuple = (1.6, 1.0)      # half-widths of the Robotarium arena (x, y)
+    arena: tuple = (1.6, 1.0)  # half-widths of the Robotarium arena (x, y)
     min_goal_distance: float = 0.6
     success_radius: float = 0.05
     success_speed: float = 0.05
@@ -101,15 +102,18 @@ class FormationPreservation(RobotTeamTask):
         root = Node()
         root.add(Compose(Select(10, lead), Offset(self.goal_view())), self.goal_leaf(p.attractor))
         root.add(Offset(np.zeros(10)), Damper(p.damper, name="damper"))
-        root.add(PairwiseDistance(5, self.pairs, offset=p.safety_distance,
-                                  scale=p.safety_distance),
-                 CollisionAvoidance(p.collision, name="collision"))
-        root.add(PairwiseDistance(5, self.edges, offset=self.edge_lengths, scale=1.0),
-                 DistancePreservation(p.formation, name="formation"))
+        root.add(
+            PairwiseDistance(5, self.pairs, offset=p.safety_distance, scale=p.safety_distance),
+            CollisionAvoidance(p.collision, name="collision"),
+        )
+        root.add(
+            PairwiseDistance(5, self.edges, offset=self.edge_lengths, scale=1.0),
+            DistancePreservation(p.formation, name="formation"),
+        )
         return root
 
     def leader_position(self, q):
-        return q[:, 2 * self.params.leader: 2 * self.params.leader + 2]
+        return q[:, 2 * self.params.leader : 2 * self.params.leader + 2]
 
     def goal_error(self, q):
         return self.leader_position(q)[:, None, :] - self.goal
@@ -122,8 +126,9 @@ class FormationPreservation(RobotTeamTask):
     def success(self, q, qd):
         p = self.params
         lead = slice(2 * p.leader, 2 * p.leader + 2)
-        return (np.linalg.norm(q[:, lead] - self.goal[:, 0], axis=1) <= p.success_radius) & \
-            (np.linalg.norm(qd[:, lead], axis=1) <= p.success_speed)
+        return (np.linalg.norm(q[:, lead] - self.goal[:, 0], axis=1) <= p.success_radius) & (
+            np.linalg.norm(qd[:, lead], axis=1) <= p.success_speed
+        )
 
     def sample(self, rng: np.random.Generator, n: int):
         """Random pentagon pose and leader goal inside the arena.

@@ -34,8 +34,8 @@ class GoalReaching2DParams:
     attractor: GoalAttractorParams = GoalAttractorParams()
     control: ControlParams = field(default_factory=ControlParams)
     reward: RewardParams = RewardParams()
-    arena: float = 5.0            # positions are sampled in [−arena, arena]²
-    sample_margin: float = 0.5    # sampled starts and goals keep this clearance
+    arena: float = 5.0  # positions are sampled in [−arena, arena]²
+    sample_margin: float = 0.5  # sampled starts and goals keep this clearance
     min_start_goal_distance: float = 3.0
     max_start_speed: float = 1.0
     success_radius: float = 0.1
@@ -64,18 +64,24 @@ class GoalReaching2D(Task):
         p = self.params
         root = Node()
         root.add(Offset(self.goal_view()), self.goal_leaf(p.attractor))
-        root.add(CircleDistance(self.center, p.obstacle_radius),
-                 CollisionAvoidance(p.obstacle, name="obstacle"))
+        root.add(
+            CircleDistance(self.center, p.obstacle_radius),
+            CollisionAvoidance(p.obstacle, name="obstacle"),
+        )
         return root
 
     def reference_start(self):
         """The reference start state ``(q, qd)``, each ``(2,)``."""
-        return (np.asarray(self.params.start, dtype=float),
-                np.asarray(self.params.start_velocity, dtype=float))
+        return (
+            np.asarray(self.params.start, dtype=float),
+            np.asarray(self.params.start_velocity, dtype=float),
+        )
 
     def clearance(self, q):
-        return np.sqrt(np.einsum("bi,bi->b", q - self.center, q - self.center)) - \
-            self.params.obstacle_radius
+        return (
+            np.sqrt(np.einsum("bi,bi->b", q - self.center, q - self.center))
+            - self.params.obstacle_radius
+        )
 
     def collision_message(self):
         return "start position is inside (or on) the obstacle"
@@ -90,8 +96,9 @@ class GoalReaching2D(Task):
 
     def success(self, q, qd):
         p = self.params
-        return (np.linalg.norm(q - self.goal[:, 0], axis=1) <= p.success_radius) & \
-            (np.linalg.norm(qd, axis=1) <= p.success_speed)
+        return (np.linalg.norm(q - self.goal[:, 0], axis=1) <= p.success_radius) & (
+            np.linalg.norm(qd, axis=1) <= p.success_speed
+        )
 
     def sample(self, rng: np.random.Generator, n: int):
         """Random starts, start velocities and goals: ``(n, 2), (n, 2), (n, 1, 2)``."""
@@ -105,9 +112,11 @@ class GoalReaching2D(Task):
 
         def accept(start, vel, goal):
             r = p.obstacle_radius + p.sample_margin
-            return (np.linalg.norm(start - self.center, axis=1) > r) & \
-                (np.linalg.norm(goal - self.center, axis=1) > r) & \
-                (np.linalg.norm(start - goal, axis=1) >= p.min_start_goal_distance)
+            return (
+                (np.linalg.norm(start - self.center, axis=1) > r)
+                & (np.linalg.norm(goal - self.center, axis=1) > r)
+                & (np.linalg.norm(start - goal, axis=1) >= p.min_start_goal_distance)
+            )
 
         start, vel, goal = rejection_sample(rng, n, draw, accept)
         return start, vel, goal[:, None, :]

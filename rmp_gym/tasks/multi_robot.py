@@ -40,8 +40,8 @@ class MultiRobotParams:
     attractor: GoalAttractorParams = GoalAttractorParams()
     control: ControlParams = field(default_factory=ControlParams)
     reward: RewardParams = RewardParams()
-    start_noise: float = 0.2       # std of the Gaussian noise on sampled starts
-    sample_margin: float = 0.5     # sampled starts keep this clearance between robots
+    start_noise: float = 0.2  # std of the Gaussian noise on sampled starts
+    sample_margin: float = 0.5  # sampled starts keep this clearance between robots
     success_radius: float = 0.25
     success_speed: float = 0.5
 
@@ -89,8 +89,10 @@ class MultiRobotGoalReaching(RobotTeamTask):
         R = p.safety_distance
         root = Node()
         root.add(Offset(self.goal_view()), self.goal_leaf(p.attractor))
-        root.add(PairwiseDistance(self.num_robots, self.pairs, offset=R, scale=R),
-                 CollisionAvoidance(p.collision, name="collision"))
+        root.add(
+            PairwiseDistance(self.num_robots, self.pairs, offset=R, scale=R),
+            CollisionAvoidance(p.collision, name="collision"),
+        )
         return root
 
     def goal_error(self, q):

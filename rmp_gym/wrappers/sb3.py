@@ -59,7 +59,8 @@ class SB3VecEnv(VecEnv):
             raise ValueError(
                 "SB3VecEnv needs a vector env with AutoresetMode.SAME_STEP (the rmp_gym vector "
                 f"envs have it; make them with vectorization_mode='vector_entry_point'), got "
-                f"{mode!r}")
+                f"{mode!r}"
+            )
         self.venv = venv
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         if seed is not None:
@@ -104,18 +105,22 @@ class SB3VecEnv(VecEnv):
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         if len(list(self._get_indices(indices))) != self.num_envs:
-            raise ValueError("SB3VecEnv runs one batched simulation: set attributes for all "
-                             "environments at once (indices=None)")
+            raise ValueError(
+                "SB3VecEnv runs one batched simulation: set attributes for all "
+                "environments at once (indices=None)"
+            )
         setattr(self.venv, attr_name, value)
 
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None,
-                   **method_kwargs) -> list[Any]:
+    def env_method(
+        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
         """Calls the vector env's method once; its result is reported for every index."""
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
         return [result for _ in self._get_indices(indices)]
 
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper],
-                       indices: VecEnvIndices = None) -> list[bool]:
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
