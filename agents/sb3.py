@@ -15,21 +15,21 @@ from pathlib import Path
 
 import numpy as np
 
+from rmp_gym.registry import ENVS
+
 from .base import Agent
 
 PRETRAINED = Path(__file__).parent / "pretrained"
-PRETRAINED_NAMES = {
-    "rmp_gym/GoalReaching2D-v0": "goal_reaching_2d",
-    "rmp_gym/MultiRobotGoalReaching-v0": "multi_robot",
-    "rmp_gym/FormationPreservation-v0": "formation",
-}
 
 
 def pretrained_path(env_id: str, unfiltered: bool = False) -> Path:
-    """Folder of the shipped agent for ``env_id`` (``unfiltered``: the no-projection one)."""
-    if env_id not in PRETRAINED_NAMES:
-        raise ValueError(f"no pretrained agent for {env_id!r}; known: {sorted(PRETRAINED_NAMES)}")
-    return PRETRAINED / (PRETRAINED_NAMES[env_id] + ("_unfiltered" if unfiltered else ""))
+    """Folder of the shipped agent for ``env_id`` (``unfiltered``: the no-projection one), as
+    named by its registry record (``rmp_gym.registry``)."""
+    record = ENVS.get(env_id)
+    if record is None or record.agent is None:
+        shipped = sorted(i for i, r in ENVS.items() if r.agent is not None)
+        raise ValueError(f"no pretrained agent for {env_id!r}; shipped for: {shipped}")
+    return PRETRAINED / (record.agent + ("_unfiltered" if unfiltered else ""))
 
 
 class SB3Agent(Agent):

@@ -12,30 +12,35 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env, data_equivalence
 from gymnasium.vector import AutoresetMode
+from registry_cases import FULL_SIZE, REGISTERED
 
-import rmp_gym
 from rmp_gym.envs import INFO_KEYS, RMPVectorEnv
+from rmp_gym.registry import ENVS as RECORDS
 from rmp_gym.tasks import GoalReaching2DParams
 
-ENVS = [
-    ("rmp_gym/GoalReaching2D-v0", {}),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 3}),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {}),
-    ("rmp_gym/FormationPreservation-v0", {}),
-]
-IDS = ["2d", "multi3", "multi10", "formation"]
-# (positions shape, goal shape, observation size, action size)
-SHAPES = {
-    "2d": ((2,), (2,), 9, 2),
-    "multi3": ((3, 2), (3, 2), 3 * 14 + 2, 6),
-    "multi10": ((10, 2), (10, 2), 10 * 22 + 2, 20),
-    "formation": ((5, 2), (2,), 29, 2),
+ENVS = REGISTERED + FULL_SIZE
+# documented shapes of the original environments: (positions, goal, observation size,
+# action size); every other registered env is checked against its own spaces
+DOCUMENTED = {
+    "GoalReaching2D": ((2,), (2,), 9, 2),
+    "MultiRobotGoalReaching": ((3, 2), (3, 2), 3 * 14 + 2, 6),
+    "MultiRobotGoalReaching-default": ((10, 2), (10, 2), 10 * 22 + 2, 20),
+    "FormationPreservation": ((5, 2), (2,), 29, 2),
 }
-STEPS = {
-    "rmp_gym/GoalReaching2D-v0": 800,
-    "rmp_gym/MultiRobotGoalReaching-v0": 2000,
-    "rmp_gym/FormationPreservation-v0": 1200,
-}
+
+
+def shapes(env, case_id):
+    """``(positions, goal, observation size, action size)`` of one instance."""
+    core = env.unwrapped.core
+    derived = (
+        core.position_shape,
+        core.goal_shape,
+        core.observation_space.shape[0],
+        core.action_space.shape[0],
+    )
+    if case_id in DOCUMENTED:
+        assert derived == DOCUMENTED[case_id]
+    return derived
 
 
 def state(env):
@@ -57,11 +62,16 @@ def assert_same_state(a, b):
 
 # -- registration ------------------------------------------------------------------------
 def test_ids_are_registered_with_time_limits():
-    for env_id, steps in STEPS.items():
+    assert {
+        "rmp_gym/GoalReaching2D-v0",
+        "rmp_gym/MultiRobotGoalReaching-v0",
+        "rmp_gym/FormationPreservation-v0",
+    } <= set(RECORDS)
+    for env_id, record in RECORDS.items():
         spec = gym.spec(env_id)
-        assert spec.max_episode_steps == steps
-        assert spec.vector_entry_point is not None
-    assert set(rmp_gym.ENV_IDS) == set(STEPS)
+        assert spec.max_episode_steps == record.max_episode_steps
+        assert spec.vector_entry_point == record.vector_env
+        assert spec.kwargs == dict(record.kwargs)
 
 
 def test_importing_rmp_gym_is_light():
@@ -74,10 +84,10 @@ def test_importing_rmp_gym_is_light():
 
 
 # -- spaces and the info contract ----------------------------------------------------------
-@pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
+@pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
 def test_spaces_and_info_contract(env_id, kwargs, request):
-    pos_shape, goal_shape, obs_size, act_size = SHAPES[request.node.callspec.id]
     env = gym.make(env_id, **kwargs)
+    pos_shape, goal_shape, obs_size, act_size = shapes(env, request.node.callspec.id)
     assert env.action_space == gym.spaces.Box(-1, 1, (act_size,), np.float32)
     assert env.observation_space.shape == (obs_size,)
     assert env.observation_space.dtype == np.float32
@@ -129,7 +139,7 @@ def test_info_matches_the_state_and_the_task():
         np.testing.assert_allclose(info["nominal_force"], info["projected_force"])
 
 
-@pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
+@pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
 def test_gymnasium_and_sb3_checkers_pass(env_id, kwargs):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
@@ -142,13 +152,13 @@ def test_gymnasium_and_sb3_checkers_pass(env_id, kwargs):
 
 
 # -- the vector envs -----------------------------------------------------------------------
-@pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
+@pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
 def test_make_vec_gives_the_native_vector_env(env_id, kwargs, request):
-    pos_shape, goal_shape, obs_size, act_size = SHAPES[request.node.callspec.id]
     env = gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point", **kwargs)
+    pos_shape, goal_shape, obs_size, act_size = shapes(env, request.node.callspec.id)
     assert isinstance(env.unwrapped, RMPVectorEnv)
     assert env.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
-    assert env.unwrapped.max_episode_steps == STEPS[env_id]
+    assert env.unwrapped.max_episode_steps == RECORDS[env_id].max_episode_steps
     assert env.observation_space.shape == (3, obs_size)
     assert env.action_space.shape == (3, act_size)
     obs, info = env.reset(seed=0)
@@ -205,7 +215,8 @@ def test_vector_partial_reset_with_mask():
 
 def test_single_env_matches_vector_env_of_one():
     """Step by step, through a truncation: obs, reward, flags and every info value."""
-    for env_id, kwargs in ENVS[:2] + ENVS[3:]:
+    for param in REGISTERED:
+        env_id, kwargs = param.values
         single = gym.make(env_id, max_episode_steps=12, **kwargs)
         vector = gym.make_vec(
             env_id,
@@ -237,7 +248,7 @@ def test_single_env_matches_vector_env_of_one():
             same_info(info_a, info_b)
 
 
-@pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
+@pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
 def test_same_seed_same_episode(env_id, kwargs):
     def episode(make):
         env = make()

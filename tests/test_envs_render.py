@@ -6,15 +6,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from registry_cases import REGISTERED
 
 import rmp_gym  # noqa: F401
 
-ENVS = [
-    ("rmp_gym/GoalReaching2D-v0", {}),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {}),
-    ("rmp_gym/FormationPreservation-v0", {}),
-]
-IDS = ["2d", "multi10", "formation"]
+ENVS = REGISTERED
 
 
 def assert_nontrivial(frame):
@@ -26,7 +22,7 @@ def assert_nontrivial(frame):
     assert 0.3 < white < 0.99  # mostly background, but something drawn
 
 
-@pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
+@pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
 def test_rgb_array_frames(env_id, kwargs):
     env = gym.make(env_id, render_mode="rgb_array", **kwargs)
     env.reset(seed=0)

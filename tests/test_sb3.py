@@ -6,6 +6,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from registry_cases import REGISTERED
 
 import rmp_gym  # noqa: F401
 
@@ -17,12 +18,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize  # noqa: E
 from rmp_gym.envs import INFO_KEYS  # noqa: E402
 from rmp_gym.wrappers.sb3 import SB3VecEnv  # noqa: E402
 
-ENVS = [
-    ("rmp_gym/GoalReaching2D-v0", {}),
-    ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 3}),
-    ("rmp_gym/FormationPreservation-v0", {}),
-]
-IDS = ["2d", "multi3", "formation"]
+ENVS = REGISTERED
 
 
 def make(env_id, num_envs=4, seed=0, **kwargs):
@@ -83,7 +79,7 @@ def test_adapter_rejects_next_step_autoreset():
         SB3VecEnv(sync)
 
 
-@pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
+@pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
 def test_ppo_runs_on_every_env(env_id, kwargs):
     venv = VecNormalize(VecMonitor(make(env_id, num_envs=8, max_episode_steps=64, **kwargs)))
     model = PPO(

@@ -19,14 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from rmp_gym.registry import ENVS
 from train.evaluate import evaluate_controller, markdown_table
 from train.ppo import load_config, train
 
-STUDY = {
-    "rmp_gym/GoalReaching2D-v0": "train/configs/goal_reaching_2d.toml",
-    "rmp_gym/MultiRobotGoalReaching-v0": "train/configs/multi_robot.toml",
-    "rmp_gym/FormationPreservation-v0": "train/configs/formation.toml",
-}
+#: environment id → its training config, for every registered env that has one
+STUDY = {r.id: f"train/configs/{r.config}" for r in ENVS.values() if r.config is not None}
 COMPARED = (
     "pretrained",
     "gds",

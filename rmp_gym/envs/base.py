@@ -90,7 +90,6 @@ class RMPVectorEnv(VectorEnv):
         "autoreset_mode": AutoresetMode.SAME_STEP,
     }
     core_class: type[TaskCore]
-    default_max_episode_steps: int | None = None
 
     def __init__(
         self,
@@ -102,8 +101,8 @@ class RMPVectorEnv(VectorEnv):
         _check_render_mode(render_mode)
         if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if max_episode_steps is None:
-            max_episode_steps = self.default_max_episode_steps
+        if max_episode_steps is None:  # made directly, not by gymnasium.make_vec
+            max_episode_steps = default_max_episode_steps(type(self))
         self.num_envs = int(num_envs)
         self.core = self.core_class(self.num_envs, max_episode_steps=max_episode_steps, **kwargs)
         self.max_episode_steps = self.core.max_episode_steps
@@ -204,6 +203,14 @@ class RMPVectorEnv(VectorEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def default_max_episode_steps(cls: type) -> int | None:
+    """The time limit of the registry record whose entry point is ``cls`` (``None``: none)."""
+    from ..registry import record_of_class
+
+    record = record_of_class(cls)
+    return None if record is None else record.max_episode_steps
 
 
 def _renderer(env):

@@ -9,8 +9,6 @@ from ..tasks.base import pairwise_distances
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
 
-MAX_EPISODE_STEPS = 1200  # about 40 s at dt = 0.033
-
 
 class FormationCore(TaskCore):
     """Observation and scene of the formation task."""
@@ -128,4 +126,3 @@ class FormationPreservationVectorEnv(RMPVectorEnv):
     """
 
     core_class = FormationCore
-    default_max_episode_steps = MAX_EPISODE_STEPS

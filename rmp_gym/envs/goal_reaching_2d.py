@@ -8,8 +8,6 @@ from ..tasks import GoalReaching2D, GoalReaching2DParams
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
 
-MAX_EPISODE_STEPS = 800  # 40 s at dt = 0.05
-
 
 class GoalReaching2DCore(TaskCore):
     """Observation and scene of the 2D goal-reaching task."""
@@ -127,4 +125,3 @@ class GoalReaching2DVectorEnv(RMPVectorEnv):
     """
 
     core_class = GoalReaching2DCore
-    default_max_episode_steps = MAX_EPISODE_STEPS

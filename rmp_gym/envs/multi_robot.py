@@ -10,8 +10,6 @@ from ..tasks import MultiRobotGoalReaching, MultiRobotParams
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
 
-MAX_EPISODE_STEPS = 2000  # 100 s at dt = 0.05: enough for RMPflow-GDS to untangle
-
 
 class MultiRobotCore(TaskCore):
     """Observation and scene of the multi-robot task (per-robot blocks, k nearest others)."""
@@ -178,4 +176,3 @@ class MultiRobotGoalReachingVectorEnv(RMPVectorEnv):
     """
 
     core_class = MultiRobotCore
-    default_max_episode_steps = MAX_EPISODE_STEPS

@@ -1,6 +1,6 @@
 """The main job: what RMPflow-CLF buys, in a few minutes on two CPU cores.
 
-    python -m rmp_gym.demo --out demo_out        (or the console script ``rmp-gym-demo``)
+    python -m train.demo --out demo_out        (or the console script ``rmp-gym-demo``)
 
 1. reproduces the paper's three experiments (quick versions) as figures and metrics;
 2. evaluates the shipped PPO agents against the paper's controllers and the unsafe
@@ -18,26 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-ENVS = {
-    "rmp_gym/GoalReaching2D-v0": (
-        "pretrained",
-        "gds",
-        "potential",
-        "spiral",
-        "random",
-        "ppo-unfiltered",
-        "qp-clf",
-        "qp-clf-slack",
-    ),
-    "rmp_gym/MultiRobotGoalReaching-v0": (
-        "pretrained",
-        "gds",
-        "spiral",
-        "ppo-unfiltered",
-        "qp-clf-slack",
-    ),
-    "rmp_gym/FormationPreservation-v0": ("pretrained", "gds", "spiral", "ppo-unfiltered"),
-}
+from rmp_gym.registry import ENVS
 
 
 def evaluate_all(out: Path, episodes: int, seed: int) -> list[dict]:
@@ -45,7 +26,8 @@ def evaluate_all(out: Path, episodes: int, seed: int) -> list[dict]:
     from train.evaluate import evaluate_controller, markdown_table
 
     rows, md = [], []
-    for env_id, controllers in ENVS.items():
+    for env_id, record in ENVS.items():
+        controllers = record.demo
         env_rows = []
         for name in controllers:
             try:
