@@ -5,9 +5,7 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-from rmp_gym.rmp import NOMINALS
-
-NOMINAL_NAMES = tuple(NOMINALS)
+from rmp_gym.rmp import check_nominal
 
 
 class Agent:
@@ -29,9 +27,8 @@ class ScriptedAgent(Agent):
     """Zero action over a built-in nominal: exactly the paper's controller of that name."""
 
     def __init__(self, nominal: str):
-        if nominal not in NOMINAL_NAMES:
-            raise ValueError(f"unknown nominal {nominal!r}; choose one of {NOMINAL_NAMES}")
-        self.name, self.env_kwargs = nominal, {"nominal": nominal}
+        self.name = check_nominal(nominal)
+        self.env_kwargs = {"nominal": nominal}
 
     def act(self, obs, action_space):
         return np.zeros((obs.shape[0],) + action_space.shape, dtype=np.float32)

@@ -4,7 +4,7 @@
 with one seed, so every controller evaluated with the same ``(episodes, seed)`` meets the
 same starts and goals.  Per episode it records success, collision, return, time to goal,
 the smallest clearance, the fraction of steps where the projection changed the nominal, the
-number of steps where V rose past the tolerance of DESIGN §3.5 (``lyapunov_violations``) and
+number of steps where V rose past the tolerance of docs/design.md §3.5 (``lyapunov_violations``) and
 where ``lyapunov_rate`` exceeded its bound, and, for the QP baselines, infeasible steps.
 """
 
@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .sim import LYAPUNOV_TOL as TOL
+from .sim import lyapunov_budget, lyapunov_rose
 
 EPISODE_KEYS = (
     "success",
@@ -65,9 +65,8 @@ def rollout(
         done = np.asarray(term) | np.asarray(trunc)
         s = step_info(info, done)
         v = np.asarray(s["lyapunov"], dtype=float)
-        rose = v > prev_v + TOL * np.maximum(1.0, np.abs(prev_v))
-        tol = TOL * np.maximum(1.0, np.abs(prev_v))
-        rate_bad = s["lyapunov_rate"] > s["lyapunov_rate_bound"] + tol
+        rose = lyapunov_rose(prev_v, v)
+        rate_bad = s["lyapunov_rate"] > s["lyapunov_rate_bound"] + lyapunov_budget(prev_v)
         active = np.asarray(s["clf_active"]).reshape(B, -1).any(axis=1)
         succ = np.asarray(s["is_success"], dtype=bool)
         upd = {

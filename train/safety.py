@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from rmp_gym.evaluation import TOL
+from rmp_gym.sim import lyapunov_rose
 
 
 class SafetyMonitor(VecEnvWrapper):
@@ -29,7 +29,7 @@ class SafetyMonitor(VecEnvWrapper):
         obs, rewards, dones, infos = self.venv.step_wait()
         for i, info in enumerate(infos):
             v = float(info["lyapunov"])
-            if np.isfinite(self.prev[i]) and v > self.prev[i] + TOL * max(1.0, abs(self.prev[i])):
+            if np.isfinite(self.prev[i]) and lyapunov_rose(self.prev[i], v):
                 self.violations += 1
             self.collisions += int(bool(info["collision"]))
             self.prev[i] = np.nan if dones[i] else v

@@ -14,15 +14,19 @@ Subclasses (one per task, in the env modules) define the observation (``observat
 from __future__ import annotations
 
 import numbers
+from abc import ABC, abstractmethod
 from dataclasses import replace
 
 import numpy as np
 from gymnasium import spaces
 
-from ..rmp import NOMINALS
+from ..rmp import check_nominal
+from ..rmp.nominal import sinusoid_phase
 from ..tasks import Task
+from .reward import RewardParams, progress_and_time
+from .scene import Scene
 
-#: The ``info`` keys of every ``reset`` and ``step`` (DESIGN §3.4), in order.
+#: The ``info`` keys of every ``reset`` and ``step`` (docs/design.md §3.4), in order.
 INFO_KEYS = (
     "position",
     "velocity",
@@ -59,8 +63,13 @@ def positive_number(name: str, value) -> float:
     return value
 
 
-class TaskCore:
+class TaskCore(ABC):
     """B instances of a task and their state, shared by the single and the vector envs.
+
+    A new environment subclasses it with ``task_class`` and ``params_class`` (its task and
+    the task's parameter dataclass) and implements the per-task hooks ``observation_bounds``,
+    ``observe`` and ``scene``; ``reward_class`` and ``shaping`` change the reward, and
+    ``goal_for_start`` the goal given to a user-chosen start (docs/extending.md).
 
     batch: number of instances B; nominal: the goal leaf's base nominal (one of
     ``"potential"``, ``"spiral"``, ``"sinusoidal"``, ``"gds"``); action_scale: acceleration
@@ -69,12 +78,14 @@ class TaskCore:
     control period (s, ``None``: the task's default); goal: a fixed goal for every episode
     (shape of one instance's goals, see ``goal_shape``), ``None`` for random goals; params: the
     task's parameter dataclass (``None``: its defaults; ``action_scale`` and ``dt`` override
-    its ``control``); max_episode_steps: truncate an instance after this many steps (the vector
-    envs; ``None``: never).
+    its ``control``); reward: a ``RewardParams`` of ``reward_class`` (``None``: its defaults);
+    max_episode_steps: truncate an instance after this many steps (the vector envs; ``None``:
+    never).
     """
 
     task_class: type[Task]
     params_class: type
+    reward_class: type[RewardParams] = RewardParams
 
     def __init__(
         self,
@@ -86,10 +97,15 @@ class TaskCore:
         dt=None,
         goal=None,
         params=None,
+        reward=None,
         max_episode_steps: int | None = None,
     ):
-        if not isinstance(nominal, str) or nominal not in NOMINALS:
-            raise ValueError(f"unknown nominal {nominal!r}; choose one of {sorted(NOMINALS)}")
+        check_nominal(nominal)
+        if reward is None:
+            reward = self.reward_class()
+        elif not isinstance(reward, self.reward_class):
+            raise ValueError(f"reward must be a {self.reward_class.__name__}, got {reward!r}")
+        self.reward_params = reward
         if not isinstance(projection, bool | np.bool_):
             raise ValueError(f"projection must be True or False, got {projection!r}")
         params = self.make_params(params)
@@ -144,20 +160,31 @@ class TaskCore:
             raise ValueError(f"params must be a {self.params_class.__name__}, got {params!r}")
         return params
 
+    @abstractmethod
     def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """``(low, high)`` of one instance's observation, float arrays ``(obs_dim,)``."""
 
+    @abstractmethod
     def observe(self, index=None) -> np.ndarray:
-        """Observations ``(n, obs_dim)`` float32 of instances ``index`` (all if ``None``)."""
-        raise NotImplementedError
+        """Observations ``(n, obs_dim)`` float32 of instances ``index`` (all if ``None``),
+        within ``observation_bounds``."""
+
+    @abstractmethod
+    def scene(self, i: int) -> Scene:
+        """What a rendered frame of instance ``i`` shows besides robots, goals and trails."""
 
     def goal_for_start(self, start: np.ndarray, sampled_goal: np.ndarray) -> np.ndarray:
         """Goals ``(n, G, 2)`` when the user gives a start but no goal (default: sampled)."""
         return sampled_goal
 
-    def scene(self) -> dict:
-        """What a rendered frame shows besides robots, goals and trails (see rendering)."""
-        raise NotImplementedError
+    def shaping(self, q_prev: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The dense part of the reward for steps ``q_prev → q``, ``(B,)`` (see ``reward``)."""
+        d_prev, d = self.task.goal_distance(q_prev), self.task.goal_distance(q)
+        return progress_and_time(self.reward_params, d_prev, d)
+
+    def reward(self, q_prev: np.ndarray, q: np.ndarray, success: np.ndarray) -> np.ndarray:
+        """Per-step reward ``shaping + success_bonus · success`` (``rmp_gym.envs.reward``)."""
+        return self.shaping(q_prev, q) + self.reward_params.success_bonus * success
 
     # -- shapes ---------------------------------------------------------------------------
     @property
@@ -304,7 +331,7 @@ class TaskCore:
                 f"{bad.tolist()}; the state is unchanged"
             )
         success = task.success(r.q, r.qd)
-        reward = task.reward(self.q, r.q, success)
+        reward = self.reward(self.q, r.q, success)
         collision = r.min_clearance <= 0.0
         # only an uncertified controller gets here: a near-contact fling sent a robot off
         escaped = ~((np.abs(r.q) < ESCAPE).all(axis=1) & (np.abs(r.qd) < ESCAPE).all(axis=1))
@@ -353,7 +380,8 @@ class TaskCore:
     @staticmethod
     def time_features(t: np.ndarray) -> np.ndarray:
         """``(sin(t/4), cos(t/4))`` ``(n, 2)``: the phase of the sinusoidal nominal."""
-        return np.stack([np.sin(t / 4.0), np.cos(t / 4.0)], axis=1)
+        phase = sinusoid_phase(t)
+        return np.stack([np.sin(phase), np.cos(phase)], axis=1)
 
 
 def single_info(info: dict, i: int = 0) -> dict:

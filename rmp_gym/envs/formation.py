@@ -8,6 +8,8 @@ from ..tasks import FormationParams, FormationPreservation
 from ..tasks.base import pairwise_distances
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
+from .reward import FormationRewardParams
+from .scene import Scene
 
 
 class FormationCore(TaskCore):
@@ -15,13 +17,21 @@ class FormationCore(TaskCore):
 
     task_class = FormationPreservation
     params_class = FormationParams
+    reward_class = FormationRewardParams
 
     def observation_bounds(self):
-        E = len(self.task.edges)
+        E, N = len(self.task.edges), self.num_robots
+        free = 2 + 2 * (N - 1) + 2 * N  # goal, others relative to the leader, velocities
         inf = np.inf
-        low = np.concatenate([np.full(2 + 8 + 10, -inf), -self.task.edge_lengths, [-1.0, -1.0]])
-        high = np.concatenate([np.full(2 + 8 + 10 + E, inf), [1.0, 1.0]])
+        low = np.concatenate([np.full(free, -inf), -self.task.edge_lengths, [-1.0, -1.0]])
+        high = np.concatenate([np.full(free + E, inf), [1.0, 1.0]])
         return low, high
+
+    def shaping(self, q_prev, q):
+        """The goal progress and time cost, less ``formation_cost`` times the largest
+        edge-length error after the step (m)."""
+        cost = self.reward_params.formation_cost * self.task.formation_error(q)
+        return super().shaping(q_prev, q) - cost
 
     def observe(self, index=None):
         index = slice(None) if index is None else index
@@ -36,14 +46,14 @@ class FormationCore(TaskCore):
             [to_goal, rel, self.qd[index], edge_err, self.time_features(self.t[index])], axis=1
         ).astype(np.float32)
 
-    def scene(self):
+    def scene(self, i):
         ax, ay = self.params.arena
-        return dict(
+        return Scene(
             limits=((-ax - 0.1, ax + 0.1), (-ax - 0.1, ax + 0.1)),
             box=((-ax, ax), (-ay, ay)),
             robot_radius=0.5 * self.params.safety_distance,
-            goal_robots=[self.params.leader],
-            edges=self.task.edges.tolist(),
+            goal_robots=(self.params.leader,),
+            edges=tuple(map(tuple, self.task.edges.tolist())),
             title="FormationPreservation",
         )
 

@@ -7,6 +7,10 @@ import numpy as np
 from ..tasks import GoalReaching2D, GoalReaching2DParams
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
+from .scene import Scene
+
+#: The robot is a point; frames draw it with this radius (m).
+DRAWN_ROBOT_RADIUS = 0.12
 
 
 class GoalReaching2DCore(TaskCore):
@@ -31,16 +35,15 @@ class GoalReaching2DCore(TaskCore):
             [to_goal, qd, to_obstacle, clearance, self.time_features(t)], axis=1
         ).astype(np.float32)
 
-    def scene(self):
+    def scene(self, i):
         p = self.params
         a = p.arena + 1.0
-        box = ((-p.arena, p.arena), (-p.arena, p.arena))
-        return dict(
+        return Scene(
             limits=((-a, a), (-a, a)),
-            box=box,
-            obstacles=[(tuple(p.obstacle_center), p.obstacle_radius)],
-            robot_radius=0.12,
-            goal_robots=[0],
+            box=((-p.arena, p.arena), (-p.arena, p.arena)),
+            obstacles=((tuple(p.obstacle_center), p.obstacle_radius),),
+            robot_radius=DRAWN_ROBOT_RADIUS,
+            goal_robots=(0,),
             title="GoalReaching2D",
         )
 

@@ -9,6 +9,7 @@ import numpy as np
 from ..tasks import MultiRobotGoalReaching, MultiRobotParams
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
+from .scene import Scene
 
 
 class MultiRobotCore(TaskCore):
@@ -85,12 +86,12 @@ class MultiRobotCore(TaskCore):
         # The task's convention: every robot's goal is the antipode of its start.
         return -start.reshape(sampled_goal.shape)
 
-    def scene(self):
+    def scene(self, i):
         a = self.params.ring_radius + 2.0
-        return dict(
+        return Scene(
             limits=((-a, a), (-a, a)),
             robot_radius=0.5 * self.params.safety_distance,
-            goal_robots=list(range(self.num_robots)),
+            goal_robots=tuple(range(self.num_robots)),
             title=f"MultiRobotGoalReaching (N = {self.num_robots})",
         )
 

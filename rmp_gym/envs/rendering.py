@@ -49,7 +49,6 @@ class Renderer:
         side = 0.84
         self.ax = self.figure.add_axes((0.12, 0.26, side, side * WIDTH / HEIGHT))
         self.strip = self.figure.add_axes((0.12, 0.05, side, 0.13))
-        self.scene = core.scene()
         import matplotlib as mpl
 
         cmap = mpl.colormaps["tab10"]
@@ -58,16 +57,16 @@ class Renderer:
     def draw(self, i: int) -> np.ndarray:
         from matplotlib.patches import Circle, Rectangle
 
-        core, scene, ax = self.core, self.scene, self.ax
+        core, scene, ax = self.core, self.core.scene(i), self.ax
         history = core.recorder
         ax.clear()
-        (x0, x1), (y0, y1) = scene["limits"]
+        (x0, x1), (y0, y1) = scene.limits
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
         ax.set_aspect("equal")
         ax.tick_params(labelsize=7)
-        if "box" in scene:
-            (bx0, bx1), (by0, by1) = scene["box"]
+        if scene.box is not None:
+            (bx0, bx1), (by0, by1) = scene.box
             ax.add_patch(
                 Rectangle(
                     (bx0, by0),
@@ -80,13 +79,13 @@ class Renderer:
                     zorder=0,
                 )
             )
-        for center, radius in scene.get("obstacles", ()):
+        for center, radius in scene.obstacles:
             ax.add_patch(Circle(center, radius, color="0.35", zorder=1))
-            if scene.get("obstacle_margin"):
+            if scene.obstacle_margin:
                 ax.add_patch(
                     Circle(
                         center,
-                        radius + scene["obstacle_margin"],
+                        radius + scene.obstacle_margin,
                         fill=False,
                         ls=":",
                         color="0.35",
@@ -99,13 +98,13 @@ class Renderer:
             ax.plot(
                 trail[:, r, 0], trail[:, r, 1], color=self.colors[r], lw=1.0, alpha=0.7, zorder=2
             )
-        for a, b in scene.get("edges", ()):
+        for a, b in scene.edges:
             ax.plot(pos[[a, b], 0], pos[[a, b], 1], color="k", lw=1.0, alpha=0.6, zorder=3)
-        radius = scene["robot_radius"]
+        radius = scene.robot_radius
         for r in range(core.num_robots):
             ax.add_patch(Circle(pos[r], radius, color=self.colors[r], alpha=0.85, zorder=4))
         goals = core.task.goal[i]
-        for g, owner in enumerate(scene["goal_robots"]):
+        for g, owner in enumerate(scene.goal_robots):
             ax.plot(
                 goals[g, 0],
                 goals[g, 1],
@@ -115,7 +114,7 @@ class Renderer:
                 color=self.colors[owner],
                 zorder=5,
             )
-        ax.set_title(f"{scene['title']}   t = {core.t[i]:.2f} s", fontsize=9)
+        ax.set_title(f"{scene.title}   t = {core.t[i]:.2f} s", fontsize=9)
         strip = self.strip
         strip.clear()
         values = np.asarray(history.values[i]) if history.values[i] else core.V[i : i + 1]

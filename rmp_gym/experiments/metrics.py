@@ -17,10 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..sim import LYAPUNOV_TOL
-
-# Relative tolerance of the discrete guarantee (DESIGN.md §3.5).
-V_TOL = LYAPUNOV_TOL
+from ..sim import lyapunov_rose
 
 
 @dataclass
@@ -202,7 +199,7 @@ def run_metrics(trace: Trace, i: int, task, robots=None) -> dict:
         "min_clearance": float(trace.min_clearance[:, i].min()),
         "max_v_increase": float(dv.max()),
         "max_relative_v_increase": float(rel.max()),
-        "v_violations": int((rel > V_TOL).sum()),
+        "v_violations": int(lyapunov_rose(trace.v_before[:, i], trace.v_after[:, i]).sum()),
         "v_start": float(trace.lyapunov[0, i]),
         "v_final": float(trace.lyapunov[-1, i]),
         "jerk_rms": float(np.sqrt(np.mean(j**2))) if j.size else 0.0,

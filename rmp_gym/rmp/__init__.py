@@ -15,7 +15,7 @@ from .leaves import (
     LeafEval,
 )
 from .maps import CircleDistance, Compose, Offset, PairwiseDistance, Select, TaskMap
-from .nominal import NOMINALS
+from .nominal import NOMINALS, check_nominal
 from .tree import Node, RMPTree, SingularMetricError, TreeEval, resolve
 
 __all__ = [
@@ -41,6 +41,7 @@ __all__ = [
     "RMPTree",
     "Select",
     "SingularMetricError",
+    "check_nominal",
     "TaskMap",
     "TreeEval",
     "project_halfspace",

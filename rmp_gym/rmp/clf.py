@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .leaves import Geometry, Leaf, LeafEval, _dot
-from .nominal import NOMINALS, learnable
+from .nominal import NOMINALS, check_nominal, learnable
 
 
 @dataclass
@@ -58,8 +58,8 @@ class ClfLeaf(Leaf):
 
     geometry: a GDS leaf that supplies ``G``, ``Φ`` and their curvature terms (its damping is
     used only by the ``"gds"`` nominal); nominal: a name in ``NOMINALS``; rate: ``"metric"``
-    (``α = c żᵀGż``, default) or ``"plain"`` (``α = c‖ż‖²``); rate_coef: ``c``, default ``η/2``
-    of the geometry (so the GDS force is never projected); weight: ``"identity"`` or
+    (``α = c żᵀGż``, default) or ``"plain"`` (``α = c‖ż‖²``); rate_coef: ``c``, default
+    ``geometry.clf_rate_coef()`` (so the GDS force is never projected); weight: ``"identity"`` or
     ``"inverse_metric"``; action_scale, v_ref: the learnable form's authority (task units/s²)
     and gate speed (task units/s); projection: ``False`` passes the nominal through unprojected
     (the unfiltered baseline) while still reporting the CLF diagnostics.
@@ -77,13 +77,17 @@ class ClfLeaf(Leaf):
         projection=True,
         name=None,
     ):
-        if nominal not in NOMINALS:
-            raise ValueError(f"unknown nominal {nominal!r}; choose one of {sorted(NOMINALS)}")
+        check_nominal(nominal)
         if rate not in ("metric", "plain"):
             raise ValueError(f"unknown rate {rate!r}; choose 'metric' or 'plain'")
         if weight not in ("identity", "inverse_metric"):
             raise ValueError(f"unknown weight {weight!r}; choose 'identity' or 'inverse_metric'")
-        coef = geometry.params.eta / 2.0 if rate_coef is None else float(rate_coef)
+        coef = geometry.clf_rate_coef() if rate_coef is None else rate_coef
+        if coef is None:
+            raise ValueError(
+                f"leaf {geometry.name!r} has no default CLF rate coefficient; pass rate_coef"
+            )
+        coef = float(coef)
         if not coef > 0:
             raise ValueError(f"the CLF rate coefficient must be positive, got {coef}")
         if not (action_scale > 0 and v_ref > 0):

@@ -11,6 +11,7 @@ term is ``V = ½ żᵀ G ż + Φ`` and, under RMPflow, ``ż ᵀ(f + ξ + ∇Φ) 
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -67,22 +68,39 @@ def _eye(d: int) -> np.ndarray:
     return eye
 
 
-class Leaf:
-    """Base class of a leaf RMP with block dimension ``dim``, named in its tree by ``name``."""
+class Leaf(ABC):
+    """Base class of a leaf RMP with block dimension ``dim``, named in its tree by ``name``.
+
+    A leaf lives on K blocks of a task coordinate, ``z, ż`` of shape ``(B, K, dim)``.  A new
+    leaf implements ``metric``, ``potential`` and ``geometry`` (its GDS terms); the default
+    ``evaluate`` is then the GDS RMP ``f = −∇Φ − Bż − ξ``, ``M = G + Ξ``, and ``ClfLeaf`` can
+    wrap it to project a nominal controller instead.  ``clf_rate_coef`` gives the default
+    CLF rate of such a wrapper.  docs/extending.md has a worked example; docs/theory.md §1
+    and §2 the formulas.
+    """
 
     dim: int
     name: str
 
-    def geometry(self, z: np.ndarray, zd: np.ndarray) -> Geometry:
-        raise NotImplementedError
-
+    @abstractmethod
     def metric(self, z: np.ndarray, zd: np.ndarray) -> np.ndarray:
-        """``G(z, ż)``, shape ``(B, K, d, d)``."""
-        raise NotImplementedError
+        """``G(z, ż)``, shape ``(B, K, d, d)``, symmetric positive definite per block."""
 
+    @abstractmethod
     def potential(self, z: np.ndarray) -> np.ndarray:
-        """``Φ(z)``, shape ``(B, K)``."""
-        raise NotImplementedError
+        """``Φ(z)``, shape ``(B, K)``, bounded below."""
+
+    @abstractmethod
+    def geometry(self, z: np.ndarray, zd: np.ndarray) -> Geometry:
+        """The GDS terms at ``(z, ż)``: inertia ``M = G + Ξ_G``, curvature ``ξ_G``, ``∇Φ``,
+        energy ``żᵀGż`` and damping ``Bż`` (shapes in ``Geometry``)."""
+
+    def clf_rate_coef(self) -> float | None:
+        """Default coefficient ``c`` of the rate ``α = c żᵀGż`` of a ``ClfLeaf`` over this
+        leaf, or ``None`` if the leaf has none (``ClfLeaf`` then needs ``rate_coef``).  GDS
+        leaves with damping ``B = ηG`` return ``η/2``: their own GDS force then satisfies the
+        CLF constraint and is never projected (docs/theory.md §5)."""
+        return None
 
     def lyapunov(self, z: np.ndarray, zd: np.ndarray) -> np.ndarray:
         """``V = Σ_k ½ ż_kᵀ G ż_k + Φ_k``, shape ``(B,)``."""
@@ -129,6 +147,9 @@ class GoalAttractor(Leaf):
         r2 = _dot(z, z)
         e = (p.w_u - p.w_l) * np.exp((-0.5 / p.sigma**2) * r2)
         return r2, e + p.w_l, e
+
+    def clf_rate_coef(self):
+        return self.params.eta / 2.0
 
     def metric(self, z, zd):
         _, w, _ = self._weight(z)
@@ -217,6 +238,9 @@ class CollisionAvoidance(Leaf):
         e = np.exp(-0.5 * approach**2 / p.gate_sigma**2)
         return p.epsilon + 1.0 - e, approach / p.gate_sigma**2 * e
 
+    def clf_rate_coef(self):
+        return self.params.eta / 2.0
+
     def metric(self, z, zd):
         s, sd = z[..., 0], zd[..., 0]
         u, _ = self._gate(sd)
@@ -267,6 +291,9 @@ class DistancePreservation(Leaf):
     ):
         self.params, self.name = params, name
 
+    def clf_rate_coef(self):
+        return self.params.eta / 2.0
+
     def metric(self, z, zd):
         return np.full(z.shape + (1,), self.params.w)
 
@@ -298,6 +325,9 @@ class Damper(Leaf):
 
     def __init__(self, params: DamperParams = DamperParams(), name="damper", dim=2):
         self.params, self.name, self.dim = params, name, dim
+
+    def clf_rate_coef(self):
+        return self.params.eta / 2.0
 
     def metric(self, z, zd):
         return np.broadcast_to(self.params.w * _eye(self.dim), z.shape + (self.dim,))

@@ -18,6 +18,7 @@ Structured maps (offsets, selections, distances) pull back with scatter and sum 
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -49,8 +50,14 @@ class MapCache:
     data: dict[str, Any] = field(default_factory=dict)
 
 
-class TaskMap:
-    """Base class of a task map ``y = ψ(x)`` from ``in_dim`` to ``out_dim`` coordinates."""
+class TaskMap(ABC):
+    """Base class of a task map ``y = ψ(x)`` from ``in_dim`` to ``out_dim`` coordinates.
+
+    A new map implements ``value``, ``jacobian`` and ``jdot_xd`` (dense, batched); the
+    generic ``forward`` and ``pullback`` then work, and a structured map may override them
+    for speed (tests compare both forms).  A map with per-instance parameters (goals,
+    obstacle centres) overrides ``take``.  docs/extending.md has a worked example.
+    """
 
     in_dim: int
     out_dim: int
@@ -63,17 +70,17 @@ class TaskMap:
         yd = np.einsum("bmn,bn->bm", J, xd)
         return y, yd, MapCache(x, xd, jd, {"J": J})
 
+    @abstractmethod
     def value(self, x: np.ndarray) -> np.ndarray:
         """``ψ(x)``, shape ``(B, m)``."""
-        raise NotImplementedError
 
+    @abstractmethod
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """Dense Jacobian ``∂ψ/∂x``, shape ``(B, m, n)``."""
-        raise NotImplementedError
 
+    @abstractmethod
     def jdot_xd(self, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
         """Curvature term ``J̇(x, ẋ) ẋ``, shape ``(B, m)``."""
-        raise NotImplementedError
 
     def take(self, index: np.ndarray) -> TaskMap:
         """The map restricted to the batch instances ``index`` (maps with per-instance

@@ -13,6 +13,14 @@ from .leaves import Geometry, _dot
 
 _TURN = np.array([1.0, -1.0])  # (x, y) ↦ (y, −x) after reversing the components
 
+#: Time scale of the sinusoidal nominal (s): its swirl is weighted by ``sin(t / SINUSOID_TIME)``.
+SINUSOID_TIME = 4.0
+
+
+def sinusoid_phase(t) -> np.ndarray:
+    """The phase ``t / SINUSOID_TIME`` (rad) of the sinusoidal nominal at time ``t`` (s)."""
+    return np.asarray(t, dtype=float) / SINUSOID_TIME
+
 
 def _time(t, ndim: int) -> np.ndarray:
     """Time ``t`` (scalar or ``(B,)``) shaped to broadcast against ``(B, K)`` arrays."""
@@ -39,8 +47,8 @@ def spiral(g: Geometry, zd, t):
 
 
 def sinusoidal(g: Geometry, zd, t):
-    """``f = −∇Φ + sin(t/4) ‖ż‖ v`` (time dependent, t in seconds)."""
-    return -g.grad_phi + np.sin(_time(t, 2) / 4.0)[..., None] * _swirl(g, zd)
+    """``f = −∇Φ + sin(t/4) ‖ż‖ v`` (time dependent, t in seconds; ``SINUSOID_TIME = 4``)."""
+    return -g.grad_phi + np.sin(sinusoid_phase(_time(t, 2)))[..., None] * _swirl(g, zd)
 
 
 def gds(g: Geometry, zd, t):
@@ -49,6 +57,13 @@ def gds(g: Geometry, zd, t):
 
 
 NOMINALS = {"potential": potential, "spiral": spiral, "sinusoidal": sinusoidal, "gds": gds}
+
+
+def check_nominal(name) -> str:
+    """``name`` if it names a nominal of ``NOMINALS``, else ``ValueError`` listing them."""
+    if not isinstance(name, str) or name not in NOMINALS:
+        raise ValueError(f"unknown nominal {name!r}; choose one of {sorted(NOMINALS)}")
+    return name
 
 
 def speed_gate(zd: np.ndarray, v_ref: float) -> np.ndarray:

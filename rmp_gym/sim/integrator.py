@@ -18,10 +18,7 @@ from dataclasses import dataclass, fields, is_dataclass
 import numpy as np
 
 from ..rmp.tree import RMPTree, TreeEval
-
-#: The tolerance of the guarantee (DESIGN §3.5): a step may raise V by at most
-#: ``LYAPUNOV_TOL · max(1, |V|)``.
-LYAPUNOV_TOL = 1e-9
+from .certificate import LYAPUNOV_TOL
 
 # Points inside a substep where the clearance is sampled on the cubic Hermite interpolant.
 _HERMITE_S = np.array([0.25, 0.5, 0.75])

@@ -1,18 +1,11 @@
-"""Task definitions shared by the environments and the experiments."""
+"""Control tasks shared by the environments and the experiments (``Task`` is the contract)."""
 
-from .base import ControlParams, RewardParams, Task
+from .base import ControlParams, Task
 from .formation import FormationParams, FormationPreservation
 from .goal_reaching_2d import GoalReaching2D, GoalReaching2DParams
 from .multi_robot import MultiRobotGoalReaching, MultiRobotParams
 
-TASKS = {
-    "goal_reaching_2d": GoalReaching2D,
-    "multi_robot": MultiRobotGoalReaching,
-    "formation": FormationPreservation,
-}
-
 __all__ = [
-    "TASKS",
     "ControlParams",
     "FormationParams",
     "FormationPreservation",
@@ -20,6 +13,5 @@ __all__ = [
     "GoalReaching2DParams",
     "MultiRobotGoalReaching",
     "MultiRobotParams",
-    "RewardParams",
     "Task",
 ]

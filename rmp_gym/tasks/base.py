@@ -1,4 +1,8 @@
-"""What every task shares: the goal leaf, the simulator, start checks and goal bookkeeping.
+"""The control task contract (``Task``) and what every task shares: the goal leaf, the
+simulator, start checks and goal bookkeeping.
+
+A task is control only: its tree, its starts and goals, its clearance and its success
+criterion.  The RL reward belongs to the environment layer (``rmp_gym/envs/reward.py``).
 
 A task owns a batch of B instances of one RMP-tree.  Its per-instance goals live in
 ``task.goal`` (shape ``(B, G, 2)``, G goal leaves' blocks), which the tree's goal map reads in
@@ -8,11 +12,12 @@ place, so ``set_goals`` changes the goals of a running batch.  The goal leaf is 
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..rmp import NOMINALS, ClfLeaf, GoalAttractor, GoalAttractorParams, RMPTree
+from ..rmp import ClfLeaf, GoalAttractor, GoalAttractorParams, Node, RMPTree, check_nominal
 from ..sim import Simulator, StepResult
 
 
@@ -37,17 +42,6 @@ class ControlParams:
                 raise ValueError(f"{key} must be a positive number, got {value!r}")
 
 
-@dataclass(frozen=True)
-class RewardParams:
-    """Per-step reward ``progress · Δ(goal distance) − time_cost − formation_cost · e_form +
-    success_bonus · success`` (goal distance averaged over goal blocks, task units)."""
-
-    progress: float = 1.0
-    time_cost: float = 0.01
-    success_bonus: float = 5.0
-    formation_cost: float = 0.0
-
-
 def pairwise_distances(points: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     """``‖p_i − p_j‖`` for each pair: points ``(B, N, 2)``, pairs ``(P, 2)`` → ``(B, P)``."""
     delta = points[:, pairs[:, 0]] - points[:, pairs[:, 1]]
@@ -60,8 +54,14 @@ def all_pairs(n: int) -> np.ndarray:
     return np.stack([i, j], axis=1)
 
 
-class Task:
-    """Base class: subclasses define ``num_robots``, ``num_goals``, ``_build`` and the rest.
+class Task(ABC):
+    """Base class of a control task: B instances of one RMP-tree over ``num_robots`` planar
+    robots (configuration ``q`` of shape ``(B, 2·num_robots)``, task units) with
+    ``num_goals`` goal blocks.
+
+    A new task sets ``num_robots``, ``num_goals`` and ``params`` (a dataclass with a
+    ``control: ControlParams`` field) before calling ``Task.__init__``, and implements the
+    abstract methods below; docs/extending.md has a worked example.
 
     batch: number of instances B; nominal: the goal leaf's base nominal (``"potential"``,
     ``"spiral"``, ``"sinusoidal"``, ``"gds"``), or ``None`` for a plain GDS goal attractor
@@ -83,32 +83,45 @@ class Task:
     ):
         if int(batch) != batch or batch < 1:
             raise ValueError(f"batch must be a positive integer, got {batch!r}")
-        if nominal is not None and nominal not in NOMINALS:
-            raise ValueError(f"unknown nominal {nominal!r}; choose one of {sorted(NOMINALS)}")
+        if nominal is not None:
+            check_nominal(nominal)
         self.batch, self.nominal, self.projection = int(batch), nominal, bool(projection)
         self.weight, self.rate = weight, rate
         self.dim = 2 * self.num_robots
         self.goal = np.zeros((self.batch, self.num_goals, 2))
         self.goal[:] = self.default_goal()
-        self.tree = RMPTree(self._build(), self.dim)
+        self.tree = RMPTree(self.build_tree(), self.dim)
         c = self.params.control
         self.simulator = Simulator(self.tree, c.dt, self.clearance, max_depth=c.max_depth)
 
-    # -- to be defined by each task -------------------------------------------------------
-    def _build(self):
-        raise NotImplementedError
+    # -- the contract ---------------------------------------------------------------------
+    @abstractmethod
+    def build_tree(self) -> Node:
+        """The root ``Node`` of the task's RMP-tree.  The goal leaf is ``goal_leaf(...)``
+        (named ``"goal"``) under a map that reads ``goal_view()`` in place, so that
+        ``set_goals`` moves the goals of a running batch."""
 
+    @abstractmethod
     def default_goal(self) -> np.ndarray:
         """The reference goal(s), ``(G, 2)``."""
-        raise NotImplementedError
 
+    @abstractmethod
     def clearance(self, q: np.ndarray) -> np.ndarray:
-        """Smallest distance minus safety distance, ``(B,)``."""
-        raise NotImplementedError
+        """Smallest distance minus safety distance over every barrier, ``(B,)`` for ``q``
+        ``(B, 2N)`` (any batch size: the simulator calls it on interpolated states)."""
 
+    @abstractmethod
     def success(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Whether each instance reached its goal(s), ``(B,)`` bool."""
-        raise NotImplementedError
+
+    @abstractmethod
+    def goal_error(self, q: np.ndarray) -> np.ndarray:
+        """Goal-leaf coordinates ``z = y − goal`` per goal block, ``(B, G, 2)``."""
+
+    @abstractmethod
+    def sample(self, rng: np.random.Generator, n: int):
+        """``n`` random episodes: starts ``(n, 2N)``, start velocities ``(n, 2N)`` and goals
+        ``(n, G, 2)``, all feasible (``check_start`` and ``check_goal`` pass)."""
 
     # -- shared ---------------------------------------------------------------------------
     def goal_leaf(self, params: GoalAttractorParams) -> ClfLeaf | GoalAttractor:
@@ -135,10 +148,6 @@ class Task:
         """Robot positions ``(B, N, 2)`` from a configuration ``(B, 2N)``."""
         return q.reshape(q.shape[0], self.num_robots, 2)
 
-    def goal_error(self, q: np.ndarray) -> np.ndarray:
-        """Goal-leaf coordinates ``z = y − goal`` per goal block, ``(B, G, 2)``."""
-        raise NotImplementedError
-
     def set_goals(self, goals, index=None):
         """Set the goals ``(B, G, 2)`` (or ``(G, 2)`` broadcast) of instances ``index``."""
         goals = np.asarray(goals, dtype=float)
@@ -156,7 +165,9 @@ class Task:
         self.goal[index] = goals
 
     def check_goal(self, goals: np.ndarray):
-        """Raise ``ValueError`` for goals no robot may reach (inside an obstacle, say)."""
+        """Raise ``ValueError`` for goals ``(n, G, 2)`` no robot may reach (inside an
+        obstacle, say); by default every finite goal is reachable."""
+        return None
 
     def check_start(self, q: np.ndarray, qd: np.ndarray):
         """Raise ``ValueError`` naming the problem for an infeasible start ``(B, 2N)``."""
@@ -176,21 +187,6 @@ class Task:
     def goal_distance(self, q: np.ndarray) -> np.ndarray:
         """Mean distance of the goal blocks to their goals, ``(B,)``."""
         return np.linalg.norm(self.goal_error(q), axis=2).mean(axis=1)
-
-    def formation_error(self, q: np.ndarray) -> np.ndarray:
-        """Formation error ``(B,)``; zero for tasks without a formation."""
-        return np.zeros(q.shape[0])
-
-    def reward(self, q_prev: np.ndarray, q: np.ndarray, success: np.ndarray) -> np.ndarray:
-        """The per-step reward of ``RewardParams`` for a step from ``q_prev`` to ``q``, ``(B,)``."""
-        r = self.params.reward
-        progress = self.goal_distance(q_prev) - self.goal_distance(q)
-        return (
-            r.progress * progress
-            - r.time_cost
-            - r.formation_cost * self.formation_error(q)
-            + r.success_bonus * success
-        )
 
     def step(self, q, qd, t, action=None, lyapunov=None) -> StepResult:
         """One control period of every instance; ``action`` ``(B, G, 2)`` held over it.

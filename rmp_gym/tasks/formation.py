@@ -28,7 +28,6 @@ from ..rmp import (
 )
 from .base import (
     ControlParams,
-    RewardParams,
     RobotTeamTask,
     all_pairs,
     pairwise_distances,
@@ -54,38 +53,51 @@ class FormationParams:
     control: ControlParams = field(
         default_factory=lambda: ControlParams(dt=0.033, action_scale=0.5, v_ref=0.1)
     )
-    reward: RewardParams = RewardParams(progress=10.0, formation_cost=10.0)
     arena: tuple = (1.6, 1.0)  # half-widths of the Robotarium arena (x, y)
     min_goal_distance: float = 0.6
     success_radius: float = 0.05
     success_speed: float = 0.05
 
 
-def pentagon(circumradius: float, center, heading) -> np.ndarray:
-    """Regular pentagon with vertex 0 at ``center + r (cos h, sin h)``: ``(5, 2)``, or
-    ``(m, 5, 2)`` for ``m`` centres ``(m, 2)`` and headings ``(m,)``."""
-    theta = np.asarray(heading, dtype=float)[..., None] + 2 * np.pi * np.arange(5) / 5
+def regular_polygon(n: int, circumradius: float, center, heading) -> np.ndarray:
+    """Regular n-gon with vertex 0 at ``center + r (cos h, sin h)``: ``(n, 2)``, or
+    ``(m, n, 2)`` for ``m`` centres ``(m, 2)`` and headings ``(m,)``."""
+    theta = np.asarray(heading, dtype=float)[..., None] + 2 * np.pi * np.arange(n) / n
     vertices = circumradius * np.stack([np.cos(theta), np.sin(theta)], axis=-1)
     return np.asarray(center, dtype=float)[..., None, :] + vertices
 
 
 class FormationPreservation(RobotTeamTask):
-    """Five robots, one leader goal leaf, formation and collision leaves, dampers."""
+    """Robots in a regular polygon (one per vertex of the edge graph: five by default), one
+    leader goal leaf, formation and collision leaves, dampers."""
 
-    num_robots = 5
     num_goals = 1
 
     def __init__(self, batch=1, params: FormationParams | None = None, **kwargs):
         self.params = params or FormationParams()
         p = self.params
         self.edges = np.asarray(p.edges, dtype=int)
-        self.pairs = all_pairs(5)
-        ref = pentagon(p.circumradius, (0.0, 0.0), 0.0)
+        if self.edges.ndim != 2 or self.edges.shape[1] != 2 or self.edges.min() < 0:
+            raise ValueError(f"edges must be pairs of robot indices, got {p.edges!r}")
+        self.num_robots = int(self.edges.max()) + 1
+        if not 0 <= p.leader < self.num_robots:
+            raise ValueError(f"leader must be a robot of the graph, got {p.leader!r}")
+        self.pairs = all_pairs(self.num_robots)
+        ref = self.polygon((0.0, 0.0), 0.0)
         self.edge_lengths = pairwise_distances(ref[None], self.edges)[0]
         super().__init__(batch, **kwargs)
 
     def default_goal(self):
         return np.asarray(self.params.goals[0], dtype=float)[None]
+
+    def polygon(self, center, heading) -> np.ndarray:
+        """The reference shape at a pose: ``(N, 2)``, or ``(m, N, 2)`` for m poses."""
+        return regular_polygon(self.num_robots, self.params.circumradius, center, heading)
+
+    @property
+    def leader_slice(self) -> slice:
+        """The leader's two coordinates in ``q``."""
+        return slice(2 * self.params.leader, 2 * self.params.leader + 2)
 
     def reference_start(self):
         """Leader at the second goal, pentagon pointing at the first goal; zero velocity."""
@@ -94,26 +106,28 @@ class FormationPreservation(RobotTeamTask):
         to_goal = np.asarray(p.goals[0], dtype=float) - leader
         heading = np.arctan2(to_goal[1], to_goal[0])
         center = leader - p.circumradius * np.array([np.cos(heading), np.sin(heading)])
-        return pentagon(p.circumradius, center, heading).reshape(-1), np.zeros(10)
+        return self.polygon(center, heading).reshape(-1), np.zeros(self.dim)
 
-    def _build(self):
-        p = self.params
-        lead = [2 * p.leader, 2 * p.leader + 1]
+    def build_tree(self):
+        p, N = self.params, self.num_robots
+        lead = list(range(self.dim))[self.leader_slice]
         root = Node()
-        root.add(Compose(Select(10, lead), Offset(self.goal_view())), self.goal_leaf(p.attractor))
-        root.add(Offset(np.zeros(10)), Damper(p.damper, name="damper"))
         root.add(
-            PairwiseDistance(5, self.pairs, offset=p.safety_distance, scale=p.safety_distance),
+            Compose(Select(self.dim, lead), Offset(self.goal_view())), self.goal_leaf(p.attractor)
+        )
+        root.add(Offset(np.zeros(self.dim)), Damper(p.damper, name="damper"))
+        root.add(
+            PairwiseDistance(N, self.pairs, offset=p.safety_distance, scale=p.safety_distance),
             CollisionAvoidance(p.collision, name="collision"),
         )
         root.add(
-            PairwiseDistance(5, self.edges, offset=self.edge_lengths, scale=1.0),
+            PairwiseDistance(N, self.edges, offset=self.edge_lengths, scale=1.0),
             DistancePreservation(p.formation, name="formation"),
         )
         return root
 
     def leader_position(self, q):
-        return q[:, 2 * self.params.leader : 2 * self.params.leader + 2]
+        return q[:, self.leader_slice]
 
     def goal_error(self, q):
         return self.leader_position(q)[:, None, :] - self.goal
@@ -124,16 +138,15 @@ class FormationPreservation(RobotTeamTask):
         return np.abs(d - self.edge_lengths).max(axis=1)
 
     def success(self, q, qd):
-        p = self.params
-        lead = slice(2 * p.leader, 2 * p.leader + 2)
+        p, lead = self.params, self.leader_slice
         return (np.linalg.norm(q[:, lead] - self.goal[:, 0], axis=1) <= p.success_radius) & (
             np.linalg.norm(qd[:, lead], axis=1) <= p.success_speed
         )
 
     def sample(self, rng: np.random.Generator, n: int):
-        """Random pentagon pose and leader goal inside the arena.
+        """Random polygon pose and leader goal inside the arena.
 
-        Returns ``(n, 10)`` starts, zero velocities and ``(n, 1, 2)`` goals.
+        Returns ``(n, 2N)`` starts, zero velocities and ``(n, 1, 2)`` goals.
         """
         p = self.params
         half = np.asarray(p.arena) - p.circumradius
@@ -141,7 +154,7 @@ class FormationPreservation(RobotTeamTask):
         def draw(rng, m):
             center = rng.uniform(-half, half, (m, 2))
             heading = rng.uniform(0, 2 * np.pi, m)
-            start = pentagon(p.circumradius, center, heading)
+            start = self.polygon(center, heading)
             goal = rng.uniform(-half, half, (m, 2))
             return start, goal
 
@@ -149,4 +162,4 @@ class FormationPreservation(RobotTeamTask):
             return np.linalg.norm(start[:, p.leader] - goal, axis=1) >= p.min_goal_distance
 
         start, goal = rejection_sample(rng, n, draw, accept)
-        return start.reshape(n, 10), np.zeros((n, 10)), goal[:, None, :]
+        return start.reshape(n, self.dim), np.zeros((n, self.dim)), goal[:, None, :]

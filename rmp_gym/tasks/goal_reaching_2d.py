@@ -18,7 +18,7 @@ from ..rmp import (
     Node,
     Offset,
 )
-from .base import ControlParams, RewardParams, Task, rejection_sample
+from .base import ControlParams, Task, rejection_sample
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,6 @@ class GoalReaching2DParams:
     obstacle: CollisionAvoidanceParams = CollisionAvoidanceParams(epsilon=0.2)
     attractor: GoalAttractorParams = GoalAttractorParams()
     control: ControlParams = field(default_factory=ControlParams)
-    reward: RewardParams = RewardParams()
     arena: float = 5.0  # positions are sampled in [−arena, arena]²
     sample_margin: float = 0.5  # sampled starts and goals keep this clearance
     min_start_goal_distance: float = 3.0
@@ -60,7 +59,7 @@ class GoalReaching2D(Task):
     def default_goal(self):
         return np.asarray(self.params.goal, dtype=float)[None]
 
-    def _build(self):
+    def build_tree(self):
         p = self.params
         root = Node()
         root.add(Offset(self.goal_view()), self.goal_leaf(p.attractor))

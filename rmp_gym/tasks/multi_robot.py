@@ -21,7 +21,6 @@ from ..rmp import (
 )
 from .base import (
     ControlParams,
-    RewardParams,
     RobotTeamTask,
     all_pairs,
     pairwise_distances,
@@ -39,7 +38,6 @@ class MultiRobotParams:
     collision: CollisionAvoidanceParams = CollisionAvoidanceParams(epsilon=1e-8)
     attractor: GoalAttractorParams = GoalAttractorParams()
     control: ControlParams = field(default_factory=ControlParams)
-    reward: RewardParams = RewardParams()
     start_noise: float = 0.2  # std of the Gaussian noise on sampled starts
     sample_margin: float = 0.5  # sampled starts keep this clearance between robots
     success_radius: float = 0.25
@@ -84,7 +82,7 @@ class MultiRobotGoalReaching(RobotTeamTask):
             start = start + noise * np.random.default_rng(rng).standard_normal(start.shape)
         return start.reshape(-1), np.zeros(self.dim)
 
-    def _build(self):
+    def build_tree(self):
         p = self.params
         R = p.safety_distance
         root = Node()
