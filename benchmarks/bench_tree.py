@@ -1,6 +1,6 @@
 """RMP-tree evaluation cost: µs per instance-evaluation of ``RMPTree.evaluate``.
 
-Trees (the project's experiments, ``reference/rmpflow-reference.md`` §3):
+Trees (the project's experiments, docs/theory.md §3):
 
 * 2D goal reaching, RMPflow-GDS: goal attractor at (−3, 3) through an ``Offset`` plus the
   obstacle (``CircleDistance``, centre 0, radius 1, ε = 0.2), at the start state
@@ -16,7 +16,7 @@ Trees (the project's experiments, ``reference/rmpflow-reference.md`` §3):
 Each is timed at batch sizes B = 1 and B = 1024 (B = 1024 for 100 robots holds a dense
 200×200 root metric per instance: 330 MB, which is timed too). The reported figure is the
 best of several repeats of a timed loop, divided by B. The reference implementation's costs
-(one Python object per node, dense Jacobians, SVD pseudo-inverse; reference sheet §6) are
+(one Python object per node, dense Jacobians, SVD pseudo-inverse; docs/theory.md §6) are
 about 100 µs per evaluation for the 2D tree and 4.6 ms (centralized) for 10 robots.
 
     .venv/bin/python benchmarks/bench_tree.py                        # table on stdout
@@ -195,7 +195,7 @@ CLF projection); *N robots* has one `Offset` on the stacked 2N configuration car
 attractor blocks plus all-pairs `PairwiseDistance(offset = 1, scale = 1)` with
 `CollisionAvoidance(ε = 1e-8)` (N(N − 1)/2 pairs). The reference implementation's figures
 (one Python object per node, dense Jacobians, SVD pseudo-inverse) are from
-`reference/rmpflow-reference.md` §6: about 100 µs per evaluation for the 2D tree, 4.6 ms
+docs/theory.md §6: about 100 µs per evaluation for the 2D tree, 4.6 ms
 (centralized) to 6.6 ms (decentralized) for 10 robots; the speed-up column divides by the
 centralized figure, and for *2D CLF* by the reference's 2D (GDS) cost, since the reference
 has no CLF layer. Targets: at B = 1 at most 100 µs for the 2D trees and 230 µs for 10 robots;

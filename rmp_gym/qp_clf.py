@@ -167,11 +167,10 @@ def solve_qp(
 
 def attach_qp_controller(task, kind: str, slack_weight: float = 1e3) -> QpClfTree:
     """Make ``task`` (built with ``projection=False``) run a QP-CLF controller instead of
-    RMPflow-CLF.  Step control is switched off (``max_depth = 0``): a baseline whose V may
-    rise would otherwise be halved to the depth limit on every such step; it runs plain RK4
-    at the control period, and its V increases are what the evaluation counts."""
+    RMPflow-CLF.  Step control is off (``max_depth = 0``): a baseline whose V may rise would
+    otherwise be halved to the depth limit on every such step; it runs plain RK4 at the
+    control period, and its V increases are what the evaluation counts.  The whole batch is
+    one chunk, so that the infeasibility record lives in this one ``QpClfTree``."""
     qp = QpClfTree(task.tree, kind, slack_weight)
-    sim = task.simulator
-    # one batch, no chunks: the infeasibility record lives in this one QpClfTree
-    sim.tree, sim.max_depth, sim.chunk = qp, 0, max(sim.chunk, task.batch)
+    task.use_controller(qp, max_depth=0, chunk=task.batch, lyapunov_control=False)
     return qp

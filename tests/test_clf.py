@@ -1,4 +1,4 @@
-"""The CLF projection (paper eq. ``qp``): feasibility, minimality in the P-norm against
+"""The CLF projection (paper eq. (23), docs/theory.md §5.2): feasibility, minimality in the P-norm against
 independent solvers, the ClfLeaf's constraint and diagnostics, and the nominals."""
 
 import numpy as np
@@ -156,7 +156,7 @@ def test_clf_leaf_enforces_its_constraint(geom, weight, rate, seed):
 @given(seed=st.integers(0, 2**31 - 1))
 @settings(max_examples=20, deadline=None)
 def test_project_equals_qp_solution(weight, seed):
-    """ClfLeaf.project is the solution of eq. qp: compared with a dense KKT solve.
+    """ClfLeaf.project is the solution of eq. (23) of the paper: compared with a dense KKT solve.
 
     Every leaf of the library has an isotropic metric block (w I, or 1-d), for which the
     P = M⁻¹ and P = I projections coincide, so the geometry gets a random anisotropic M."""

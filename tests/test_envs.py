@@ -1,5 +1,5 @@
-"""The Gymnasium environments: registration, spaces, info contract (DESIGN §3.4), checkers,
-determinism, single env ≡ vector env of one, reset options and bad input (DESIGN §3.6)."""
+"""The Gymnasium environments: registration, spaces, info contract (docs/design.md §3.4), checkers,
+determinism, single env ≡ vector env of one, reset options and bad input (docs/design.md §3.6)."""
 
 from __future__ import annotations
 
@@ -307,7 +307,7 @@ def test_success_terminates():
     assert np.linalg.norm(info["position"] - [-3, 3]) <= 0.1
 
 
-# -- bad input (DESIGN §3.6) -----------------------------------------------------------------
+# -- bad input (docs/design.md §3.6) -----------------------------------------------------------------
 @pytest.mark.parametrize("make", ["single", "vector"])
 def test_non_finite_or_misshapen_actions_raise_and_leave_the_state(make):
     if make == "single":

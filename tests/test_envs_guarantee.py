@@ -1,4 +1,4 @@
-"""The certificate in the environments (DESIGN §3.5): with the projection, V never rises by
+"""The certificate in the environments (docs/design.md §3.5): with the projection, V never rises by
 more than 1e-9·max(1, |V|) in a step, ``lyapunov_rate ≤ lyapunov_rate_bound`` and nothing
 collides, whatever the actions; without it the same checks find the violations."""
 

@@ -210,7 +210,7 @@ def test_damper_against_finite_differences(dim, seed):
 
 
 # ---------------------------------------------------------------------------------------------
-# reference values (reference sheet §4)
+# reference values (docs/theory.md §4)
 
 
 @pytest.mark.parametrize(

@@ -7,7 +7,7 @@ import pytest
 from rmp_gym.sim import Simulator
 from rmp_gym.tasks import ControlParams, GoalReaching2D, GoalReaching2DParams
 
-# reference §4: RMPflow-GDS 2D example, positions at t = 1, 5, 20 s
+# docs/theory.md §4: RMPflow-GDS 2D example, positions at t = 1, 5, 20 s
 REFERENCE = {1.0: (1.87587, -2.54966), 5.0: (0.64612, -1.22357), 20.0: (-2.69048, 2.26536)}
 
 

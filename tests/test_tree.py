@@ -33,7 +33,7 @@ from rmp_gym.rmp import (
 )
 
 # ---------------------------------------------------------------------------------------------
-# the 2D example (reference §3.1)
+# the 2D example (docs/theory.md §3.1)
 
 START_Q, START_QD = np.array([[2.5, -3.2]]), np.array([[-1.0, 1.0]])
 
@@ -80,7 +80,7 @@ def _rk4(tree, q, qd, dt, steps, callback=None):
 
 
 def test_2d_reference_trajectory_and_monotone_lyapunov():
-    """RMPflow-GDS from the 2D start (reference §4): positions at t = 1, 5 and V non-increasing."""
+    """RMPflow-GDS from the 2D start (docs/theory.md §4): positions at t = 1, 5 and V non-increasing."""
     tree, dt = tree_2d(), 0.01
     V = [tree.lyapunov(START_Q, START_QD)[0]]
     dist = []

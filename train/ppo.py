@@ -25,6 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+#: The evaluation env's seed is the training seed plus this, so that the two never share starts.
+EVAL_SEED_OFFSET = 10_000
+
 
 def load_config(path) -> dict:
     """Read a training config (TOML)."""
@@ -86,7 +89,9 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
 
     ev = cfg.get("eval", {})
     episodes = int(ev.get("episodes", 32))
-    eval_env = SafetyMonitor(make_vec(env_id, min(episodes, 16), env_kwargs, seed + 10_000))
+    eval_env = SafetyMonitor(
+        make_vec(env_id, min(episodes, 16), env_kwargs, seed + EVAL_SEED_OFFSET)
+    )
     eval_env = VecNormalize(
         eval_env,
         training=False,

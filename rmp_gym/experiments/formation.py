@@ -22,7 +22,7 @@ NAME = "formation"
 CONTROLLERS = {"clf_spiral": "spiral", "gds": None}
 LEGS, QUICK_LEGS = 3, 1
 MAX_TIME = 90.0  # each leg takes ≈ 12–17 s
-ROBOT_DIAMETER = 0.11  # the Robotarium's robots (reference §3.4), for the drawings only
+ROBOT_DIAMETER = 0.11  # the Robotarium's robots (docs/theory.md §3.4), for the drawings only
 
 
 class GoalShuttle:

@@ -1,4 +1,4 @@
-"""GDS leaf RMPs (reference sheet §2), batched over B and over K identical blocks.
+"""GDS leaf RMPs (docs/theory.md §2), batched over B and over K identical blocks.
 
 A leaf lives on a task coordinate ``z`` of shape ``(B, K, d)``: K independent copies of a
 ``d``-dimensional leaf (one goal per robot, one distance per pair, ...), each with its own
@@ -137,7 +137,7 @@ class GoalAttractorParams:
 
 
 class GoalAttractor(Leaf):
-    """Goal attractor on ``z = y − goal`` (reference §2.1), blocks of dimension ``dim``."""
+    """Goal attractor on ``z = y − goal`` (docs/theory.md §2.1), blocks of dimension ``dim``."""
 
     def __init__(self, params: GoalAttractorParams = GoalAttractorParams(), name="goal", dim=2):
         self.params, self.name, self.dim = params, name, dim
@@ -282,7 +282,7 @@ class DistancePreservationParams:
 
 
 class DistancePreservation(Leaf):
-    """Formation distance leaf (reference §2.4)."""
+    """Formation distance leaf (docs/theory.md §2.4)."""
 
     dim = 1
 
@@ -321,7 +321,7 @@ class DamperParams:
 
 
 class Damper(Leaf):
-    """Damper leaf on a robot's own coordinates (reference §2.5), blocks of dimension ``dim``."""
+    """Damper leaf on a robot's own coordinates (docs/theory.md §2.5), blocks of dimension ``dim``."""
 
     def __init__(self, params: DamperParams = DamperParams(), name="damper", dim=2):
         self.params, self.name, self.dim = params, name, dim

@@ -91,8 +91,7 @@ class Task(ABC):
         self.goal = np.zeros((self.batch, self.num_goals, 2))
         self.goal[:] = self.default_goal()
         self.tree = RMPTree(self.build_tree(), self.dim)
-        c = self.params.control
-        self.simulator = Simulator(self.tree, c.dt, self.clearance, max_depth=c.max_depth)
+        self.use_controller(self.tree)
 
     # -- the contract ---------------------------------------------------------------------
     @abstractmethod
@@ -139,6 +138,15 @@ class Task(ABC):
             v_ref=c.v_ref,
             projection=self.projection,
         )
+
+    def use_controller(self, controller, **options):
+        """Simulate the closed loop of ``controller`` (the task's ``tree``, or an object with
+        its ``evaluate``, ``lyapunov`` and ``take``, such as a QP baseline) from now on, at the
+        task's control period and clearance; ``options`` go to ``Simulator`` (default
+        ``max_depth``: the task's)."""
+        c = self.params.control
+        options.setdefault("max_depth", c.max_depth)
+        self.simulator = Simulator(controller, c.dt, self.clearance, **options)
 
     def goal_view(self) -> np.ndarray:
         """``task.goal`` as the flat ``(B, 2G)`` array the goal map reads (a view)."""

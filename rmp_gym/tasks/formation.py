@@ -1,6 +1,6 @@
 """Formation preservation: five robots keep a regular pentagon while the leader reaches a goal.
 
-Defaults follow reference §3.3 (the Robotarium experiment): pentagon of circumradius 0.3 m,
+Defaults follow docs/theory.md §3.3 (the Robotarium experiment): pentagon of circumradius 0.3 m,
 distance graph 0–1, 0–2, 0–3, 0–4, 1–2, 2–3, 3–4, leader robot 0 with a goal leaf, goals
 (−0.6, −0.6) and (0.6, 0.6) swapped on arrival; a damper on every robot, collision avoidance
 on all pairs and a distance-preservation leaf on every edge.

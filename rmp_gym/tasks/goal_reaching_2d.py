@@ -1,6 +1,6 @@
 """2D goal reaching: one planar double integrator, a goal and a circular obstacle.
 
-Defaults are RMPflow's 2D example (reference §3.1): goal (−3, 3), obstacle centre (0, 0),
+Defaults are RMPflow's 2D example (docs/theory.md §3.1): goal (−3, 3), obstacle centre (0, 0),
 radius 1 with ε = 0.2, default goal attractor, start (2.5, −3.2) moving at (−1, 1).
 """
 

@@ -1,6 +1,6 @@
 """Multi-robot goal reaching: N planar robots swap to the antipodes of their starts.
 
-Defaults follow reference §3.2: 10 robots on a circle of radius 10, goal of robot i at
+Defaults follow docs/theory.md §3.2: 10 robots on a circle of radius 10, goal of robot i at
 ``10 (cos θ_i, sin θ_i)``, ``θ_i = 2πi/N``, start at the antipode, centre-to-centre safety
 distance R = 1, default goal attractor per robot, collision avoidance on all pairs.
 """
