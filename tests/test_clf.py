@@ -1,5 +1,5 @@
-"""The CLF projection (paper eq. (23), docs/theory.md §5.2): feasibility, minimality in the P-norm against
-independent solvers, the ClfLeaf's constraint and diagnostics, and the nominals."""
+"""The CLF projection (paper eq. (23), docs/theory.md §5.2): feasibility, minimality in the
+P-norm against independent solvers, the ClfLeaf's constraint and diagnostics, and the nominals."""
 
 import numpy as np
 import pytest

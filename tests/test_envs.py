@@ -307,7 +307,7 @@ def test_success_terminates():
     assert np.linalg.norm(info["position"] - [-3, 3]) <= 0.1
 
 
-# -- bad input (docs/design.md §3.6) -----------------------------------------------------------------
+# -- bad input (docs/design.md §3.6) ------------------------------------------------------
 @pytest.mark.parametrize("make", ["single", "vector"])
 def test_non_finite_or_misshapen_actions_raise_and_leave_the_state(make):
     if make == "single":

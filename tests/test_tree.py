@@ -80,7 +80,8 @@ def _rk4(tree, q, qd, dt, steps, callback=None):
 
 
 def test_2d_reference_trajectory_and_monotone_lyapunov():
-    """RMPflow-GDS from the 2D start (docs/theory.md §4): positions at t = 1, 5 and V non-increasing."""
+    """RMPflow-GDS from the 2D start (docs/theory.md §4): positions at t = 1, 5 and V
+    non-increasing."""
     tree, dt = tree_2d(), 0.01
     V = [tree.lyapunov(START_Q, START_QD)[0]]
     dist = []

@@ -1,4 +1,5 @@
-"""The RMPflow-CLF leaf (paper eq. (23), docs/theory.md §5.2): a nominal force projected onto its CLF half-space.
+"""The RMPflow-CLF leaf (paper eq. (23), docs/theory.md §5.2): a nominal force projected onto
+its CLF half-space.
 
 For a leaf geometry ``(G, Φ)`` the CLF constraint on the leaf force is
 

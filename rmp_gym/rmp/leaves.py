@@ -321,7 +321,8 @@ class DamperParams:
 
 
 class Damper(Leaf):
-    """Damper leaf on a robot's own coordinates (docs/theory.md §2.5), blocks of dimension ``dim``."""
+    """Damper leaf on a robot's own coordinates (docs/theory.md §2.5), blocks of dimension
+    ``dim``."""
 
     def __init__(self, params: DamperParams = DamperParams(), name="damper", dim=2):
         self.params, self.name, self.dim = params, name, dim

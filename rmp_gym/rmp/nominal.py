@@ -1,4 +1,5 @@
-"""Nominal controllers of a goal leaf (paper §V, docs/theory.md §5.4) and the learnable form (docs/theory.md §5.5).
+"""Nominal controllers of a goal leaf (paper §V, docs/theory.md §5.4) and the learnable form
+(docs/theory.md §5.5).
 
 A nominal is a natural-form force ``f_d(z, ż, t)`` of shape ``(B, K, d)`` computed from the
 leaf's geometry (``Geometry``).  All four equal ``−∇Φ`` at rest (``ż = 0``), the condition
