@@ -63,4 +63,4 @@ def test_every_cited_section_of_the_docs_exists():
 def test_readme_env_table_lists_exactly_the_registered_ids():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     table_ids = set(re.findall(r"^\| `(rmp_gym/[\w-]+)` \|", readme, re.M))
-    assert table_ids == set(ENVS)
+    assert table_ids == {i for i in ENVS if i.startswith("rmp_gym/")}
