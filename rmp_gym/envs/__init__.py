@@ -1,14 +1,8 @@
 """Gymnasium environments over the tasks: single ``Env`` and native ``VectorEnv`` classes.
 
-The ids are registered when ``rmp_gym`` is imported:
-
-- ``rmp_gym/GoalReaching2D-v0``: ``GoalReaching2DEnv`` and ``GoalReaching2DVectorEnv``
-- ``rmp_gym/MultiRobotGoalReaching-v0``: ``MultiRobotGoalReachingEnv`` and
-  ``MultiRobotGoalReachingVectorEnv``
-- ``rmp_gym/FormationPreservation-v0``: ``FormationPreservationEnv`` and
-  ``FormationPreservationVectorEnv``
-
-Both kinds run the same batched ``TaskCore`` (``core.py``): a single env is a batch of one.
+One module per environment defines a ``TaskCore`` subclass (observation, scene, reward) and
+its two env classes; the ids, entry points and time limits are in ``rmp_gym.registry``.  Both
+kinds run the same batched ``TaskCore`` (``core.py``): a single env is a batch of one.
 """
 
 from .base import RMPEnv, RMPVectorEnv
@@ -16,6 +10,8 @@ from .core import INFO_KEYS, TaskCore
 from .formation import FormationPreservationEnv, FormationPreservationVectorEnv
 from .goal_reaching_2d import GoalReaching2DEnv, GoalReaching2DVectorEnv
 from .multi_robot import MultiRobotGoalReachingEnv, MultiRobotGoalReachingVectorEnv
+from .reward import FormationRewardParams, RewardParams
+from .scene import Scene
 
 __all__ = [
     "INFO_KEYS",
@@ -26,6 +22,9 @@ __all__ = [
     "MultiRobotGoalReachingEnv",
     "MultiRobotGoalReachingVectorEnv",
     "RMPEnv",
+    "RewardParams",
+    "FormationRewardParams",
+    "Scene",
     "RMPVectorEnv",
     "TaskCore",
 ]

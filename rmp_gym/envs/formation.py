@@ -120,6 +120,7 @@ class FormationPreservationEnv(RMPEnv):
     - ``dt``: control period in seconds (default 0.033).
     - ``goal``: a fixed leader goal ``(2,)`` for every episode (default: random).
     - ``params``: a ``rmp_gym.tasks.FormationParams`` for everything else.
+    - ``reward``: a ``rmp_gym.envs.FormationRewardParams`` (the reward's weights).
     - ``render_mode``: ``None`` or ``"rgb_array"``.
     """
 

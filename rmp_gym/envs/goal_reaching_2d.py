@@ -112,6 +112,7 @@ class GoalReaching2DEnv(RMPEnv):
     - ``dt``: control period in seconds (default 0.05).
     - ``goal``: a fixed goal ``(2,)`` for every episode (default: random).
     - ``params``: a ``rmp_gym.tasks.GoalReaching2DParams`` for everything else.
+    - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
     - ``render_mode``: ``None`` or ``"rgb_array"``.
     """
 

@@ -161,6 +161,7 @@ class MultiRobotGoalReachingEnv(RMPEnv):
     - ``dt``: control period in seconds (default 0.05).
     - ``goal``: fixed goals ``(N, 2)`` for every episode (default: the antipodes).
     - ``params``: a ``rmp_gym.tasks.MultiRobotParams`` for everything else.
+    - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
     - ``render_mode``: ``None`` or ``"rgb_array"``.
     """
 
