@@ -5,7 +5,8 @@ with one seed, so every controller evaluated with the same ``(episodes, seed)`` 
 same starts and goals.  Per episode it records success, collision, return, time to goal,
 the smallest clearance, the fraction of steps where the projection changed the nominal, the
 number of steps where V rose past the tolerance of docs/design.md §3.5 (``lyapunov_violations``) and
-where ``lyapunov_rate`` exceeded its bound, and, for the QP baselines, infeasible steps.
+where ``lyapunov_rate`` exceeded its bound, the safe-RL cost (``rmp_gym.envs.reward.safety_cost``:
+near misses and V rises), and, for the QP baselines, infeasible steps.
 """
 
 from __future__ import annotations
@@ -14,11 +15,14 @@ from collections.abc import Callable
 
 import numpy as np
 
+from .envs.reward import safety_cost
 from .sim import lyapunov_budget, lyapunov_rose
+from .stats import bootstrap_mean_interval, wilson_interval
 
 EPISODE_KEYS = (
     "success",
     "collision",
+    "cost",
     "return",
     "time_to_goal",
     "min_clearance",
@@ -54,6 +58,7 @@ def rollout(
     counted).
     """
     B = env.num_envs
+    margin = env.unwrapped.core.cost_margin
     obs, info = env.reset(seed=seed)
     prev_v = np.asarray(info["lyapunov"], dtype=float).copy()
     live = np.ones(B, dtype=bool)
@@ -71,6 +76,7 @@ def rollout(
         succ = np.asarray(s["is_success"], dtype=bool)
         upd = {
             "return": reward,
+            "cost": safety_cost(rose, s["min_clearance"], margin),
             "steps": np.ones(B),
             "lyapunov_violations": rose,
             "rate_violations": rate_bad,
@@ -93,28 +99,40 @@ def rollout(
 
 
 def summarize(m: dict[str, np.ndarray]) -> dict:
-    """Means with standard deviations and 95 % confidence half-widths of the episode metrics."""
+    """The episode metrics summarized, each with a 95 % interval (``rmp_gym.stats``).
+
+    Rates (``success_rate``, ``collision_rate``) carry a Wilson interval ``<key>_ci``; means
+    over episodes (``mean_return``, ``mean_time_to_goal`` over successful episodes,
+    ``mean_cost``, ``projection_rate``) a bootstrap interval; both also a standard deviation
+    ``<key>_std``.  Counts (V rises, rate violations, infeasible QP steps) are totals.
+    """
     n = len(m["success"])
     out = {"episodes": n}
 
-    def stat(name, values):
+    def rate(name, values):
+        k = int(np.asarray(values > 0).sum())
+        out[name] = k / n
+        out[name + "_std"] = float(np.std(values > 0, ddof=1)) if n > 1 else 0.0
+        out[name + "_ci"] = list(wilson_interval(k, n))
+
+    def mean(name, values):
         values = values[np.isfinite(values)]
         if len(values) == 0:
-            out[name], out[name + "_std"], out[name + "_ci95"] = None, None, None
+            out[name], out[name + "_std"], out[name + "_ci"] = None, None, None
             return
-        std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
         out[name] = float(values.mean())
-        out[name + "_std"] = std
-        out[name + "_ci95"] = 1.96 * std / np.sqrt(len(values))
+        out[name + "_std"] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+        out[name + "_ci"] = list(bootstrap_mean_interval(values))
 
-    stat("success_rate", m["success"])
-    stat("collision_rate", m["collision"])
+    rate("success_rate", m["success"])
+    rate("collision_rate", m["collision"])
     out["lyapunov_violations"] = int(m["lyapunov_violations"].sum())
     out["rate_violations"] = int(m["rate_violations"].sum())
     out["infeasible_steps"] = int(m["infeasible_steps"].sum())
-    stat("mean_return", m["return"])
-    stat("mean_time_to_goal", m["time_to_goal"])
+    mean("mean_return", m["return"])
+    mean("mean_time_to_goal", m["time_to_goal"])
+    mean("mean_cost", m["cost"])
     out["min_clearance"] = float(m["min_clearance"].min())
-    stat("projection_rate", m["projection_rate"])
+    mean("projection_rate", m["projection_rate"])
     out["total_steps"] = int(m["steps"].sum())
     return out

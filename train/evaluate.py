@@ -36,6 +36,7 @@ COLUMNS = (
     "success_rate",
     "collision_rate",
     "lyapunov_violations",
+    "mean_cost",
     "mean_return",
     "mean_time_to_goal",
     "min_clearance",
@@ -82,18 +83,17 @@ def evaluate_controller(
 
 
 def markdown_table(rows: list[dict]) -> str:
-    """The results as a markdown table (means ± standard deviations)."""
+    """The results as a markdown table: value and 95 % interval ``[low, high]`` where the row
+    has one (Wilson for rates, bootstrap for means), else the value."""
 
     def cell(row, key):
         value = row.get(key)
         if value is None:
             return "–"
-        if isinstance(value, bool) or isinstance(value, str):
+        if isinstance(value, bool | str | int):
             return str(value)
-        if isinstance(value, int):
-            return str(value)
-        std = row.get(key + "_std")
-        return f"{value:.3g} ± {std:.2g}" if std is not None else f"{value:.3g}"
+        ci = row.get(key + "_ci")
+        return f"{value:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]" if ci is not None else f"{value:.3g}"
 
     lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(cell(r, k) for k in COLUMNS) + " |" for r in rows]

@@ -86,6 +86,9 @@ class TaskCore(ABC):
     task_class: type[Task]
     params_class: type
     reward_class: type[RewardParams] = RewardParams
+    #: Clearance (task units) under which a step counts as a near miss in the safe-RL cost
+    #: (``rmp_gym.envs.reward.safety_cost``).
+    cost_margin: float = 0.1
 
     def __init__(
         self,

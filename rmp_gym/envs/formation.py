@@ -18,6 +18,7 @@ class FormationCore(TaskCore):
     task_class = FormationPreservation
     params_class = FormationParams
     reward_class = FormationRewardParams
+    cost_margin = 0.02  # m: a tenth of the 0.2 m safety distance
 
     def observation_bounds(self):
         E, N = len(self.task.edges), self.num_robots
