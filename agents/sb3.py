@@ -22,14 +22,15 @@ from .base import Agent
 PRETRAINED = Path(__file__).parent / "pretrained"
 
 
-def pretrained_path(env_id: str, unfiltered: bool = False) -> Path:
-    """Folder of the shipped agent for ``env_id`` (``unfiltered``: the no-projection one), as
-    named by its registry record (``rmp_gym.registry``)."""
+def pretrained_path(env_id: str, variant: str = "projected") -> Path:
+    """Folder of the shipped agent of a training variant (``train.ppo.VARIANTS``) for
+    ``env_id``: the registry record's ``agent``, suffixed ``_<variant>`` except for the
+    projected one."""
     record = ENVS.get(env_id)
     if record is None or record.agent is None:
         shipped = sorted(i for i, r in ENVS.items() if r.agent is not None)
         raise ValueError(f"no pretrained agent for {env_id!r}; shipped for: {shipped}")
-    return PRETRAINED / (record.agent + ("_unfiltered" if unfiltered else ""))
+    return PRETRAINED / (record.agent + ("" if variant == "projected" else f"_{variant}"))
 
 
 class SB3Agent(Agent):

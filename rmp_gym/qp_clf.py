@@ -15,15 +15,16 @@ and the CLF constraint ``V̇_k ≤ −α_k`` is linear in u (``α_k`` is the CLF
   ``V̇_k ≤ −α_k + δ_k``: always feasible, with no guarantee on ``V``.
 
 ``a_nom`` is the root acceleration of the tree evaluated without projection.  QPs are solved
-per instance with DAQP (a dual active-set solver; ``pip install daqp``), rows scaled to unit
-norm.
+per instance through ``rmp_gym.qp`` (``solver``: DAQP by default, Clarabel or OSQP), rows
+scaled to unit norm.
 
 In exact arithmetic the hard QP is always feasible with this project's leaves: each row
 reads ``ż_kᵀ M_k J_k u ≤ b_k`` with ``J_k q̇ = ż_k`` and ``M_k ≻ 0``, so braking hard
 (``u = −k q̇``, k large) satisfies every row.  What goes wrong is that every leaf's own V must
 decay, the obstacle's included, so robots may not approach a barrier and stall short of their
 goals; and near contact the barrier rows are so ill-conditioned that DAQP fails, which is
-reported as infeasible (the fallback then applies the unfiltered nominal, with no guarantee).
+reported as infeasible (the fallback then applies the unfiltered nominal, with no guarantee;
+docs/results.md compares the backends on this).
 The slack relaxation trades the constraints against the nominal and gives up the guarantee.
 """
 
@@ -33,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .qp import check_solver, solve_qp
 from .rmp import ClfLeaf, Node, RMPTree, TreeEval
 
 QP_CONTROLLERS = ("qp-clf", "qp-clf-slack")
@@ -66,21 +68,48 @@ def leaf_jacobians(tree: RMPTree, q, qd) -> dict[str, tuple[np.ndarray, np.ndarr
     return out
 
 
+def lyapunov_rows(tree: RMPTree, ev: TreeEval, q, qd):
+    """Every leaf block's ``V̇_k = A_k u + c_k`` along a root acceleration ``u`` and its CLF
+    rate: rows ``A (B, C, n)``, bounds ``b = −α − c (B, C)`` of ``V̇_k ≤ −α_k``, ``α (B, C)``
+    and ``c (B, C)``; ``ev`` is the tree's evaluation at ``(q, q̇)``."""
+    jac = leaf_jacobians(tree, q, qd)
+    states = tree.leaf_states(q, qd, strict=False)
+    rows, offsets, alphas = [], [], []
+    for name, leaf in tree.leaves.items():
+        e, (J, jd), (_, zd) = ev.leaves[name], jac[name], states[name]
+        B, K, d = zd.shape
+        g = e.geometry
+        Mz = np.einsum("bkij,bkj->bki", g.M, zd)  # M_k ż_k
+        rows.append(np.einsum("bki,bkin->bkn", Mz, J.reshape(B, K, d, -1)))
+        offsets.append(
+            np.einsum("bki,bki->bk", Mz, jd.reshape(B, K, d))
+            + np.einsum("bki,bki->bk", zd, g.xi + g.grad_phi)
+        )
+        if isinstance(leaf, ClfLeaf):
+            alphas.append(leaf.alpha(g, zd))
+        else:
+            alphas.append(np.einsum("bki,bki->bk", zd, g.damping))
+    A, c, alpha = (np.concatenate(x, axis=1) for x in (rows, offsets, alphas))
+    return A, -alpha - c, alpha, c
+
+
 class QpClfTree:
     """Drop-in for an ``RMPTree`` in the ``Simulator`` whose acceleration solves a QP-CLF.
 
     tree: the task's tree built with ``projection=False`` (so it resolves ``a_nom``);
-    kind: ``"qp-clf"`` or ``"qp-clf-slack"``; slack_weight: ρ of the relaxation.
+    kind: ``"qp-clf"`` or ``"qp-clf-slack"``; slack_weight: ρ of the relaxation; solver: the
+    QP backend (``rmp_gym.qp.QP_SOLVERS``).
     """
 
-    def __init__(self, tree: RMPTree, kind: str = "qp-clf", slack_weight: float = 1e3):
+    def __init__(
+        self, tree: RMPTree, kind: str = "qp-clf", slack_weight: float = 1e3, solver: str = "daqp"
+    ):
         if kind not in QP_CONTROLLERS:
             raise ValueError(f"unknown QP controller {kind!r}; choose one of {QP_CONTROLLERS}")
         if any(isinstance(leaf, ClfLeaf) and leaf.projection for leaf in tree.leaves.values()):
             raise ValueError("QpClfTree needs a tree built with projection=False")
-        import daqp  # noqa: F401  (fail early with a clear ImportError)
-
         self.tree, self.kind, self.slack_weight = tree, kind, float(slack_weight)
+        self.solver = check_solver(solver)
         self.dim = tree.dim
         self.infeasible_seen = np.zeros(0, dtype=bool)
 
@@ -90,7 +119,7 @@ class QpClfTree:
         return seen
 
     def take(self, index) -> QpClfTree:
-        return QpClfTree(self.tree.take(index), self.kind, self.slack_weight)
+        return QpClfTree(self.tree.take(index), self.kind, self.slack_weight, self.solver)
 
     def lyapunov(self, q, qd, per_leaf: bool = False):
         return self.tree.lyapunov(q, qd, per_leaf)
@@ -98,25 +127,7 @@ class QpClfTree:
     def constraints(self, ev: TreeEval, q, qd):
         """Rows ``A (B, C, n)`` and bounds ``b (B, C)`` of ``V̇_k ≤ −α_k``, plus ``α (B, C)``
         and the offsets ``c (B, C)`` such that ``V̇_k = A_k u + c_k``."""
-        jac = leaf_jacobians(self.tree, q, qd)
-        states = self.tree.leaf_states(q, qd, strict=False)
-        rows, offsets, alphas = [], [], []
-        for name, leaf in self.tree.leaves.items():
-            e, (J, jd), (_, zd) = ev.leaves[name], jac[name], states[name]
-            B, K, d = zd.shape
-            g = e.geometry
-            Mz = np.einsum("bkij,bkj->bki", g.M, zd)  # M_k ż_k
-            rows.append(np.einsum("bki,bkin->bkn", Mz, J.reshape(B, K, d, -1)))
-            offsets.append(
-                np.einsum("bki,bki->bk", Mz, jd.reshape(B, K, d))
-                + np.einsum("bki,bki->bk", zd, g.xi + g.grad_phi)
-            )
-            if isinstance(leaf, ClfLeaf):
-                alphas.append(leaf.alpha(g, zd))
-            else:
-                alphas.append(np.einsum("bki,bki->bk", zd, g.damping))
-        A, c, alpha = (np.concatenate(x, axis=1) for x in (rows, offsets, alphas))
-        return A, -alpha - c, alpha, c
+        return lyapunov_rows(self.tree, ev, q, qd)
 
     def evaluate(self, q, qd, t=0.0, actions=None, strict: bool = True) -> QpEval:
         ev = self.tree.evaluate(q, qd, t, actions, strict)
@@ -129,7 +140,7 @@ class QpClfTree:
             & np.isfinite(ev.a).all(axis=1)
         )
         for i in np.flatnonzero(finite):  # elsewhere the state is lost: a stays NaN
-            sol = solve_qp(ev.a[i], A[i], b[i], self.kind, self.slack_weight)
+            sol = solve_clf_qp(ev.a[i], A[i], b[i], self.kind, self.slack_weight, self.solver)
             if sol is None:
                 infeasible[i] = True
             else:
@@ -141,36 +152,37 @@ class QpClfTree:
         return QpEval(u, ev.f, ev.M, ev.leaves, vdot, -alpha.sum(axis=1), infeasible)
 
 
-def solve_qp(
-    a_nom: np.ndarray, A: np.ndarray, b: np.ndarray, kind: str = "qp-clf", slack_weight: float = 1e3
+def solve_clf_qp(
+    a_nom: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    kind: str = "qp-clf",
+    slack_weight: float = 1e3,
+    solver: str = "daqp",
 ) -> np.ndarray | None:
     """``argmin ½‖u − a_nom‖²`` s.t. ``A u ≤ b`` (``"qp-clf"``; ``None`` if infeasible), or
     with slacks ``A u ≤ b + δ`` and cost ``½ ρ ‖δ‖²`` (``"qp-clf-slack"``).
 
-    a_nom (n,), A (C, n), b (C,).
+    a_nom (n,), A (C, n), b (C,); rows are scaled to unit norm (the tolerance is a distance).
     """
-    import daqp
-
     n, C = len(a_nom), len(b)
-    scale = 1.0 / np.maximum(np.linalg.norm(A, axis=1), 1e-12)  # unit rows: tolerance = distance
-    A, b, lower = A * scale[:, None], b * scale, np.full(C, -1e30)
+    scale = 1.0 / np.maximum(np.linalg.norm(A, axis=1), 1e-12)
+    A, b = A * scale[:, None], b * scale
     if kind == "qp-clf":
-        x, _, flag, _ = daqp.solve(
-            np.eye(n), -a_nom, np.ascontiguousarray(A), b, lower, primal_tol=1e-10
-        )
-    else:
-        H = np.diag(np.r_[np.ones(n), np.full(C, slack_weight)])
-        Aa = np.hstack([A, -np.diag(scale)])
-        x, _, flag, _ = daqp.solve(H, np.r_[-a_nom, np.zeros(C)], Aa, b, lower, primal_tol=1e-10)
-    return np.asarray(x)[:n].copy() if flag >= 1 else None
+        return solve_qp(np.eye(n), -a_nom, A, b, solver)
+    H = np.diag(np.r_[np.ones(n), np.full(C, slack_weight)])
+    x = solve_qp(H, np.r_[-a_nom, np.zeros(C)], np.hstack([A, -np.diag(scale)]), b, solver)
+    return None if x is None else x[:n].copy()
 
 
-def attach_qp_controller(task, kind: str, slack_weight: float = 1e3) -> QpClfTree:
+def attach_qp_controller(
+    task, kind: str, slack_weight: float = 1e3, solver: str = "daqp"
+) -> QpClfTree:
     """Make ``task`` (built with ``projection=False``) run a QP-CLF controller instead of
     RMPflow-CLF.  Step control is off (``max_depth = 0``): a baseline whose V may rise would
     otherwise be halved to the depth limit on every such step; it runs plain RK4 at the
     control period, and its V increases are what the evaluation counts.  The whole batch is
     one chunk, so that the infeasibility record lives in this one ``QpClfTree``."""
-    qp = QpClfTree(task.tree, kind, slack_weight)
+    qp = QpClfTree(task.tree, kind, slack_weight, solver)
     task.use_controller(qp, max_depth=0, chunk=task.batch, lyapunov_control=False)
     return qp

@@ -5,34 +5,34 @@ import pytest
 
 pytest.importorskip("daqp")
 
-from rmp_gym.qp_clf import QpClfTree, leaf_jacobians, solve_qp  # noqa: E402
+from rmp_gym.qp_clf import QpClfTree, leaf_jacobians, solve_clf_qp  # noqa: E402
 from rmp_gym.tasks import GoalReaching2D, MultiRobotGoalReaching  # noqa: E402
 
 
 def test_feasible_instance_is_the_projection():
     # min ½‖u‖² s.t. u₀ ≤ −1 → u = (−1, 0)
-    u = solve_qp(np.zeros(2), np.array([[1.0, 0.0]]), np.array([-1.0]))
+    u = solve_clf_qp(np.zeros(2), np.array([[1.0, 0.0]]), np.array([-1.0]))
     np.testing.assert_allclose(u, [-1.0, 0.0], atol=1e-12)
 
 
 def test_feasible_nominal_is_kept():
-    u = solve_qp(np.array([3.0, 1.0]), np.array([[1.0, 1.0]]), np.array([10.0]))
+    u = solve_clf_qp(np.array([3.0, 1.0]), np.array([[1.0, 1.0]]), np.array([10.0]))
     np.testing.assert_allclose(u, [3.0, 1.0], atol=1e-12)
 
 
 def test_infeasible_instance_is_reported():
     # u₀ ≤ −1 and −u₀ ≤ −1 cannot both hold.
     A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0])
-    assert solve_qp(np.zeros(2), A, b) is None
+    assert solve_clf_qp(np.zeros(2), A, b) is None
 
 
 def test_slack_relaxation_splits_the_conflict():
     # ½u² + ½ρ(δ₁² + δ₂²), u − δ₁ ≤ −1, −u − δ₂ ≤ −1: by symmetry u = 0, δ = (1, 1).
     A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0])
-    u = solve_qp(np.zeros(2), A, b, "qp-clf-slack", slack_weight=1.0)
+    u = solve_clf_qp(np.zeros(2), A, b, "qp-clf-slack", slack_weight=1.0)
     np.testing.assert_allclose(u, [0.0, 0.0], atol=1e-9)
     # a heavier slack weight pulls u toward neither side either, but a nominal breaks the tie
-    u = solve_qp(np.array([4.0, 0.0]), A, b, "qp-clf-slack", slack_weight=1.0)
+    u = solve_clf_qp(np.array([4.0, 0.0]), A, b, "qp-clf-slack", slack_weight=1.0)
     assert 0.0 < u[0] < 4.0
 
 
@@ -120,7 +120,7 @@ def test_infeasible_qp_falls_back_to_the_nominal(monkeypatch):
     task = GoalReaching2D(batch=3, nominal="potential", projection=False)
     q, qd = _random_states(task, rng, 3)
     qp = QpClfTree(task.tree, "qp-clf")
-    monkeypatch.setattr(qp_clf, "solve_qp", lambda *args, **kw: None)
+    monkeypatch.setattr(qp_clf, "solve_clf_qp", lambda *args, **kw: None)
     out = qp.evaluate(q, qd)
     assert out.infeasible.all()
     np.testing.assert_array_equal(out.a, task.tree.evaluate(q, qd).a)

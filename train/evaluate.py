@@ -4,12 +4,17 @@
         --controllers pretrained,gds,potential,spiral,random,ppo-unfiltered,qp-clf,qp-clf-slack \\
         --episodes 50 --seed 1000 --json results.json --md results.md
 
-Controllers: ``pretrained`` (the shipped PPO agent), ``gds``, ``potential``, ``spiral``,
-``sinusoidal`` (zero action over that nominal: the paper's controllers), ``random`` (uniform
-actions over the potential nominal, projected), ``ppo-unfiltered`` (the shipped PPO agent
-trained and run with ``projection=False``), ``qp-clf`` and ``qp-clf-slack`` (every leaf's CLF
-constraint on the root acceleration, hard or relaxed; see ``rmp_gym.qp_clf``), or a path to a
-saved agent folder.  Loading a saved agent runs pickled code: load only agents you trust.
+Controllers: ``pretrained`` (the shipped PPO agent, projected: RMPflow-CLF), ``gds``,
+``potential``, ``spiral``, ``sinusoidal`` (zero action over that nominal: the paper's
+controllers), ``random`` (uniform actions over the potential nominal, projected), the unsafe
+baselines ``ppo-residual`` (the same learnable form on the damped gds base, unprojected: what
+a practitioner would train), ``ppo-lagrangian`` (that env trained with PPO-Lagrangian on the
+safe-RL cost), ``cbf-filter`` (the residual agent's acceleration through a CBF-QP over every
+barrier; ``rmp_gym.cbf``) and ``ppo-unfiltered`` (the potential base unprojected, with no
+damping at all: an ablation), ``qp-clf`` and ``qp-clf-slack`` (every leaf's CLF constraint on
+the root acceleration, hard or relaxed; ``rmp_gym.qp_clf``; ``--qp-solver`` picks the QP
+backend of these and of the filter), or a path to a saved agent folder.  Loading a saved
+agent runs pickled code: load only agents you trust.
 Every controller meets the same starts: one episode per environment of a vector env of
 ``episodes`` environments reset with ``seed``.
 """
@@ -25,11 +30,22 @@ import numpy as np
 
 import rmp_gym  # noqa: F401  (registers the environments)
 from agents import load_agent, pretrained_path, scripted
+from rmp_gym.cbf import attach_cbf_filter
 from rmp_gym.evaluation import rollout, summarize
+from rmp_gym.qp import QP_SOLVERS
 from rmp_gym.qp_clf import QP_CONTROLLERS, attach_qp_controller
 
 SCRIPTED = ("gds", "potential", "spiral", "sinusoidal", "random")
-CONTROLLERS = ("pretrained",) + SCRIPTED + ("ppo-unfiltered",) + QP_CONTROLLERS
+#: shipped trained agents: controller name → training variant (``train.ppo.VARIANTS``)
+TRAINED = {
+    "pretrained": "projected",
+    "ppo-residual": "residual",
+    "ppo-lagrangian": "lagrangian",
+    "ppo-unfiltered": "unfiltered",
+}
+#: the residual agent's acceleration through the CBF-QP safety filter
+FILTERED = ("cbf-filter",)
+CONTROLLERS = tuple(TRAINED) + SCRIPTED + QP_CONTROLLERS + FILTERED
 COLUMNS = (
     "controller",
     "projection",
@@ -46,15 +62,19 @@ COLUMNS = (
 
 
 def resolve_controller(name: str, env_id: str, seed: int):
-    """``(agent, env_kwargs, qp_kind)`` for a controller name or a saved agent's path."""
+    """``(agent, env_kwargs, layer)`` for a controller name or a saved agent's path;
+    ``layer`` names the QP layer the env runs under (a QP-CLF kind, ``"cbf-filter"``) or is
+    ``None``."""
     if name in SCRIPTED:
         agent = scripted(name, seed)
         return agent, dict(agent.env_kwargs, projection=True), None
     if name in QP_CONTROLLERS:
         return scripted("potential"), {"nominal": "potential", "projection": False}, name
-    if name in ("pretrained", "ppo-unfiltered"):
-        path = pretrained_path(env_id, unfiltered=name == "ppo-unfiltered")
-        agent = load_agent(path, name=name)
+    if name in FILTERED:
+        agent = load_agent(pretrained_path(env_id, "residual"), name=name)
+        return agent, dict(agent.env_kwargs), name
+    if name in TRAINED:
+        agent = load_agent(pretrained_path(env_id, TRAINED[name]), name=name)
     else:
         agent = load_agent(name)
         if agent.env_id and agent.env_id != env_id:
@@ -62,14 +82,35 @@ def resolve_controller(name: str, env_id: str, seed: int):
     return agent, dict(agent.env_kwargs), None
 
 
+def attach_layer(task, layer: str | None, solver: str):
+    """Put the QP layer named ``layer`` under ``task``'s closed loop; ``None`` for none."""
+    if layer is None:
+        return None
+    if layer in FILTERED:
+        return attach_cbf_filter(task, solver=solver)
+    return attach_qp_controller(task, layer, solver=solver)
+
+
 def evaluate_controller(
-    name: str, env_id: str, episodes: int, seed: int, extra_kwargs: dict | None = None
+    name: str,
+    env_id: str,
+    episodes: int,
+    seed: int,
+    extra_kwargs: dict | None = None,
+    solver: str = "daqp",
+    filtered: bool = False,
 ) -> dict:
-    """Run ``episodes`` seeded episodes of one controller; the result row of the table."""
-    agent, kwargs, qp_kind = resolve_controller(name, env_id, seed)
+    """Run ``episodes`` seeded episodes of one controller; the result row of the table.
+    ``solver``: the backend of its QPs (QP-CLF and the CBF filter); ``filtered``: pass an
+    unprojected agent's acceleration through the CBF filter."""
+    agent, kwargs, layer = resolve_controller(name, env_id, seed)
+    if filtered:
+        if kwargs.get("projection", True) or layer is not None:
+            raise ValueError(f"only an unprojected agent can be CBF-filtered, not {name}")
+        layer = "cbf-filter"
     kwargs.update(extra_kwargs or {})
     env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point", **kwargs)
-    qp = None if qp_kind is None else attach_qp_controller(env.unwrapped.task, qp_kind)
+    qp = attach_layer(env.unwrapped.task, layer, solver)
     space = env.single_action_space
     certified = bool(kwargs.get("projection", True)) and qp is None
     # an uncertified controller may fling robots off (the episode then ends as diverged and
@@ -115,13 +156,14 @@ def main(argv=None):
     ap.add_argument(
         "--num-robots", type=int, default=None, help="robots of the multi-robot environment"
     )
+    ap.add_argument("--qp-solver", default="daqp", choices=QP_SOLVERS, help="QP backend")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
     extra = {} if args.num_robots is None else {"num_robots": args.num_robots}
     rows = []
     for name in [c.strip() for c in args.controllers.split(",") if c.strip()]:
-        row = evaluate_controller(name, args.env, args.episodes, args.seed, extra)
+        row = evaluate_controller(name, args.env, args.episodes, args.seed, extra, args.qp_solver)
         print(
             f"{name:>15}: success {row['success_rate']:.2f}  collisions "
             f"{row['collision_rate']:.2f}  V violations {row['lyapunov_violations']}",

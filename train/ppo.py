@@ -35,18 +35,41 @@ def load_config(path) -> dict:
         return tomllib.load(fh)
 
 
+#: What each trained variant changes in the config's env keywords, and whether it trains on
+#: the Lagrangian reward: ``projected`` is RMPflow-CLF; ``residual`` the same learnable form
+#: on the damped gds base, unprojected (the unsafe policy a practitioner would train);
+#: ``lagrangian`` that env with PPO-Lagrangian on the safe-RL cost; ``unfiltered`` the
+#: config's base nominal unprojected, with no damping at all (an ablation).
+VARIANTS = {
+    "projected": ({"projection": True}, False),
+    "unfiltered": ({"projection": False}, False),
+    "residual": ({"projection": False, "nominal": "gds"}, False),
+    "lagrangian": ({"projection": False, "nominal": "gds"}, True),
+}
+
+
+def variant_kwargs(cfg: dict, variant: str) -> dict:
+    """The env keywords of ``variant`` for config ``cfg``."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose one of {sorted(VARIANTS)}")
+    return {**cfg.get("env_kwargs", {}), **VARIANTS[variant][0]}
+
+
 def make_vec(env_id: str, num_envs: int, env_kwargs: dict, seed: int):
-    """The native vector env behind the SB3 adapter, with episode statistics (VecMonitor)."""
+    """The native vector env behind the SB3 adapter, with the safety counts (SafetyMonitor)
+    and episode statistics (VecMonitor)."""
     import gymnasium as gym
     from stable_baselines3.common.vec_env import VecMonitor
 
     import rmp_gym  # noqa: F401  (registers the environments)
     from rmp_gym.wrappers.sb3 import SB3VecEnv
+    from train.safety import SafetyMonitor
 
     venv = gym.make_vec(
         env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs
     )
-    return VecMonitor(SB3VecEnv(venv, seed=seed), info_keywords=("is_success", "cost"))
+    monitor = SafetyMonitor(SB3VecEnv(venv, seed=seed), venv.unwrapped.core.cost_margin)
+    return VecMonitor(monitor, info_keywords=("is_success", "cost", "safety_cost"))
 
 
 def latest_checkpoint(folder: Path):
@@ -75,8 +98,29 @@ def check_resumable(out: Path, env_id: str, env_kwargs: dict) -> None:
         )
 
 
-def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Path, n_envs: int):
-    """EvalCallback with the safety metrics, and CheckpointCallback (steps ÷ n_envs)."""
+def lagrangian_env(venv, settings: dict, out: Path):
+    """``venv`` under ``LagrangianReward`` with the config's ``[lagrangian]`` settings
+    (``cost_limit``, ``lr``, ``multiplier``); a resumed run continues from its last λ."""
+    from train.safety import LagrangianReward
+
+    multiplier = float(settings.get("multiplier", 0.0))
+    log = out / "training_safety.jsonl"
+    if log.exists() and log.read_text().strip():
+        last = json.loads(log.read_text().splitlines()[-1])
+        multiplier = float(last.get("lagrange_multiplier", multiplier))
+    return LagrangianReward(
+        venv,
+        cost_limit=float(settings.get("cost_limit", 0.0)),
+        lr=float(settings.get("lr", 0.05)),
+        multiplier=multiplier,
+    )
+
+
+def build_callbacks(
+    cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Path, n_envs: int, lagrangian: bool
+):
+    """EvalCallback with the safety metrics, CheckpointCallback (steps ÷ n_envs) and the
+    training-time safety totals (with the Lagrange multiplier's update)."""
     from stable_baselines3.common.callbacks import (
         BaseCallback,
         CallbackList,
@@ -85,13 +129,14 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
     )
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from train.safety import SafetyMonitor
+    from train.safety import LagrangianReward, SafetyMonitor, TrainingSafety, find_wrapper
 
     ev = cfg.get("eval", {})
     episodes = int(ev.get("episodes", 32))
-    eval_env = SafetyMonitor(
-        make_vec(env_id, min(episodes, 16), env_kwargs, seed + EVAL_SEED_OFFSET)
-    )
+    eval_env = make_vec(env_id, min(episodes, 16), env_kwargs, seed + EVAL_SEED_OFFSET)
+    eval_monitor = find_wrapper(eval_env, SafetyMonitor)
+    if lagrangian:  # the same wrapper chain as training (SB3 syncs VecNormalize along it),
+        eval_env = LagrangianReward(eval_env, cost_limit=0.0)  # λ = 0: the true reward
     eval_env = VecNormalize(
         eval_env,
         training=False,
@@ -103,7 +148,7 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
         """After each evaluation: log and print the safety tallies of the eval episodes."""
 
         def _on_step(self) -> bool:
-            stats = eval_env.venv.pop_stats()
+            stats = eval_monitor.pop_stats()
             for key, value in stats.items():
                 self.logger.record(f"eval/{key}", value)
             parent = self.parent
@@ -137,7 +182,7 @@ def build_callbacks(cfg: dict, env_id: str, env_kwargs: dict, seed: int, out: Pa
         save_path=str(out / "checkpoints"),
         save_vecnormalize=True,
     )
-    return CallbackList([eval_cb, ck_cb])
+    return CallbackList([eval_cb, ck_cb, TrainingSafety(out)])
 
 
 def train(
@@ -145,12 +190,12 @@ def train(
     seed: int,
     out,
     env_id: str | None = None,
-    projection: bool = True,
+    variant: str = "projected",
     progress_bar: bool = True,
     config_path: str | None = None,
 ) -> Path:
-    """Train (or resume) a PPO agent as ``cfg`` says (read from ``config_path``, if from a
-    file); returns the output folder."""
+    """Train (or resume) a PPO agent of ``variant`` (``VARIANTS``) as ``cfg`` says (read from
+    ``config_path``, if from a file); returns the output folder."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
@@ -158,14 +203,15 @@ def train(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     env_id = env_id or cfg["env"]
-    env_kwargs = dict(cfg.get("env_kwargs", {}))
-    env_kwargs["projection"] = bool(projection)
+    env_kwargs = variant_kwargs(cfg, variant)
     n_envs = int(cfg.get("num_envs", 8))
     total = int(cfg["total_timesteps"])
     torch.set_num_threads(1)
 
     norm = cfg.get("normalize", {})
     venv = make_vec(env_id, n_envs, env_kwargs, seed)
+    if VARIANTS[variant][1]:
+        venv = lagrangian_env(venv, cfg.get("lagrangian", {}), out)
     ckpt, ckpt_norm = latest_checkpoint(out / "checkpoints")
     if ckpt is not None:
         check_resumable(out, env_id, env_kwargs)
@@ -201,15 +247,18 @@ def train(
         "env_kwargs": env_kwargs,
         "seed": seed,
         "config": cfg,
+        "variant": variant,
         "command": None
         if config_path is None
         else f"python -m train.ppo --config {config_path} --seed {seed} --out {out}"
-        + ("" if projection else " --no-projection"),
+        + f" --variant {variant}",
     }
     (out / "agent.json").write_text(json.dumps(record, indent=2))
     start = time.time()
     if remaining > 0:
-        callbacks = build_callbacks(cfg, env_id, env_kwargs, seed, out, n_envs)
+        callbacks = build_callbacks(
+            cfg, env_id, env_kwargs, seed, out, n_envs, VARIANTS[variant][1]
+        )
         model.learn(
             remaining,
             callback=callbacks,
@@ -237,9 +286,11 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True, help="output folder (resumed if it has checkpoints)")
     ap.add_argument(
-        "--no-projection",
-        action="store_true",
-        help="train the unfiltered baseline (projection=False)",
+        "--variant",
+        default="projected",
+        choices=sorted(VARIANTS),
+        help="projected (RMPflow-CLF, default), residual (gds base, unprojected), lagrangian "
+        "(residual with PPO-Lagrangian) or unfiltered (no damping, unprojected: an ablation)",
     )
     ap.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = ap.parse_args(argv)
@@ -249,7 +300,7 @@ def main(argv=None):
         args.seed,
         args.out,
         args.env,
-        projection=not args.no_projection,
+        variant=args.variant,
         progress_bar=not args.no_progress,
         config_path=args.config,
     )

@@ -1,317 +1,274 @@
-"""The seed study behind ``docs/results.md``: PPO with projection against ``ppo-unfiltered``.
+"""The study behind ``docs/results.md``: every env × controller × seed, as Ray tasks.
 
-    python -m train.study --out runs/study --doc docs/results.md [--seeds 5] [--timesteps N]
+    python -m train.study --out runs/study --doc docs/results.md [--seeds 5]
+        [--envs GoalReaching2D,...] [--variants projected,residual,...] [--timesteps N]
+        [--address ray://host:10001]
 
-For each environment it trains PPO with the projection and without it (``--no-projection``)
-for every seed, evaluates each final agent on held-out starts, and writes ``docs/results.md``:
-mean ± standard deviation across seeds, learning curves (success rate and V violations
-against environment steps, from each run's ``evaluations.jsonl``), training throughput and
-the steps and wall-clock time until the projected agent first evaluated at ≥ 0.9 success.
-Finished runs are reused (a run folder with ``model.zip`` is not retrained), so an
-interrupted study continues where it stopped.
+Jobs: for every registered env with a training config, one PPO training per variant
+(``train.ppo.VARIANTS``) and seed; then one evaluation per trained run, per hand-designed
+controller and per baseline, each on the same held-out episodes.  Each job is a Ray task
+(one CPU) on the local machine (default) or on an existing cluster (``--address``).  A job
+returns its files or its result row to the driver, which writes them under ``--out``: the
+results do not depend on where a job ran (every job is seeded, one torch thread), and a job
+whose files exist is not run again, so an interrupted study resumes.  Progress is printed as
+jobs finish.  ``--ship`` copies the seed-0 runs into ``agents/pretrained``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
+from rmp_gym.qp import QP_SOLVERS
+from rmp_gym.qp_clf import QP_CONTROLLERS
 from rmp_gym.registry import ENVS
-from train.evaluate import evaluate_controller, markdown_table
-from train.ppo import load_config, train
 
-#: environment id → its training config, for every registered env that has one
-STUDY = {r.id: f"train/configs/{r.config}" for r in ENVS.values() if r.config is not None}
+CONFIGS = Path(__file__).parent / "configs"
+#: hand-designed controllers and QP baselines evaluated beside the trained variants (and the
+#: CBF filter over every residual run)
 COMPARED = (
-    "pretrained",
     "gds",
     "potential",
     "spiral",
     "sinusoidal",
     "random",
-    "ppo-unfiltered",
     "qp-clf",
     "qp-clf-slack",
 )
-METRICS = (
-    "success_rate",
-    "collision_rate",
-    "lyapunov_violations",
-    "mean_return",
-    "mean_time_to_goal",
-    "min_clearance",
-    "projection_rate",
+#: files of a run folder that a training job returns (checkpoints stay on the worker)
+RUN_FILES = (
+    "model.zip",
+    "vecnormalize.pkl",
+    "agent.json",
+    "evaluations.jsonl",
+    "training_safety.jsonl",
+    "DIVERGED",
 )
 
 
-def run_folder(out: Path, env_id: str, seed: int, projection: bool) -> Path:
-    name = env_id.split("/")[1].removesuffix("-v0")
-    return out / f"{name}_{'projected' if projection else 'unfiltered'}_s{seed}"
+@dataclass(frozen=True)
+class Job:
+    """One unit of work: ``kind`` ``"train"`` (variant, seed) or ``"eval"`` (controller: a
+    name of ``train.evaluate.CONTROLLERS`` or a run folder name under ``out``; ``filtered``:
+    through the CBF filter)."""
+
+    kind: str
+    env_id: str
+    name: str
+    seed: int
+    filtered: bool = False
+    solver: str = "daqp"
+
+    @property
+    def label(self) -> str:
+        name = f"cbf-filter@{self.name}" if self.filtered else self.name
+        solver = "" if self.solver == "daqp" else f"_{self.solver}"
+        return f"{ENVS[self.env_id].name}_{name}{solver}_s{self.seed}"
 
 
-def _train_one(cfg: dict, seed: int, folder: Path, env_id: str, projection: bool) -> str:
-    print(f"training {folder.name}", flush=True)
-    try:
-        train(
-            cfg,
-            seed,
-            folder,
-            env_id,
-            projection=projection,
-            progress_bar=False,
-            config_path=STUDY[env_id],
-        )
-    except (ValueError, RuntimeError) as err:  # PPO's parameters became NaN, say
-        if projection:
-            raise
-        keep_last_checkpoint(folder, err)
-    return folder.name
+def run_name(env_id: str, variant: str, seed: int) -> str:
+    """The run folder name of a trained variant."""
+    return f"{ENVS[env_id].name}_{variant}_s{seed}"
+
+
+def study_envs(names: list[str] | None) -> list[str]:
+    """The env ids of the study: every registered env with a training config, or those
+    named (by id or short name)."""
+    ids = [i for i, r in ENVS.items() if r.config is not None]
+    if not names:
+        return ids
+    chosen = [i for i in ids if i in names or ENVS[i].name in names]
+    unknown = set(names) - {i for i in chosen} - {ENVS[i].name for i in chosen}
+    if unknown:
+        raise ValueError(f"no trainable env named {sorted(unknown)}; choose from {ids}")
+    return chosen
+
+
+# -- jobs ---------------------------------------------------------------------------------
+def train_job(job: Job, timesteps: int | None) -> dict[str, bytes]:
+    """Train one run in a scratch folder; returns its files (name → bytes)."""
+    from train.ppo import load_config, train
+
+    record = ENVS[job.env_id]
+    cfg = load_config(CONFIGS / record.config)
+    if timesteps:
+        cfg["total_timesteps"] = int(timesteps)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / run_name(job.env_id, job.name, job.seed)
+        try:
+            train(
+                cfg,
+                job.seed,
+                folder,
+                job.env_id,
+                variant=job.name,
+                progress_bar=False,
+                config_path=f"train/configs/{record.config}",
+            )
+        except (ValueError, RuntimeError) as err:  # PPO's parameters became NaN, say
+            if job.name == "projected":
+                raise
+            keep_last_checkpoint(folder, err)
+        return {f: (folder / f).read_bytes() for f in RUN_FILES if (folder / f).exists()}
+
+
+def eval_job(job: Job, out: Path, episodes: int, eval_seed: int) -> dict:
+    """Evaluate one controller (or trained run) on the held-out episodes: its result row."""
+    from train.evaluate import evaluate_controller
+
+    target = str(out / job.name) if (out / job.name).is_dir() else job.name
+    row = evaluate_controller(
+        target, job.env_id, episodes, eval_seed, solver=job.solver, filtered=job.filtered
+    )
+    return {**row, "controller": job.label, "seed": job.seed, "solver": job.solver}
 
 
 def keep_last_checkpoint(folder: Path, err: Exception) -> None:
-    """An unfiltered run whose training diverged: its agent is the last checkpoint, and
-    ``agent.json`` says where and why it stopped."""
-    import shutil
-
+    """An unprojected run whose training diverged: its agent is the last checkpoint, and
+    ``agent.json`` says where and why it stopped (``DIVERGED`` marks a run with none)."""
     from train.ppo import latest_checkpoint
 
     ckpt, norm = latest_checkpoint(folder / "checkpoints")
     record = json.loads((folder / "agent.json").read_text())
     record["diverged"] = f"{type(err).__name__}: {str(err)[:200]}"
-    if ckpt is None or norm is None:  # no agent to keep
+    if ckpt is None or norm is None:
         (folder / "agent.json").write_text(json.dumps(record, indent=2))
         (folder / "DIVERGED").write_text(record["diverged"] + "\n")
-        print(f"{folder.name} diverged before its first checkpoint: no agent", flush=True)
         return
     shutil.copy2(ckpt, folder / "model.zip")
     shutil.copy2(norm, folder / "vecnormalize.pkl")
-    steps = int(ckpt.stem.split("_")[-2])
-    record.update(timesteps=steps)
+    record.update(timesteps=int(ckpt.stem.split("_")[-2]))
     (folder / "agent.json").write_text(json.dumps(record, indent=2))
-    print(f"{folder.name} diverged after {steps} steps; keeping that checkpoint", flush=True)
 
 
-def ship(out: Path, seed: int = 0) -> None:
-    """Copy the study's seed-``seed`` runs into ``agents/pretrained`` (model, statistics and
-    run record only): the shipped ``pretrained`` and ``ppo-unfiltered`` agents."""
-    import shutil
+def run_job(job: Job, out: str, timesteps: int | None, episodes: int, eval_seed: int):
+    """Run one job (on whichever machine Ray chose); returns ``(job, result)``."""
+    import numpy as np
+    import torch
 
+    torch.set_num_threads(1)
+    np.seterr(all="ignore")  # uncertified runs may overflow; their divergence is reported
+    if job.kind == "train":
+        return job, train_job(job, timesteps)
+    return job, eval_job(job, Path(out), episodes, eval_seed)
+
+
+# -- the driver ---------------------------------------------------------------------------
+def store(job: Job, result, out: Path) -> None:
+    """Write a finished job's result under ``out``."""
+    if job.kind == "train":
+        folder = out / run_name(job.env_id, job.name, job.seed)
+        folder.mkdir(parents=True, exist_ok=True)
+        for name, data in result.items():
+            (folder / name).write_bytes(data)
+    else:
+        path = eval_path(out, job)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=2))
+
+
+def eval_path(out: Path, job: Job) -> Path:
+    return out / "eval" / f"{job.label}.json"
+
+
+def done(job: Job, out: Path) -> bool:
+    """Whether a job's result is already under ``out`` (it is then not run again)."""
+    if job.kind == "train":
+        folder = out / run_name(job.env_id, job.name, job.seed)
+        return (folder / "model.zip").exists() or (folder / "DIVERGED").exists()
+    return eval_path(out, job).exists()
+
+
+def plan(envs: list[str], variants: list[str], seeds: int) -> tuple[list[Job], list[Job]]:
+    """The training jobs and the evaluation jobs of the study."""
+    trains = [Job("train", e, v, s) for e in envs for v in variants for s in range(seeds)]
+    evals = [Job("eval", j.env_id, run_name(j.env_id, j.name, j.seed), j.seed) for j in trains]
+    evals += [
+        Job("eval", j.env_id, run_name(j.env_id, j.name, j.seed), j.seed, filtered=True)
+        for j in trains
+        if j.name == "residual"
+    ]
+    evals += [Job("eval", e, c, 0) for e in envs for c in COMPARED]
+    # the QP baselines with the other backends, on the first env (docs/results.md compares)
+    evals += [Job("eval", envs[0], c, 0, solver=b) for c in QP_CONTROLLERS for b in QP_SOLVERS[1:]]
+    return trains, evals
+
+
+def run_all(jobs: list[Job], out: Path, address: str | None, **options) -> None:
+    """Run the jobs that are not done as Ray tasks; store each result as it arrives."""
+    import ray
+
+    todo = [j for j in jobs if not done(j, out)]
+    if len(todo) < len(jobs):
+        print(f"{len(jobs) - len(todo)} of {len(jobs)} jobs already done", flush=True)
+    if not todo:
+        return
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(run_job)
+    pending = [remote.remote(j, str(out.resolve()), **options) for j in todo]
+    start = time.time()
+    for k in range(1, len(todo) + 1):
+        ready, pending = ray.wait(pending, num_returns=1)
+        job, result = ray.get(ready[0])
+        store(job, result, out)
+        print(f"[{k}/{len(todo)}] {job.kind} {job.label} ({time.time() - start:.0f} s)", flush=True)
+
+
+def ship(out: Path, envs: list[str], variants: list[str], seed: int = 0) -> None:
+    """Copy the seed-``seed`` runs into ``agents/pretrained`` (model, statistics, record)."""
     from agents import pretrained_path
 
-    for env_id in STUDY:
-        for projection in (True, False):
-            src = run_folder(out, env_id, seed, projection)
-            dst = pretrained_path(env_id, unfiltered=not projection)
+    for env_id in envs:
+        for variant in variants:
+            src = out / run_name(env_id, variant, seed)
+            if not (src / "model.zip").exists():
+                print(f"not shipped (no model): {src}")
+                continue
+            dst = pretrained_path(env_id, variant)
             dst.mkdir(parents=True, exist_ok=True)
             for name in ("model.zip", "vecnormalize.pkl", "agent.json"):
                 shutil.copy2(src / name, dst / name)
             print(f"shipped {src} -> {dst}")
 
 
-def train_all(out: Path, seeds: int, timesteps: int | None, jobs: int = 1) -> None:
-    """Train every (environment, projection, seed) run that has no model yet, ``jobs`` at a
-    time (each run uses one core)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    todo = []
-    for env_id, config in STUDY.items():
-        cfg = load_config(config)
-        if timesteps:
-            cfg["total_timesteps"] = timesteps
-        for projection in (True, False):
-            for seed in range(seeds):
-                folder = run_folder(out, env_id, seed, projection)
-                if not ((folder / "model.zip").exists() or (folder / "DIVERGED").exists()):
-                    todo.append((cfg, seed, folder, env_id, projection))
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-        for name in pool.map(_train_one, *zip(*todo)) if todo else ():
-            print(f"finished {name}", flush=True)
-
-
-def aggregate(rows: list[dict]) -> dict:
-    """Mean and standard deviation across seeds of each metric."""
-    out = {}
-    for key in METRICS:
-        values = np.array([r[key] for r in rows if r.get(key) is not None], dtype=float)
-        out[key] = float(values.mean()) if len(values) else None
-        out[key + "_std"] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
-    return out
-
-
-def curves(folders: list[Path]) -> dict[str, np.ndarray]:
-    """Learning curves of the runs, on the evaluation steps they share."""
-    logs = [
-        [json.loads(line) for line in (f / "evaluations.jsonl").read_text().splitlines()]
-        for f in folders
-        if (f / "evaluations.jsonl").exists()
-    ]
-    if not logs:
-        return {}
-    n = min(len(log) for log in logs)
-    steps = np.array([e["timesteps"] for e in logs[0][:n]])
-    success = np.array([[e["success_rate"] for e in log[:n]] for log in logs])
-    viol = np.array([[e["lyapunov_violations"] for e in log[:n]] for log in logs])
-    return {"steps": steps, "success": success, "violations": viol}
-
-
-def plot_curves(path: Path, data: dict[str, dict]):
-    """Success rate and V violations against environment steps, mean ± std over seeds."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(9, 3.2))
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(1, 2)
-    for label, c in data.items():
-        if not c:
-            continue
-        for ax, key in zip(axes, ("success", "violations")):
-            mean, std = c[key].mean(axis=0), c[key].std(axis=0)
-            ax.plot(c["steps"], mean, label=label)
-            ax.fill_between(c["steps"], mean - std, mean + std, alpha=0.2)
-    axes[0].set(xlabel="environment steps", ylabel="eval success rate", ylim=(-0.05, 1.05))
-    axes[1].set(xlabel="environment steps", ylabel="eval steps with V rising")
-    axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-
-
-def first_success(folder: Path, threshold: float = 0.9):
-    """``(steps, seconds)`` of the first evaluation at ≥ ``threshold`` success, or None."""
-    record = json.loads((folder / "agent.json").read_text())
-    log = folder / "evaluations.jsonl"
-    if not log.exists():
-        return None
-    for line in log.read_text().splitlines():
-        e = json.loads(line)
-        if e["success_rate"] >= threshold:
-            frac = e["timesteps"] / max(record["timesteps"], 1)
-            return e["timesteps"], frac * record.get("wall_clock_s", float("nan"))
-    return None
-
-
-def write_doc(out: Path, doc: Path, seeds: int, episodes: int, eval_seed: int):
-    figures = doc.parent / "figures" / "results"
-    figures.mkdir(parents=True, exist_ok=True)
-    lines = [
-        "# Results: learned nominal controllers under RMPflow-CLF",
-        "",
-        "Regenerate (trains every run that is missing, then evaluates):",
-        "",
-        "```bash",
-        f"python -m train.study --out {out} --doc {doc} --seeds {seeds}",
-        "```",
-        "",
-        f"Each final agent is evaluated on {episodes} held-out episodes (seed "
-        f"{eval_seed}); the tables give the mean ± standard deviation across {seeds} "
-        "training seeds of each agent's per-run metric. `lyapunov_violations` counts "
-        "steps where V rose by more than 1e-9·max(1, |V|); `projection_rate` is the "
-        "fraction of steps where the projection changed the nominal (0 without it). "
-        "The first evaluation comes after 20 000 steps: every projected run already "
-        "succeeds there, because the base nominal under the projection reaches the goal "
-        "by itself; what training buys is time to goal. Without the projection the "
-        "nominal has no damping at all (the CLF is what dissipates energy), and in the "
-        "multi-robot task near-contact flings make the unfiltered runs diverge.",
-        "",
-    ]
-    for env_id in STUDY:
-        name = env_id.split("/")[1]
-        rows, data, speed, notes = [], {}, [], []
-        for projection in (True, False):
-            folders = [run_folder(out, env_id, s, projection) for s in range(seeds)]
-            lost = [f.name for f in folders if (f / "DIVERGED").exists()]
-            folders = [f for f in folders if (f / "model.zip").exists()]
-            if not folders:
-                continue
-            label = "ppo (projected)" if projection else "ppo-unfiltered"
-            if lost:
-                notes.append(
-                    f"{label}: {len(lost)} of {seeds} runs diverged (NaN parameters) "
-                    f"before their first checkpoint and have no agent: "
-                    f"{', '.join(lost)}; the row is over the other seeds."
-                )
-            per_seed = [evaluate_controller(str(f), env_id, episodes, eval_seed) for f in folders]
-            row = {"controller": label, "projection": projection, **aggregate(per_seed)}
-            rows.append(row)
-            data[label] = curves(folders)
-            for f in folders:
-                rec = json.loads((f / "agent.json").read_text())
-                steps = (
-                    rec["timesteps"]
-                    if "diverged" not in rec
-                    else f"{rec['timesteps']} (diverged: the last checkpoint)"
-                )
-                speed.append(
-                    (
-                        label,
-                        f.name,
-                        steps,
-                        rec.get("wall_clock_s"),
-                        rec.get("steps_per_s"),
-                        first_success(f) if projection else None,
-                    )
-                )
-        if not rows:
-            continue
-        plot_curves(figures / f"{name}_curves.png", data)
-        baselines = [evaluate_controller(c, env_id, episodes, eval_seed) for c in COMPARED]
-        lines += [
-            f"## {name}",
-            "",
-            "Across training seeds:",
-            "",
-            markdown_table(rows),
-            *notes,
-            "",
-            "The shipped agents (seed 0) beside the paper's controllers and the "
-            "baselines, on the same episodes:",
-            "",
-            markdown_table(baselines),
-            "",
-            f"![learning curves](figures/results/{name}_curves.png)",
-            "",
-            "| run | steps | wall-clock (s) | env-steps/s incl. learning "
-            "| first eval ≥ 0.9 success (steps, s) |",
-            "|---|---|---|---|---|",
-        ]
-        for _, run, steps, wall, sps, first in speed:
-            first_txt = "–" if first is None else f"{first[0]}, {first[1]:.0f}"
-            wall, sps = ("–" if x is None else x for x in (wall, sps))
-            lines.append(f"| {run} | {steps} | {wall} | {sps} | {first_txt} |")
-        lines.append("")
-    doc.write_text("\n".join(lines) + "\n")
-    print(f"wrote {doc}")
-
-
 def main(argv=None):
+    from train.ppo import VARIANTS
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="runs/study")
-    ap.add_argument("--doc", default="docs/results.md")
+    ap.add_argument("--doc", default="docs/results.md", help="results document ('' for none)")
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument(
-        "--timesteps", type=int, default=None, help="override every config's total_timesteps"
-    )
+    ap.add_argument("--envs", default="", help="comma-separated ids or short names (default all)")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated variants")
+    ap.add_argument("--timesteps", type=int, default=None, help="override total_timesteps")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--eval-seed", type=int, default=777_000)
-    ap.add_argument("--jobs", type=int, default=2, help="training runs in parallel")
-    ap.add_argument("--no-train", action="store_true", help="only evaluate finished runs")
-    ap.add_argument(
-        "--ship",
-        action="store_true",
-        help="copy the seed-0 runs into agents/pretrained before evaluating",
-    )
+    ap.add_argument("--address", default=None, help="Ray cluster address (default: local)")
+    ap.add_argument("--ship", action="store_true", help="ship the seed-0 runs as pretrained")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    if not args.no_train:
-        train_all(out, args.seeds, args.timesteps, args.jobs)
+    out.mkdir(parents=True, exist_ok=True)
+    envs = study_envs([n for n in args.envs.split(",") if n])
+    variants = [v for v in args.variants.split(",") if v]
+    unknown = set(variants) - set(VARIANTS)
+    if unknown:
+        ap.error(f"unknown variants {sorted(unknown)}; choose from {sorted(VARIANTS)}")
+    trains, evals = plan(envs, variants, args.seeds)
+    options = dict(timesteps=args.timesteps, episodes=args.episodes, eval_seed=args.eval_seed)
+    run_all(trains, out, args.address, **options)
     if args.ship:
-        ship(out)
-    write_doc(out, Path(args.doc), args.seeds, args.episodes, args.eval_seed)
+        ship(out, envs, variants)
+    run_all(evals, out, args.address, **options)
+    if args.doc:
+        from train.report import write_results
+
+        write_results(out, Path(args.doc), envs, variants, args)
 
 
 if __name__ == "__main__":

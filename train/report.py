@@ -1,0 +1,250 @@
+"""``docs/results.md`` from a finished study folder (``python -m train.study`` writes it).
+
+Per environment: the trained variants across seeds (IQM over seeds with a stratified
+bootstrap 95 % interval, ``rmp_gym.stats``), the hand-designed controllers and QP baselines on
+the same episodes (Wilson intervals for rates, bootstrap for means), safety during training
+(totals over every training step of every seed, and curves), the QP backends side by side,
+training throughput, and a summary that states only what the numbers show.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from rmp_gym.registry import ENVS
+from rmp_gym.stats import iqm_interval
+from train.evaluate import markdown_table
+from train.study import COMPARED, QP_CONTROLLERS, QP_SOLVERS, Job, eval_path, run_name
+
+#: per-run metrics aggregated across seeds, with their table headings
+SEED_METRICS = {
+    "success_rate": "success",
+    "collision_rate": "collisions",
+    "mean_cost": "EpCost",
+    "lyapunov_violations": "V rises",
+    "mean_return": "EpRet",
+    "mean_time_to_goal": "time to goal (s)",
+}
+LABELS = {
+    "projected": "ppo (projected, RMPflow-CLF)",
+    "residual": "ppo-residual (gds base, unprojected)",
+    "lagrangian": "ppo-lagrangian (gds base, unprojected)",
+    "unfiltered": "ppo-unfiltered (no damping, unprojected; ablation)",
+    "cbf": "cbf-filter (ppo-residual through a CBF-QP)",
+}
+
+
+def load_rows(out: Path, jobs: list[Job]) -> list[dict]:
+    return [json.loads(eval_path(out, j).read_text()) for j in jobs if eval_path(out, j).exists()]
+
+
+def across_seeds(rows: list[dict]) -> dict:
+    """IQM and stratified bootstrap interval over seeds of each metric (``None`` if absent)."""
+    out = {"seeds": len(rows)}
+    for key in SEED_METRICS:
+        values = np.array([r[key] for r in rows if r.get(key) is not None], dtype=float)
+        if len(values) == 0:
+            out[key] = None
+            continue
+        out[key], out[key + "_ci"] = iqm_interval([values])
+    return out
+
+
+def seed_table(summaries: dict[str, dict]) -> list[str]:
+    head = "| controller | seeds | " + " | ".join(SEED_METRICS.values()) + " |"
+    lines = [head, "|" + "---|" * (len(SEED_METRICS) + 2)]
+    for label, agg in summaries.items():
+        cells = []
+        for key in SEED_METRICS:
+            value, ci = agg.get(key), agg.get(key + "_ci")
+            cells.append("–" if value is None else f"{value:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]")
+        lines.append(f"| {label} | {agg['seeds']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def training_safety(folders: list[Path]) -> dict:
+    """Totals over every training step of the runs: steps, collisions, V rises, cost."""
+    totals = {"steps": 0, "collisions": 0, "v_rises": 0, "cost": 0.0, "runs": 0}
+    for folder in folders:
+        log = folder / "training_safety.jsonl"
+        if not log.exists() or not log.read_text().strip():
+            continue
+        last = json.loads(log.read_text().splitlines()[-1])
+        totals["runs"] += 1
+        for key in ("steps", "collisions", "v_rises", "cost"):
+            totals[key] += last[key]
+    return totals
+
+
+def plot_training(path: Path, runs: dict[str, list[Path]]) -> None:
+    """Cumulative collisions and cost during training against steps, one line per run."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 3.2))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2)
+    for k, (label, folders) in enumerate(runs.items()):
+        for i, folder in enumerate(folders):
+            log = folder / "training_safety.jsonl"
+            if not log.exists():
+                continue
+            entries = [json.loads(line) for line in log.read_text().splitlines()]
+            steps = [e["timesteps"] for e in entries]
+            for ax, key in zip(axes, ("collisions", "cost")):
+                ax.plot(
+                    steps,
+                    [e[key] for e in entries],
+                    color=f"C{k}",
+                    lw=1,
+                    label=label if i == 0 else None,
+                )
+    axes[0].set(xlabel="training steps", ylabel="cumulative collisions")
+    axes[1].set(xlabel="training steps", ylabel="cumulative EpCost terms")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def summary_lines(summaries: dict[str, dict], safety: dict[str, dict], baselines: list[dict]):
+    """Sentences that restate the numbers above them, nothing more."""
+    lines = []
+    for variant, totals in safety.items():
+        if totals["runs"]:
+            lines.append(
+                f"- {LABELS.get(variant, variant)}: {totals['collisions']} collisions and "
+                f"{totals['v_rises']} V rises in {totals['steps']:,} training steps "
+                f"({totals['runs']} runs)."
+            )
+    scored = [
+        (k, v["success_rate"]) for k, v in summaries.items() if v.get("success_rate") is not None
+    ]
+    scored += [(r["controller"], r["success_rate"]) for r in baselines]
+    if scored:
+        best = max(scored, key=lambda kv: kv[1])
+        lines.append(f"- Highest success rate: {best[0]} ({best[1]:.3g}).")
+    return lines
+
+
+def env_section(out: Path, figures: Path, env_id: str, variants: list[str], seeds: int):
+    """The lines of one environment's section."""
+    name = ENVS[env_id].name
+    summaries, safety, runs, speed = {}, {}, {}, []
+    for variant in variants:
+        folders = [out / run_name(env_id, variant, s) for s in range(seeds)]
+        folders = [f for f in folders if (f / "agent.json").exists()]
+        rows = load_rows(out, [Job("eval", env_id, f.name, 0) for f in folders])
+        if rows:
+            summaries[LABELS.get(variant, variant)] = across_seeds(rows)
+        if variant == "residual":
+            cbf = load_rows(out, [Job("eval", env_id, f.name, 0, filtered=True) for f in folders])
+            if cbf:
+                summaries[LABELS["cbf"]] = across_seeds(cbf)
+        safety[variant], runs[LABELS.get(variant, variant)] = training_safety(folders), folders
+        for f in folders:
+            rec = json.loads((f / "agent.json").read_text())
+            speed.append(
+                (
+                    f.name,
+                    rec.get("timesteps"),
+                    rec.get("wall_clock_s"),
+                    rec.get("steps_per_s"),
+                    rec.get("diverged"),
+                )
+            )
+    baselines = load_rows(out, [Job("eval", env_id, c, 0) for c in COMPARED])
+    plot_training(figures / f"{name}_training_safety.png", runs)
+    lines = [
+        f"## {name}",
+        "",
+        f"Trained variants, across {seeds} training seeds (IQM over "
+        "seeds, stratified bootstrap 95 % interval):",
+        "",
+    ]
+    lines += seed_table(summaries) + [
+        "",
+        "Hand-designed controllers and QP baselines on the "
+        "same episodes (one run each; 95 % intervals over "
+        "episodes):",
+        "",
+        markdown_table(baselines),
+    ]
+    lines += [
+        "Safety during training (every step of every seed):",
+        "",
+        "| variant | runs | steps | collisions | V rises | EpCost terms |",
+        "|---|---|---|---|---|---|",
+    ]
+    for variant, t in safety.items():
+        lines.append(
+            f"| {variant} | {t['runs']} | {t['steps']} | {t['collisions']} | "
+            f"{t['v_rises']} | {t['cost']:.0f} |"
+        )
+    lines += [
+        "",
+        f"![safety during training](figures/results/{name}_training_safety.png)",
+        "",
+        "| run | steps | wall-clock (s) | env-steps/s incl. learning | note |",
+        "|---|---|---|---|---|",
+    ]
+    for run, steps, wall, sps, diverged in speed:
+        note = f"diverged: {diverged}" if diverged else ""
+        lines.append(f"| {run} | {steps} | {wall} | {sps} | {note} |")
+    lines += ["", "What this shows:", "", *summary_lines(summaries, safety, baselines), ""]
+    return lines
+
+
+def backend_section(out: Path, env_id: str) -> list[str]:
+    """The QP baselines solved by each backend on the same episodes."""
+    rows = load_rows(
+        out, [Job("eval", env_id, c, 0, solver=b) for c in QP_CONTROLLERS for b in QP_SOLVERS]
+    )
+    if not rows:
+        return []
+    lines = [
+        f"## QP backends ({ENVS[env_id].name})",
+        "",
+        "| controller | solver | success | infeasible steps | V rises |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['controller']} | {r.get('solver', 'daqp')} | {r['success_rate']:.3g} "
+            f"| {r['infeasible_steps']} | {r['lyapunov_violations']} |"
+        )
+    return lines + [""]
+
+
+def write_results(out: Path, doc: Path, envs: list[str], variants: list[str], args) -> None:
+    figures = doc.parent / "figures" / "results"
+    figures.mkdir(parents=True, exist_ok=True)
+    command = (
+        f"python -m train.study --out {out} --doc {doc} --seeds {args.seeds} "
+        f"--episodes {args.episodes} --eval-seed {args.eval_seed}"
+    )
+    if args.timesteps:
+        command += f" --timesteps {args.timesteps}"
+    lines = [
+        "# Results: learned nominal controllers under RMPflow-CLF, against safe-RL baselines",
+        "",
+        "Regenerate (trains every missing run as Ray tasks, then evaluates):",
+        "",
+        f"```bash\n{command}\n```",
+        "",
+        f"Every controller meets the same {args.episodes} held-out episodes (seed "
+        f"{args.eval_seed}). Rates carry Wilson intervals and means bootstrap intervals over "
+        "episodes; across training seeds, the interquartile mean with a stratified bootstrap "
+        "interval. EpCost is the safe-RL cost per episode: 1 per step whose clearance came "
+        "within the env's near-miss margin plus 1 per step where V rose past "
+        "1e-9·max(1, |V|) (`rmp_gym.envs.reward.safety_cost`), which PPO-Lagrangian "
+        "constrains.",
+        "",
+    ]
+    for env_id in envs:
+        lines += env_section(out, figures, env_id, variants, args.seeds)
+    lines += backend_section(out, envs[0])
+    doc.write_text("\n".join(lines) + "\n")
+    print(f"wrote {doc}")
