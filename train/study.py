@@ -125,7 +125,8 @@ def eval_job(job: Job, out: Path, episodes: int, eval_seed: int) -> dict:
     row = evaluate_controller(
         target, job.env_id, episodes, eval_seed, solver=job.solver, filtered=job.filtered
     )
-    return {**row, "controller": job.label, "seed": job.seed, "solver": job.solver}
+    name = f"cbf-filter@{job.name}" if job.filtered else job.name
+    return {**row, "controller": name, "label": job.label, "seed": job.seed, "solver": job.solver}
 
 
 def keep_last_checkpoint(folder: Path, err: Exception) -> None:
