@@ -1,0 +1,34 @@
+"""PettingZoo's module convention for ``rmp_gym/MultiRobotGoalReaching-v0``: one agent per
+robot.
+
+    from rmp_gym.marl import multi_robot_v0
+    env = multi_robot_v0.parallel_env(num_robots=10)
+    observations, infos = env.reset(seed=0)
+    while env.agents:
+        actions = {a: env.action_space(a).sample() for a in env.agents}
+        observations, rewards, terminations, truncations, infos = env.step(actions)
+"""
+
+from __future__ import annotations
+
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from ..envs.multi_robot import MultiRobotCore
+from ..registry import ENVS
+from .parallel import RMPParallelEnv
+
+ENV_ID = "rmp_gym/MultiRobotGoalReaching-v0"
+
+
+def parallel_env(**kwargs) -> RMPParallelEnv:
+    """The ParallelEnv; keywords as the Gymnasium env's (``num_robots``, ``nominal``, ...),
+    plus ``num_neighbours`` (k, default 4) and ``max_episode_steps`` (default the id's)."""
+    record = ENVS[ENV_ID]
+    kwargs = {**record.kwargs, **kwargs}
+    steps = kwargs.pop("max_episode_steps", record.max_episode_steps)
+    return RMPParallelEnv(MultiRobotCore, steps, **kwargs)
+
+
+def env(**kwargs):
+    """The same environment under PettingZoo's AEC API."""
+    return parallel_to_aec(parallel_env(**kwargs))

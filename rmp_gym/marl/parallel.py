@@ -1,0 +1,123 @@
+"""A PettingZoo ``ParallelEnv`` over a multi-robot task core: one agent per robot.
+
+The team is one instance of the task's batched ``TaskCore`` (a batch of one), stepped as one
+RMP-tree: every agent's action shapes its own goal leaf's nominal, every nominal is
+projected, and the certificate in each agent's ``infos`` (V, V̇, the bound, clearance,
+collision) is the team's.  Observations, rewards and per-agent infos: ``rmp_gym.marl.agents``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import logger, spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from ..envs.core import RESET_OPTIONS, single_info
+from .agents import agent_infos, agent_observations, agent_rewards, observation_size
+
+#: Neighbours each agent observes, whatever the team size.
+NUM_NEIGHBOURS = 4
+
+
+class RMPParallelEnv(ParallelEnv):
+    """N robots of a multi-robot task as N agents ``robot_0`` … ``robot_{N−1}``.
+
+    core_class: the task's ``TaskCore`` (one goal block per robot); max_episode_steps: the
+    time limit (truncation); num_neighbours: k of the observation; other keywords go to the
+    core (``num_robots``, ``nominal``, ``projection``, ``action_scale``, ...).
+    """
+
+    metadata = {"name": "rmp_gym_parallel_v0", "render_modes": []}
+
+    def __init__(
+        self, core_class, max_episode_steps: int, num_neighbours: int = NUM_NEIGHBOURS, **kwargs
+    ):
+        if (
+            isinstance(num_neighbours, bool)
+            or not isinstance(num_neighbours, int)
+            or num_neighbours < 0
+        ):
+            raise ValueError(f"num_neighbours must be an integer ≥ 0, got {num_neighbours!r}")
+        self.core = core_class(1, max_episode_steps=max_episode_steps, **kwargs)
+        if self.core.num_goals != self.core.num_robots:
+            raise ValueError(f"{core_class.__name__} has no goal leaf per robot")
+        self.k = num_neighbours
+        self.render_mode = None
+        self.possible_agents = [f"robot_{i}" for i in range(self.core.num_robots)]
+        self.agents: list[str] = []
+        box = spaces.Box(-np.inf, np.inf, (observation_size(self.k),), np.float32)
+        self.observation_spaces = {a: box for a in self.possible_agents}
+        self.action_spaces = {
+            a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents
+        }
+        self._rng, _ = seeding.np_random()
+
+    def observation_space(self, agent):
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent):
+        return self.action_spaces[agent]
+
+    def reset(self, seed=None, options=None):
+        """New episode: ``seed`` re-seeds the env; ``options`` as the single env's
+        (``start``, ``start_velocity``, ``goal``).  Other option keys are ignored with a
+        warning (PettingZoo's API test passes arbitrary options)."""
+        if seed is not None:
+            self._rng, _ = seeding.np_random(seed)
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            logger.warn(f"ignoring unknown reset options {unknown}; accepted: {RESET_OPTIONS}")
+        options = {k: v for k, v in options.items() if k in RESET_OPTIONS}
+        index = np.zeros(1, dtype=np.int64)
+        self.core.reset(self._rng, index, options)
+        self.agents = list(self.possible_agents)
+        infos = agent_infos(self.core.reset_info(index), self.core.task.projection)
+        return self._per_agent(agent_observations(self.core, self.k)[0]), self._infos(infos)
+
+    def step(self, actions: dict):
+        """One control period of the team; ``actions`` maps every live agent to ``(2,)``."""
+        if not self.agents:
+            raise RuntimeError("the episode is over (or never began): call reset()")
+        missing = [a for a in self.agents if a not in actions]
+        unknown = [a for a in actions if a not in self.agents]
+        if missing or unknown:
+            raise ValueError(
+                f"actions must name every live agent exactly: missing {missing}, unknown {unknown}"
+            )
+        misshapen = [a for a in self.agents if np.shape(actions[a]) != (2,)]
+        if misshapen:
+            raise ValueError(f"each agent's action must have shape (2,); not so for {misshapen}")
+        stacked = np.stack([np.asarray(actions[a], dtype=float) for a in self.agents])
+        action = self.core.check_action(stacked[None], 1)  # NaN raises, nothing changes
+        q_prev = self.core.q.copy()
+        _, terminated, truncated, info = self.core.step(action)
+        rewards = agent_rewards(self.core, q_prev, self.core.q, info["is_success"])[0]
+        obs = self._per_agent(agent_observations(self.core, self.k)[0])
+        infos = self._infos(agent_infos(info, self.core.task.projection))
+        term, trunc = bool(terminated[0]), bool(truncated[0])
+        out = (
+            obs,
+            self._per_agent(rewards, float),
+            self._per_agent(np.full(len(obs), term), bool),
+            self._per_agent(np.full(len(obs), trunc), bool),
+            infos,
+        )
+        if term or trunc:
+            self.agents = []
+        return out
+
+    def _per_agent(self, values, cast=None) -> dict:
+        return {
+            a: (values[i] if cast is None else cast(values[i]))
+            for i, a in enumerate(self.possible_agents)
+        }
+
+    def _infos(self, infos: dict[str, np.ndarray]) -> dict[str, dict]:
+        rows = single_info(infos)  # instance 0: arrays (N, ...)
+        return {a: single_info(rows, i) for i, a in enumerate(self.possible_agents)}
+
+    def state(self) -> np.ndarray:
+        """The team's state ``(q, q̇)`` flattened, float32."""
+        return np.concatenate([self.core.q[0], self.core.qd[0]]).astype(np.float32)

@@ -1,0 +1,121 @@
+"""B teams × N robots as one native batch, presented to Stable-Baselines3 as a ``VecEnv`` of
+B·N agent slots: one parameter-shared, decentralized policy acts for every robot.
+
+Slot ``b·N + i`` is robot i of team b; its observation, reward and info are those of the
+ParallelEnv's agent ``robot_i`` (``rmp_gym.marl.agents``).  The B teams step as one batched
+simulation (no Python loop over agents or teams); a team that terminates or truncates is
+reset in the same step, and each of its N slots gets SB3's ``terminal_observation`` and
+``TimeLimit.truncated``.  Seeding follows the ParallelEnv's: a team batch of one reset with
+seed s is the ParallelEnv reset with seed s, step for step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+from ..envs.core import single_info
+from .agents import agent_infos, agent_observations, agent_rewards, observation_size
+from .parallel import NUM_NEIGHBOURS
+
+
+class SharedPolicyVecEnv(VecEnv):
+    """``num_teams`` teams of a multi-robot ``TaskCore`` as ``num_teams · N`` SB3 slots.
+
+    core_class: the task's ``TaskCore`` (one goal block per robot); max_episode_steps: the
+    time limit; seed: the seed of the first ``reset``; other keywords go to the core.
+    """
+
+    def __init__(
+        self,
+        core_class,
+        num_teams: int,
+        max_episode_steps: int,
+        num_neighbours: int = NUM_NEIGHBOURS,
+        seed: int | None = None,
+        **kwargs,
+    ):
+        self.core = core_class(num_teams, max_episode_steps=max_episode_steps, **kwargs)
+        self.teams, self.robots, self.k = self.core.batch, self.core.num_robots, num_neighbours
+        box = spaces.Box(-np.inf, np.inf, (observation_size(self.k),), np.float32)
+        self.render_mode = None
+        super().__init__(self.teams * self.robots, box, spaces.Box(-1.0, 1.0, (2,), np.float32))
+        self._rng, _ = seeding.np_random(seed)
+        self._actions = None
+
+    def seed(self, seed: int | None = None):
+        """Seed the next ``reset`` (one seed for the whole batch)."""
+        self._rng, _ = seeding.np_random(seed)
+        return [seed] * self.num_envs
+
+    def reset(self):
+        index = np.arange(self.teams)
+        self.core.reset(self._rng, index, None)
+        self.reset_infos = self._infos(self.core.reset_info(index), index)
+        return self._observe()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self):
+        action = self.core.check_action(
+            np.asarray(self._actions).reshape(self.teams, self.robots, 2), self.teams
+        )
+        q_prev = self.core.q.copy()
+        _, terminated, truncated, info = self.core.step(action)
+        rewards = agent_rewards(self.core, q_prev, self.core.q, info["is_success"])
+        infos = self._infos(info, np.arange(self.teams))
+        obs = self._observe()
+        done = terminated | truncated
+        if done.any():
+            index = np.flatnonzero(done)
+            self.core.reset(self._rng, index, None)
+            fresh = self._infos(self.core.reset_info(index), index)
+            new_obs = self._observe()
+            for b in index:
+                for i in range(self.robots):
+                    slot = b * self.robots + i
+                    infos[slot]["terminal_observation"] = obs[slot].copy()
+                    self.reset_infos[slot] = fresh[slot]
+                    obs[slot] = new_obs[slot]
+        slot_done = np.repeat(done, self.robots)
+        for slot, info_s in enumerate(infos):
+            b = slot // self.robots
+            info_s["TimeLimit.truncated"] = bool(truncated[b] and not terminated[b])
+        return obs, rewards.reshape(-1).astype(np.float32), slot_done, infos
+
+    def _observe(self) -> np.ndarray:
+        return agent_observations(self.core, self.k).reshape(self.num_envs, -1)
+
+    def _infos(self, info: dict, index: np.ndarray) -> list[dict] | dict[int, dict]:
+        """Per-slot info dicts of teams ``index`` (a list over every slot when all teams,
+        else a dict slot → info)."""
+        per_agent = agent_infos(info, self.core.task.projection)
+        out = {}
+        for j, b in enumerate(index):
+            team = single_info(per_agent, j)
+            for i in range(self.robots):
+                out[b * self.robots + i] = single_info(team, i)
+        if len(index) == self.teams:
+            return [out[s] for s in range(self.num_envs)]
+        return out
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices: VecEnvIndices = None, **kwargs):
+        result = getattr(self, method_name)(*args, **kwargs)
+        return [result for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
