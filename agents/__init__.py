@@ -7,9 +7,13 @@ agent is a built-in nominal with zero action, a trained agent is an SB3 policy w
 """
 
 from .base import Agent, RandomAgent, ScriptedAgent, scripted
+from .decentralized import DecentralizedAgent, is_decentralized, load_decentralized
 from .sb3 import SB3Agent, load_agent, pretrained_path
 
 __all__ = [
+    "DecentralizedAgent",
+    "is_decentralized",
+    "load_decentralized",
     "Agent",
     "RandomAgent",
     "SB3Agent",

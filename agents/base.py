@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 from gymnasium import spaces
 
 from rmp_gym.rmp import check_nominal
 
 
-class Agent:
+class Agent(ABC):
     """A batched policy over an rmp_gym environment.
 
     name: label in evaluation tables; env_kwargs: keyword arguments the environment must be
@@ -18,9 +20,14 @@ class Agent:
     name: str = "agent"
     env_kwargs: dict = {}
 
+    @abstractmethod
     def act(self, obs: np.ndarray, action_space: spaces.Box) -> np.ndarray:
         """Actions for a batch of observations ``(B, obs_dim)``: ``(B, *action_shape)``."""
-        raise NotImplementedError
+
+    def bind(self, env) -> None:
+        """Called with the (vector) env before a rollout; agents that act on more than the
+        observation (the decentralized one reads every robot's state) keep it."""
+        return None
 
 
 class ScriptedAgent(Agent):

@@ -141,3 +141,23 @@ def test_shared_policy_trains_with_sb3():
     obs = venv.reset()
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (6, 2)
+
+
+def test_decentralized_agent_trains_once_and_runs_at_any_team_size(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from train import evaluate, marl
+    from train.ppo import load_config
+
+    cfg = load_config("train/configs/decentralized.toml")
+    cfg.update(total_timesteps=2048, num_teams=2)
+    cfg["env_kwargs"]["num_robots"] = 4
+    cfg["ppo"].update(n_steps=64, batch_size=256, n_epochs=1)
+    folder = marl.train(cfg, seed=0, out=tmp_path / "dec")
+    record = (folder / "agent.json").read_text()
+    assert '"kind": "decentralized"' in record and '"algorithm": "PPO"' in record
+    for n in (3, 6):
+        row = evaluate.evaluate_controller(
+            str(folder), "rmp_gym/MultiRobotGoalReaching-v0", 2, 5, {"num_robots": n}
+        )
+        assert row["episodes"] == 2 and row["collision_rate"] == 0
+        assert row["lyapunov_violations"] == 0

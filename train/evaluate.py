@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 import rmp_gym  # noqa: F401  (registers the environments)
-from agents import load_agent, pretrained_path, scripted
+from agents import is_decentralized, load_agent, load_decentralized, pretrained_path, scripted
 from rmp_gym.cbf import attach_cbf_filter
 from rmp_gym.evaluation import rollout, summarize
 from rmp_gym.qp import QP_SOLVERS
@@ -45,7 +45,9 @@ TRAINED = {
 }
 #: the residual agent's acceleration through the CBF-QP safety filter
 FILTERED = ("cbf-filter",)
-CONTROLLERS = tuple(TRAINED) + SCRIPTED + QP_CONTROLLERS + FILTERED
+#: one shared per-robot policy (``agents.decentralized``), at any ``--num-robots``
+DECENTRALIZED = ("decentralized",)
+CONTROLLERS = tuple(TRAINED) + SCRIPTED + QP_CONTROLLERS + FILTERED + DECENTRALIZED
 COLUMNS = (
     "controller",
     "projection",
@@ -73,10 +75,13 @@ def resolve_controller(name: str, env_id: str, seed: int):
     if name in FILTERED:
         agent = load_agent(pretrained_path(env_id, "residual"), name=name)
         return agent, dict(agent.env_kwargs), name
+    if name in DECENTRALIZED:
+        agent = load_decentralized(pretrained_path(env_id, name), name=name)
+        return agent, dict(agent.env_kwargs), None
     if name in TRAINED:
         agent = load_agent(pretrained_path(env_id, TRAINED[name]), name=name)
     else:
-        agent = load_agent(name)
+        agent = load_decentralized(name) if is_decentralized(name) else load_agent(name)
         if agent.env_id and agent.env_id != env_id:
             raise ValueError(f"agent {name} was trained on {agent.env_id}, not {env_id}")
     return agent, dict(agent.env_kwargs), None
@@ -116,6 +121,7 @@ def evaluate_controller(
     # an uncertified controller may fling robots off (the episode then ends as diverged and
     # its V rises are counted); numpy's overflow warnings on the way would only be noise
     with np.errstate(all="warn" if certified else "ignore"):
+        agent.bind(env)
         metrics = rollout(env, lambda obs: agent.act(obs, space), seed, qp=qp)
     env.close()
     row = {"controller": name, "env": env_id, "projection": certified}

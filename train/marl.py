@@ -1,0 +1,116 @@
+"""Train one parameter-shared, decentralized PPO policy for every robot of a team.
+
+    python -m train.marl --config train/configs/decentralized.toml --seed 0 --out runs/dec
+
+The env is ``rmp_gym.marl.sb3.SharedPolicyVecEnv``: ``num_teams`` teams of the config's
+``num_robots`` as one native batch, one SB3 slot per robot.  The run folder holds
+``model.zip``, ``vecnormalize.pkl`` and ``agent.json`` (``kind = "decentralized"``, the
+per-robot observation's ``num_neighbours``, the algorithm, the command); the agent then
+runs at any team size (``python -m train.evaluate --controllers <folder> --num-robots 40``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from rmp_gym.registry import ENVS
+from train.ppo import load_config
+
+
+def make_env(cfg: dict, seed: int):
+    """The shared-policy VecEnv of the config, with episode statistics and the safety counts."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from rmp_gym.envs.multi_robot import MultiRobotCore
+    from rmp_gym.marl.sb3 import SharedPolicyVecEnv
+    from train.safety import SafetyMonitor
+
+    record = ENVS[cfg["env"]]
+    venv = SharedPolicyVecEnv(
+        MultiRobotCore,
+        int(cfg["num_teams"]),
+        record.max_episode_steps,
+        num_neighbours=int(cfg["num_neighbours"]),
+        seed=seed,
+        **cfg.get("env_kwargs", {}),
+    )
+    monitor = SafetyMonitor(venv, venv.core.cost_margin)
+    return VecMonitor(monitor, info_keywords=("is_success",))
+
+
+def train(cfg: dict, seed: int, out, config_path: str | None = None) -> Path:
+    """Train as ``cfg`` says; returns the run folder."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from train.safety import TrainingSafety
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    norm, p = cfg.get("normalize", {}), dict(cfg["ppo"])
+    venv = VecNormalize(
+        make_env(cfg, seed),
+        norm_obs=norm.get("norm_obs", True),
+        norm_reward=norm.get("norm_reward", True),
+        clip_obs=norm.get("clip_obs", 10.0),
+        gamma=p["gamma"],
+    )
+    policy_kwargs = {
+        "net_arch": p.pop("net_arch", [64, 64]),
+        "log_std_init": p.pop("log_std_init", 0.0),
+    }
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        seed=seed,
+        device="cpu",
+        policy_kwargs=policy_kwargs,
+        tensorboard_log=str(out / "tb"),
+        verbose=0,
+        **p,
+    )
+    start = time.time()
+    model.learn(int(cfg["total_timesteps"]), callback=TrainingSafety(out), tb_log_name="ppo")
+    wall = time.time() - start
+    model.save(out / "model.zip")
+    venv.save(str(out / "vecnormalize.pkl"))
+    record = {
+        "kind": "decentralized",
+        "algorithm": "PPO",
+        "env": cfg["env"],
+        "env_kwargs": dict(cfg.get("env_kwargs", {})),
+        "num_neighbours": int(cfg["num_neighbours"]),
+        "seed": seed,
+        "config": cfg,
+        "command": None
+        if config_path is None
+        else f"python -m train.marl --config {config_path} --seed {seed} --out {out}",
+        "timesteps": int(model.num_timesteps),
+        "wall_clock_s": round(wall, 1),
+        "steps_per_s": round(model.num_timesteps / max(wall, 1e-9), 1),
+    }
+    (out / "agent.json").write_text(json.dumps(record, indent=2))
+    print(f"saved {out}/model.zip after {model.num_timesteps} robot-steps ({wall:.0f} s)")
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", required=True)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--timesteps", type=int, default=None, help="override total_timesteps")
+    args = ap.parse_args(argv)
+    cfg = load_config(args.config)
+    if args.timesteps:
+        cfg["total_timesteps"] = args.timesteps
+    train(cfg, args.seed, args.out, args.config)
+
+
+if __name__ == "__main__":
+    main()
