@@ -1,0 +1,97 @@
+"""How one decentralized policy trained at N = 10 does at other team sizes.
+
+    python -m train.generalization --doc docs/generalization.md [--sizes 4,10,20,40]
+
+For each team size N it evaluates, on the same held-out episodes of
+``rmp_gym/MultiRobotGoalReaching-v0`` with N robots, the shipped ``decentralized`` agent,
+every hand-designed nominal (potential, spiral, sinusoidal) and RMPflow-GDS (``gds``), and at
+the training size the centralized shipped agent (``pretrained``, whose observation size fixes
+N = 10), and writes one table per N with 95 % intervals.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from train.evaluate import evaluate_controller, markdown_table
+
+ENV_ID = "rmp_gym/MultiRobotGoalReaching-v0"
+HAND = ("potential", "spiral", "sinusoidal", "gds")
+CENTRALIZED_SIZE = 10
+
+
+def evaluate_size(n: int, episodes: int, seed: int) -> list[dict]:
+    """The rows of one team size."""
+    names = ("decentralized", *HAND) + (("pretrained",) if n == CENTRALIZED_SIZE else ())
+    rows = []
+    for name in names:
+        row = evaluate_controller(name, ENV_ID, episodes, seed, {"num_robots": n})
+        rows.append({**row, "num_robots": n})
+        print(
+            f"N = {n:>3} {name:>14}: success {row['success_rate']:.2f}  "
+            f"time {row['mean_time_to_goal']}",
+            flush=True,
+        )
+    return rows
+
+
+def best_hand(rows: list[dict]) -> dict:
+    """The best hand-designed controller: success first, then time to goal."""
+    hand = [r for r in rows if r["controller"] in HAND]
+    return max(hand, key=lambda r: (r["success_rate"], -(r["mean_time_to_goal"] or 1e9)))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--doc", default="docs/generalization.md")
+    ap.add_argument("--json", default=None, help="also write every row here")
+    ap.add_argument("--sizes", default="4,10,20,40")
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=424_242)
+    args = ap.parse_args(argv)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    lines = [
+        "# One decentralized policy at every team size",
+        "",
+        "Regenerate:",
+        "",
+        f"```bash\npython -m train.generalization --doc {args.doc} --sizes {args.sizes} "
+        f"--episodes {args.episodes} --seed {args.seed}\n```",
+        "",
+        f"The shipped `decentralized` agent (one PPO policy shared by every robot, trained at "
+        f"N = {CENTRALIZED_SIZE}, `python -m train.marl`) against the hand-designed nominals "
+        f"and RMPflow-GDS on the same {args.episodes} held-out episodes per team size, and at "
+        f"N = {CENTRALIZED_SIZE} against the centralized agent. Rates with Wilson intervals, "
+        "times with bootstrap intervals.",
+        "",
+    ]
+    rows = []
+    for n in sizes:
+        size_rows = evaluate_size(n, args.episodes, args.seed)
+        rows += size_rows
+        dec = next(r for r in size_rows if r["controller"] == "decentralized")
+        hand = best_hand(size_rows)
+        verdict = (
+            "beats"
+            if (dec["success_rate"], -(dec["mean_time_to_goal"] or 1e9))
+            > (hand["success_rate"], -(hand["mean_time_to_goal"] or 1e9))
+            else "does not beat"
+        )
+        lines += [
+            f"## N = {n}",
+            "",
+            markdown_table(size_rows),
+            f"The decentralized agent {verdict} the best hand-designed controller here "
+            f"({hand['controller']}) on success first, then mean time to goal.",
+            "",
+        ]
+    Path(args.doc).write_text("\n".join(lines) + "\n")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"results": rows}, indent=2))
+    print(f"wrote {args.doc}")
+
+
+if __name__ == "__main__":
+    main()
