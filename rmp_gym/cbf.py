@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .qp import check_solver, solve_qp
-from .qp_clf import QpEval, leaf_jacobians, lyapunov_rows
+from .qp_clf import QpEval, QpLayer, leaf_jacobians, lyapunov_rows
 from .rmp import ClfLeaf, CollisionAvoidance, RMPTree
 
 #: Pole ``p`` of the barrier condition (1/s): the filter starts braking about ``1/p`` seconds
@@ -31,7 +31,7 @@ from .rmp import ClfLeaf, CollisionAvoidance, RMPTree
 CBF_POLE = 2.0
 
 
-class CbfFilterTree:
+class CbfFilterTree(QpLayer):
     """Drop-in for an ``RMPTree`` in the ``Simulator`` whose acceleration is CBF-filtered.
 
     tree: the task's tree built with ``projection=False``; pole: ``p`` (1/s); solver: the QP
@@ -50,18 +50,9 @@ class CbfFilterTree:
             raise ValueError("the tree has no barrier (CollisionAvoidance) leaf to filter for")
         self.tree, self.pole, self.solver = tree, float(pole), check_solver(solver)
         self.dim = tree.dim
-        self.infeasible_seen = np.zeros(0, dtype=bool)
-
-    def pop_infeasible(self) -> np.ndarray:
-        """Which instances met an infeasible QP since the last call (any stage), then clear."""
-        seen, self.infeasible_seen = self.infeasible_seen, np.zeros(0, dtype=bool)
-        return seen
 
     def take(self, index) -> CbfFilterTree:
         return CbfFilterTree(self.tree.take(index), self.pole, self.solver)
-
-    def lyapunov(self, q, qd, per_leaf: bool = False):
-        return self.tree.lyapunov(q, qd, per_leaf)
 
     def constraints(self, q, qd):
         """Rows ``G (B, C, n)`` and bounds ``h (B, C)`` of ``G u ≤ h``, one per barrier block."""
@@ -89,9 +80,7 @@ class CbfFilterTree:
                 infeasible[i] = True
             else:
                 u[i] = sol
-        if len(self.infeasible_seen) != len(u):
-            self.infeasible_seen = np.zeros(len(u), dtype=bool)
-        self.infeasible_seen |= infeasible
+        self.record_infeasible(infeasible)
         A, _, alpha, c = lyapunov_rows(self.tree, ev, q, qd)  # V̇ along the applied u
         vdot = np.einsum("bcn,bn->b", A, u) + c.sum(axis=1)
         return QpEval(u, ev.f, ev.M, ev.leaves, vdot, -alpha.sum(axis=1), infeasible)

@@ -93,7 +93,30 @@ def lyapunov_rows(tree: RMPTree, ev: TreeEval, q, qd):
     return A, -alpha - c, alpha, c
 
 
-class QpClfTree:
+class QpLayer:
+    """What a QP layer shared by the baselines has: the tree it wraps (``tree``, ``dim``), V
+    of that tree, and the record of instances whose QP had no solution."""
+
+    tree: RMPTree
+    #: instances with an infeasible QP since the last ``pop_infeasible`` (replaced, never
+    #: changed in place)
+    infeasible_seen: np.ndarray = np.zeros(0, dtype=bool)
+
+    def lyapunov(self, q, qd, per_leaf: bool = False):
+        return self.tree.lyapunov(q, qd, per_leaf)
+
+    def pop_infeasible(self) -> np.ndarray:
+        """Which instances met an infeasible QP since the last call (any stage), then clear."""
+        seen, self.infeasible_seen = self.infeasible_seen, np.zeros(0, dtype=bool)
+        return seen
+
+    def record_infeasible(self, infeasible: np.ndarray) -> None:
+        """Add one evaluation's infeasible instances ``(B,)`` to the record."""
+        seen = self.infeasible_seen
+        self.infeasible_seen = (seen if len(seen) == len(infeasible) else False) | infeasible
+
+
+class QpClfTree(QpLayer):
     """Drop-in for an ``RMPTree`` in the ``Simulator`` whose acceleration solves a QP-CLF.
 
     tree: the task's tree built with ``projection=False`` (so it resolves ``a_nom``);
@@ -111,18 +134,9 @@ class QpClfTree:
         self.tree, self.kind, self.slack_weight = tree, kind, float(slack_weight)
         self.solver = check_solver(solver)
         self.dim = tree.dim
-        self.infeasible_seen = np.zeros(0, dtype=bool)
-
-    def pop_infeasible(self) -> np.ndarray:
-        """Which instances met an infeasible QP since the last call (any stage), then clear."""
-        seen, self.infeasible_seen = self.infeasible_seen, np.zeros(0, dtype=bool)
-        return seen
 
     def take(self, index) -> QpClfTree:
         return QpClfTree(self.tree.take(index), self.kind, self.slack_weight, self.solver)
-
-    def lyapunov(self, q, qd, per_leaf: bool = False):
-        return self.tree.lyapunov(q, qd, per_leaf)
 
     def constraints(self, ev: TreeEval, q, qd):
         """Rows ``A (B, C, n)`` and bounds ``b (B, C)`` of ``V̇_k ≤ −α_k``, plus ``α (B, C)``
@@ -145,9 +159,7 @@ class QpClfTree:
                 infeasible[i] = True
             else:
                 u[i] = sol
-        if len(self.infeasible_seen) != len(u):
-            self.infeasible_seen = np.zeros(len(u), dtype=bool)
-        self.infeasible_seen |= infeasible
+        self.record_infeasible(infeasible)
         vdot = np.einsum("bcn,bn->b", A, u) + c.sum(axis=1)
         return QpEval(u, ev.f, ev.M, ev.leaves, vdot, -alpha.sum(axis=1), infeasible)
 

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from rmp_gym.registry import ENVS
-from train.ppo import load_config
+from train.ppo import load_config, new_normalization, new_ppo
 
 
 def make_env(cfg: dict, seed: int):
@@ -44,36 +44,14 @@ def make_env(cfg: dict, seed: int):
 def train(cfg: dict, seed: int, out, config_path: str | None = None) -> Path:
     """Train as ``cfg`` says; returns the run folder."""
     import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecNormalize
 
     from train.safety import TrainingSafety
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
-    norm, p = cfg.get("normalize", {}), dict(cfg["ppo"])
-    venv = VecNormalize(
-        make_env(cfg, seed),
-        norm_obs=norm.get("norm_obs", True),
-        norm_reward=norm.get("norm_reward", True),
-        clip_obs=norm.get("clip_obs", 10.0),
-        gamma=p["gamma"],
-    )
-    policy_kwargs = {
-        "net_arch": p.pop("net_arch", [64, 64]),
-        "log_std_init": p.pop("log_std_init", 0.0),
-    }
-    model = PPO(
-        "MlpPolicy",
-        venv,
-        seed=seed,
-        device="cpu",
-        policy_kwargs=policy_kwargs,
-        tensorboard_log=str(out / "tb"),
-        verbose=0,
-        **p,
-    )
+    venv = new_normalization(cfg, make_env(cfg, seed))
+    model = new_ppo(cfg, venv, seed, out)
     start = time.time()
     model.learn(int(cfg["total_timesteps"]), callback=TrainingSafety(out), tb_log_name="ppo")
     wall = time.time() - start

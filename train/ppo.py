@@ -98,6 +98,42 @@ def check_resumable(out: Path, env_id: str, env_kwargs: dict) -> None:
         )
 
 
+def new_normalization(cfg: dict, venv):
+    """``venv`` under a fresh ``VecNormalize`` with the config's ``[normalize]`` settings."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    norm = cfg.get("normalize", {})
+    return VecNormalize(
+        venv,
+        norm_obs=norm.get("norm_obs", True),
+        norm_reward=norm.get("norm_reward", True),
+        clip_obs=norm.get("clip_obs", 10.0),
+        gamma=cfg["ppo"]["gamma"],
+    )
+
+
+def new_ppo(cfg: dict, venv, seed: int, out: Path):
+    """A fresh PPO model with the config's ``[ppo]`` hyperparameters (``net_arch`` and
+    ``log_std_init`` go to the policy), TensorBoard logs under ``out/tb``."""
+    from stable_baselines3 import PPO
+
+    p = dict(cfg["ppo"])
+    policy_kwargs = {
+        "net_arch": p.pop("net_arch", [64, 64]),
+        "log_std_init": p.pop("log_std_init", 0.0),
+    }
+    return PPO(
+        "MlpPolicy",
+        venv,
+        seed=seed,
+        device="cpu",
+        policy_kwargs=policy_kwargs,
+        tensorboard_log=str(out / "tb"),
+        verbose=0,
+        **p,
+    )
+
+
 def lagrangian_env(venv, settings: dict, out: Path):
     """``venv`` under ``LagrangianReward`` with the config's ``[lagrangian]`` settings
     (``cost_limit``, ``lr``, ``multiplier``); a resumed run continues from its last λ."""
@@ -208,7 +244,6 @@ def train(
     total = int(cfg["total_timesteps"])
     torch.set_num_threads(1)
 
-    norm = cfg.get("normalize", {})
     venv = make_vec(env_id, n_envs, env_kwargs, seed)
     if VARIANTS[variant][1]:
         venv = lagrangian_env(venv, cfg.get("lagrangian", {}), out)
@@ -219,28 +254,8 @@ def train(
         model = PPO.load(ckpt, env=venv, device="cpu")
         print(f"resuming from {ckpt.name} at {model.num_timesteps} steps", flush=True)
     else:
-        venv = VecNormalize(
-            venv,
-            norm_obs=norm.get("norm_obs", True),
-            norm_reward=norm.get("norm_reward", True),
-            clip_obs=norm.get("clip_obs", 10.0),
-            gamma=cfg["ppo"]["gamma"],
-        )
-        p = dict(cfg["ppo"])
-        policy_kwargs = {
-            "net_arch": p.pop("net_arch", [64, 64]),
-            "log_std_init": p.pop("log_std_init", 0.0),
-        }
-        model = PPO(
-            "MlpPolicy",
-            venv,
-            seed=seed,
-            device="cpu",
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=str(out / "tb"),
-            verbose=0,
-            **p,
-        )
+        venv = new_normalization(cfg, venv)
+        model = new_ppo(cfg, venv, seed, out)
     remaining = total - model.num_timesteps
     record = {
         "env": env_id,

@@ -24,19 +24,9 @@ from ..envs.core import INFO_KEYS
 
 #: Per-neighbour entries: relative position, relative velocity, present.
 NEIGHBOUR_SIZE = 5
-#: Info keys that are team quantities: every agent reports the team's value.
-TEAM_KEYS = (
-    "time",
-    "lyapunov",
-    "lyapunov_rate",
-    "lyapunov_rate_bound",
-    "min_clearance",
-    "collision",
-    "cost",
-    "is_success",
-    "substeps",
-    "depth_limit_hit",
-)
+#: Info keys of the agent's own robot; every other key of ``INFO_KEYS`` is the team's value.
+OWN_KEYS = ("position", "velocity", "clf_active", "nominal_force", "projected_force")
+TEAM_KEYS = tuple(k for k in INFO_KEYS if k not in OWN_KEYS)
 
 
 def observation_size(k: int) -> int:
