@@ -20,8 +20,9 @@ from dataclasses import replace
 import numpy as np
 from gymnasium import spaces
 
+from ..observations import time_features
 from ..rmp import check_nominal
-from ..rmp.nominal import sinusoid_phase
+from ..robotarium.dynamics import ROBOTARIUM_INFO_KEYS, RobotariumDynamics
 from ..tasks import Task
 from .reward import RewardParams, progress_and_time
 from .scene import Scene
@@ -49,8 +50,13 @@ INFO_KEYS = (
 #: simulation of an uncertified (``projection=False``) controller has diverged.
 ESCAPE = 1e6
 
-#: Keys accepted in ``reset(options=...)`` (``reset_mask`` only by the vector envs).
+#: Keys accepted in ``reset(options=...)`` (``reset_mask`` only by the vector envs; the
+#: Robotarium profile adds ``"heading"``).
 RESET_OPTIONS = ("start", "start_velocity", "goal")
+
+#: The ``dynamics`` keyword: the ideal double integrators (the default) or the Robotarium
+#: profile (``rmp_gym.robotarium.dynamics``; docs/design.md §3.7).
+DYNAMICS = ("double_integrator", "robotarium")
 
 
 def positive_number(name: str, value) -> float:
@@ -80,7 +86,9 @@ class TaskCore(ABC):
     task's parameter dataclass (``None``: its defaults; ``action_scale`` and ``dt`` override
     its ``control``); reward: a ``RewardParams`` of ``reward_class`` (``None``: its defaults);
     max_episode_steps: truncate an instance after this many steps (the vector envs; ``None``:
-    never).
+    never); dynamics: ``"double_integrator"`` (the tree's state is the robots' state) or
+    ``"robotarium"`` (unicycles driven through their look-ahead points, the testbed's limits
+    and checks; only where ``robotarium_profile`` is true).
     """
 
     task_class: type[Task]
@@ -89,6 +97,8 @@ class TaskCore(ABC):
     #: Clearance (task units) under which a step counts as a near miss in the safe-RL cost
     #: (``rmp_gym.envs.reward.safety_cost``).
     cost_margin: float = 0.1
+    #: Whether the task runs under ``dynamics="robotarium"`` (metre-scale teams of robots).
+    robotarium_profile: bool = False
 
     def __init__(
         self,
@@ -102,8 +112,13 @@ class TaskCore(ABC):
         params=None,
         reward=None,
         max_episode_steps: int | None = None,
+        dynamics: str = "double_integrator",
     ):
         check_nominal(nominal)
+        if dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics must be one of {DYNAMICS}, got {dynamics!r}")
+        if dynamics == "robotarium" and not self.robotarium_profile:
+            raise ValueError(f"{type(self).__name__} has no Robotarium profile")
         if reward is None:
             reward = self.reward_class()
         elif not isinstance(reward, self.reward_class):
@@ -142,6 +157,11 @@ class TaskCore(ABC):
         if goal is not None:
             self.fixed_goal = self._one_per_instance("goal", goal, self.goal_shape, 1)[0]
             self.task.set_goals(self.fixed_goal.reshape(self.num_goals, 2))
+        #: the Robotarium profile's poses and motion (``None``: ideal double integrators)
+        self.dynamics = RobotariumDynamics(self.task) if dynamics == "robotarium" else None
+        profile = self.dynamics is not None
+        self.info_keys = INFO_KEYS + (ROBOTARIUM_INFO_KEYS if profile else ())
+        self.reset_options = RESET_OPTIONS + (("heading",) if profile else ())
         dim = self.task.dim
         self.q, self.qd = np.zeros((self.batch, dim)), np.zeros((self.batch, dim))
         self.t, self.V = np.zeros(self.batch), np.zeros(self.batch)
@@ -239,16 +259,18 @@ class TaskCore(ABC):
     # -- reset ----------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, index: np.ndarray, options: dict | None):
         """Start new episodes in instances ``index`` (int array): sample starts and goals from
-        ``rng``, then apply ``options`` (``start``, ``start_velocity``, ``goal``).
+        ``rng``, then apply ``options`` (``start``, ``start_velocity``, ``goal``; under the
+        Robotarium profile ``heading``, the robots' headings ``(N,)`` in rad, sampled
+        uniformly otherwise).
 
         Everything is validated before anything changes: a bad option raises ``ValueError``
         and leaves every instance as it was.
         """
         options = dict(options or {})
-        unknown = set(options) - set(RESET_OPTIONS)
+        unknown = set(options) - set(self.reset_options)
         if unknown:
             raise ValueError(
-                f"unknown reset options {sorted(unknown)}; accepted: {list(RESET_OPTIONS)}"
+                f"unknown reset options {sorted(unknown)}; accepted: {list(self.reset_options)}"
             )
         n = len(index)
         if n == 0:
@@ -268,12 +290,21 @@ class TaskCore(ABC):
         elif self.fixed_goal is not None:
             goal = np.broadcast_to(self.fixed_goal, (n, *self.goal_shape))
         goal = np.asarray(goal, dtype=float).reshape(n, self.num_goals, 2)
+        if self.dynamics is not None:
+            if "heading" in options:
+                heading = self._one_per_instance(
+                    "heading", options["heading"], (self.num_robots,), n
+                )
+            else:
+                heading = self.dynamics.sample_heading(rng, n)
         self.task.check_start(q, qd)
         self.task.check_goal(goal)
         self.task.set_goals(goal, index)
         self.q[index], self.qd[index] = q, qd
         self.t[index], self.steps[index] = 0.0, 0
         self.V[index] = self._subtree(index).lyapunov(q, qd)
+        if self.dynamics is not None:
+            self.dynamics.reset(index, q, heading)
         self.ready[index] = True
         if self.recorder is not None:
             self.recorder.reset(index, self.task.positions(q), self.V[index])
@@ -297,7 +328,9 @@ class TaskCore(ABC):
             substeps=np.zeros(n, dtype=np.int64),
             depth_limit_hit=np.zeros(n, bool),
         )
-        return {k: info[k] for k in INFO_KEYS}
+        if self.dynamics is not None:
+            info.update(self.dynamics.reset_info(index, self.V[index]))
+        return {k: info[k] for k in self.info_keys}
 
     def _subtree(self, index):
         """The task's tree restricted to instances ``index`` (the tree itself for all)."""
@@ -312,11 +345,16 @@ class TaskCore(ABC):
         Returns ``(reward, terminated, truncated, info)`` as arrays ``(B,)`` and a dict of
         arrays. ``terminated``: goal reached, or a collision, or a robot past ``ESCAPE`` (both
         only possible without the projection); ``truncated``: ``max_episode_steps`` reached.
+        Under the Robotarium profile the tree's step is the virtual one and the state after
+        it is the one the testbed executes (``RobotariumDynamics.execute``).
         """
         if not self.ready.all():
             raise RuntimeError("call reset() before step()")
         task = self.task
         r = task.step(self.q, self.qd, self.t, action, lyapunov=self.V)
+        profile = {}
+        if self.dynamics is not None:
+            r, profile = self.dynamics.execute(r)
         if not (
             np.isfinite(r.q).all()
             and np.isfinite(r.qd).all()
@@ -339,6 +377,8 @@ class TaskCore(ABC):
         # only an uncertified controller gets here: a near-contact fling sent a robot off
         escaped = ~((np.abs(r.q) < ESCAPE).all(axis=1) & (np.abs(r.qd) < ESCAPE).all(axis=1))
         self.q, self.qd, self.t, self.V = r.q, r.qd, np.array(r.t, dtype=float), r.lyapunov_after
+        if self.dynamics is not None:
+            self.dynamics.commit(profile)
         self.steps += 1
         info = self._state_info(self.q, self.qd, self.t, self.V)
         info.update(self._certificate(r.start))
@@ -350,6 +390,7 @@ class TaskCore(ABC):
             substeps=np.asarray(r.substeps, dtype=np.int64),
             depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool),
         )
+        info.update(profile)
         terminated = success | collision | escaped
         if self.max_episode_steps is None:
             truncated = np.zeros(self.batch, dtype=bool)
@@ -357,7 +398,7 @@ class TaskCore(ABC):
             truncated = self.steps >= self.max_episode_steps
         if self.recorder is not None:
             self.recorder.append(task.positions(self.q), self.V)
-        return reward, terminated, truncated, {k: info[k] for k in INFO_KEYS}
+        return reward, terminated, truncated, {k: info[k] for k in self.info_keys}
 
     # -- info pieces ----------------------------------------------------------------------
     def _state_info(self, q, qd, t, V) -> dict:
@@ -383,8 +424,7 @@ class TaskCore(ABC):
     @staticmethod
     def time_features(t: np.ndarray) -> np.ndarray:
         """``(sin(t/4), cos(t/4))`` ``(n, 2)``: the phase of the sinusoidal nominal."""
-        phase = sinusoid_phase(t)
-        return np.stack([np.sin(phase), np.cos(phase)], axis=1)
+        return time_features(t)
 
 
 def single_info(info: dict, i: int = 0) -> dict:

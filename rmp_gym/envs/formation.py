@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..observations import formation_observation
 from ..tasks import FormationParams, FormationPreservation
-from ..tasks.base import pairwise_distances
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
 from .reward import FormationRewardParams
@@ -19,6 +19,7 @@ class FormationCore(TaskCore):
     params_class = FormationParams
     reward_class = FormationRewardParams
     cost_margin = 0.02  # m: a tenth of the 0.2 m safety distance
+    robotarium_profile = True
 
     def observation_bounds(self):
         E, N = len(self.task.edges), self.num_robots
@@ -36,16 +37,10 @@ class FormationCore(TaskCore):
 
     def observe(self, index=None):
         index = slice(None) if index is None else index
-        task, lead = self.task, self.params.leader
-        p = task.positions(self.q[index])
-        n = p.shape[0]
-        others = np.delete(np.arange(self.num_robots), lead)
-        to_goal = task.goal[index][:, 0] - p[:, lead]
-        rel = (p[:, others] - p[:, lead : lead + 1]).reshape(n, -1)
-        edge_err = pairwise_distances(p, task.edges) - task.edge_lengths
-        return np.concatenate(
-            [to_goal, rel, self.qd[index], edge_err, self.time_features(self.t[index])], axis=1
-        ).astype(np.float32)
+        task = self.task
+        return formation_observation(
+            task, self.q[index], self.qd[index], self.t[index], task.goal[index]
+        )
 
     def scene(self, i):
         ax, ay = self.params.arena

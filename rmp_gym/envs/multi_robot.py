@@ -6,7 +6,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..observations import multi_robot_observation
 from ..tasks import MultiRobotGoalReaching, MultiRobotParams
+from ..tasks.multi_robot import robotarium_params
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
 from .scene import Scene
@@ -17,6 +19,7 @@ class MultiRobotCore(TaskCore):
 
     task_class = MultiRobotGoalReaching
     params_class = MultiRobotParams
+    robotarium_profile = True
 
     def __init__(
         self,
@@ -25,10 +28,13 @@ class MultiRobotCore(TaskCore):
         num_robots: int | None = None,
         num_neighbors: int | None = None,
         params=None,
+        dynamics: str = "double_integrator",
         **kwargs,
     ):
         if params is not None and not isinstance(params, MultiRobotParams):
             raise ValueError(f"params must be a MultiRobotParams, got {params!r}")
+        # the Robotarium profile's team is in metres, inside the arena
+        default = robotarium_params() if dynamics == "robotarium" else MultiRobotParams()
         if num_robots is not None:
             if (
                 isinstance(num_robots, bool)
@@ -36,8 +42,8 @@ class MultiRobotCore(TaskCore):
                 or num_robots < 2
             ):
                 raise ValueError(f"num_robots must be an integer ≥ 2, got {num_robots!r}")
-            params = replace(params or MultiRobotParams(), num_robots=int(num_robots))
-        params = params or MultiRobotParams()
+            params = replace(params or default, num_robots=int(num_robots))
+        params = params or default
         n = params.num_robots
         if num_neighbors is None:
             num_neighbors = min(4, n - 1)
@@ -50,8 +56,7 @@ class MultiRobotCore(TaskCore):
                 f"num_neighbors must be an integer in [0, {n - 1}], got {num_neighbors!r}"
             )
         self.num_neighbors = int(num_neighbors)
-        self._diag = np.arange(n)
-        super().__init__(batch, params=params, **kwargs)
+        super().__init__(batch, params=params, dynamics=dynamics, **kwargs)
 
     @property
     def per_robot(self) -> int:
@@ -64,22 +69,9 @@ class MultiRobotCore(TaskCore):
 
     def observe(self, index=None):
         index = slice(None) if index is None else index
-        task, k = self.task, self.num_neighbors
-        p = task.positions(self.q[index])
-        v = task.positions(self.qd[index])
-        n, N = p.shape[:2]
-        parts = [p, task.goal[index] - p, v]
-        if k:
-            rel = p[:, None, :, :] - p[:, :, None, :]  # [b, i, j] = p_j − p_i
-            d2 = rel[..., 0] ** 2 + rel[..., 1] ** 2
-            d2[:, self._diag, self._diag] = np.inf
-            nearest = np.argsort(d2, axis=2, kind="stable")[:, :, :k]
-            rows = np.arange(n)[:, None, None]
-            parts.append((p[rows, nearest] - p[:, :, None]).reshape(n, N, 2 * k))
-            parts.append((v[rows, nearest] - v[:, :, None]).reshape(n, N, 2 * k))
-        robots = np.concatenate(parts, axis=2).reshape(n, -1)
-        return np.concatenate([robots, self.time_features(self.t[index])], axis=1).astype(
-            np.float32
+        task = self.task
+        return multi_robot_observation(
+            task, self.q[index], self.qd[index], self.t[index], task.goal[index], self.num_neighbors
         )
 
     def goal_for_start(self, start, sampled_goal):

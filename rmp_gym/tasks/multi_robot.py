@@ -56,6 +56,25 @@ class MultiRobotParams:
         return max(10.0, 0.3 * self.num_robots) if self.radius is None else float(self.radius)
 
 
+def robotarium_params(num_robots: int = 10) -> MultiRobotParams:
+    """The task at the Robotarium's scale (metres, docs/theory.md §3.4): a ring of radius
+    0.75 m inside the 3.2 m × 2 m arena, look-ahead points kept 0.2 m apart, the formation
+    leader's goal attractor (docs/theory.md §3.3), the testbed's 0.033 s period, success
+    within 5 cm at ≤ 5 cm/s."""
+    return MultiRobotParams(
+        num_robots=num_robots,
+        radius=0.75,
+        safety_distance=0.2,
+        collision=CollisionAvoidanceParams(epsilon=1e-8, eta=0.5),
+        attractor=GoalAttractorParams(w_l=0.01, sigma=0.1, eta=1.0),
+        control=ControlParams(dt=0.033, action_scale=0.5, v_ref=0.1),
+        start_noise=0.02,
+        sample_margin=0.1,
+        success_radius=0.05,
+        success_speed=0.05,
+    )
+
+
 class MultiRobotGoalReaching(RobotTeamTask):
     """N robots, each with a goal leaf (K = N blocks) and pairwise collision avoidance."""
 
