@@ -9,8 +9,9 @@ and its velocity a *virtual* double integrator's, kept in software.  One control
 2. outside the tree, the command is capped at the testbed's speed, mapped to ``(v, ω)``,
    optionally filtered (the testbed's barrier certificate, ``rmp_gym.robotarium.barrier``)
    and scaled down until both wheels are within their limit (``velocity_command``);
-3. the testbed moves the poses by forward Euler; the new look-ahead points and the point
-   velocity the command executes are the tree's next state.
+3. the testbed clips each wheel to its limit (a no-op for these commands, up to round-off)
+   and moves the poses by forward Euler; the new look-ahead points and the point velocity
+   of the command are the tree's next state.
 
 V is the tree's Lyapunov function of the virtual double integrator.  The virtual step of 1
 keeps it (``robotarium_virtual_lyapunov``); the caps, the filter and the Euler step of the
@@ -34,6 +35,7 @@ from .kinematics import (
     look_ahead_point,
     pose_from_point,
     si_to_uni,
+    threshold_wheels,
     uni_to_si,
     unicycle_step,
     wheel_safe,
@@ -138,7 +140,8 @@ class RobotariumDynamics:
         B, N = poses.shape[:2]
         cmd = velocity_command(poses, virtual.qd.reshape(B, N, 2), p, self.command_filter)
         counts = increments(poses, cmd.vw, self.pairs, p)
-        path = np.stack([unicycle_step(poses, cmd.vw, s * p.dt) for s in _PATH_S])
+        moved = threshold_wheels(cmd.vw, p)  # what the testbed executes (a no-op up to round-off)
+        path = np.stack([unicycle_step(poses, moved, s * p.dt) for s in _PATH_S])
         new = path[-1]
         q, qd = self.points(new), cmd.pdot.reshape(B, -1)
         clear = self.task.clearance(self.points(path.reshape(-1, N, 3))).reshape(len(_PATH_S), B)
