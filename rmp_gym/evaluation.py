@@ -6,7 +6,10 @@ same starts and goals.  Per episode it records success, collision, return, time 
 the smallest clearance, the fraction of steps where the projection changed the nominal, the
 number of steps where V rose past the tolerance of docs/design.md §3.5 (``lyapunov_violations``) and
 where ``lyapunov_rate`` exceeded its bound, the safe-RL cost (``rmp_gym.envs.reward.safety_cost``:
-near misses and V rises), and, for the QP baselines, infeasible steps.
+near misses and V rises), and, for the QP baselines, infeasible steps.  Under the Robotarium
+profile (``dynamics="robotarium"``) V rises are counted against the executed motion, and each
+episode also sums the testbed's acceptance counts and the steps where the speed and wheel
+caps bound (``ROBOTARIUM_SUMS``).
 """
 
 from __future__ import annotations
@@ -31,6 +34,14 @@ EPISODE_KEYS = (
     "rate_violations",
     "infeasible_steps",
     "steps",
+)
+#: Per-episode sums of the Robotarium profile's ``info`` counts (only under the profile).
+ROBOTARIUM_SUMS = (
+    "robotarium_outside_arena",
+    "robotarium_too_close",
+    "robotarium_actuator_limit",
+    "robotarium_speed_capped",
+    "robotarium_wheel_capped",
 )
 
 
@@ -58,11 +69,13 @@ def rollout(
     counted).
     """
     B = env.num_envs
-    margin = env.unwrapped.core.cost_margin
+    core = env.unwrapped.core
+    margin = core.cost_margin
+    profile = ROBOTARIUM_SUMS if core.dynamics is not None else ()
     obs, info = env.reset(seed=seed)
     prev_v = np.asarray(info["lyapunov"], dtype=float).copy()
     live = np.ones(B, dtype=bool)
-    m = {k: np.zeros(B) for k in EPISODE_KEYS}
+    m = {k: np.zeros(B) for k in EPISODE_KEYS + profile}
     m["min_clearance"][:] = np.inf
     m["time_to_goal"][:] = np.nan
     for _ in range(max_steps):
@@ -83,6 +96,7 @@ def rollout(
             "projection_rate": active,
             "infeasible_steps": np.zeros(B) if qp is None else qp.pop_infeasible(),
         }
+        upd.update({key: s[key] for key in profile})
         for key, val in upd.items():
             m[key][live] += np.asarray(val, dtype=float)[live]
         m["collision"][live] = np.maximum(m["collision"][live], np.asarray(s["collision"])[live])
@@ -95,6 +109,10 @@ def rollout(
         if not live.any():
             break
     m["projection_rate"] = m["projection_rate"] / np.maximum(m["steps"], 1)
+    if profile:  # the fraction of robot-steps in which each cap bound
+        robot_steps = np.maximum(m["steps"], 1) * core.num_robots
+        m["robotarium_speed_cap_rate"] = m.pop("robotarium_speed_capped") / robot_steps
+        m["robotarium_wheel_cap_rate"] = m.pop("robotarium_wheel_capped") / robot_steps
     return m
 
 
@@ -104,7 +122,9 @@ def summarize(m: dict[str, np.ndarray]) -> dict:
     Rates (``success_rate``, ``collision_rate``) carry a Wilson interval ``<key>_ci``; means
     over episodes (``mean_return``, ``mean_time_to_goal`` over successful episodes,
     ``mean_cost``, ``projection_rate``) a bootstrap interval; both also a standard deviation
-    ``<key>_std``.  Counts (V rises, rate violations, infeasible QP steps) are totals.
+    ``<key>_std``.  Counts (V rises, rate violations, infeasible QP steps) are totals.  Under
+    the Robotarium profile: the testbed's counts (totals), the episodes it would reject
+    (``robotarium_rejected_rate``: some count above zero) and the cap rates (means).
     """
     n = len(m["success"])
     out = {"episodes": n}
@@ -135,4 +155,11 @@ def summarize(m: dict[str, np.ndarray]) -> dict:
     out["min_clearance"] = float(m["min_clearance"].min())
     mean("projection_rate", m["projection_rate"])
     out["total_steps"] = int(m["steps"].sum())
+    if "robotarium_too_close" in m:
+        counts = [m[f"robotarium_{c}"] for c in ("outside_arena", "too_close", "actuator_limit")]
+        for name, values in zip(ROBOTARIUM_SUMS, counts):
+            out[name] = int(values.sum())
+        rate("robotarium_rejected_rate", sum(counts))
+        mean("robotarium_speed_cap_rate", m["robotarium_speed_cap_rate"])
+        mean("robotarium_wheel_cap_rate", m["robotarium_wheel_cap_rate"])
     return out

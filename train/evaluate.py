@@ -10,13 +10,17 @@ controllers), ``random`` (uniform actions over the potential nominal, projected)
 baselines ``ppo-residual`` (the same learnable form on the damped gds base, unprojected: what
 a practitioner would train), ``ppo-lagrangian`` (that env trained with PPO-Lagrangian on the
 safe-RL cost), ``cbf-filter`` (the residual agent's acceleration through a CBF-QP over every
-barrier; ``rmp_gym.cbf``) and ``ppo-unfiltered`` (the potential base unprojected, with no
+barrier; ``rmp_gym.cbf``), ``uni-barrier`` (RMPflow-GDS without the projection, its commands
+through the Robotarium's own unicycle barrier certificate; needs ``--dynamics robotarium``;
+``rmp_gym.robotarium.barrier``) and ``ppo-unfiltered`` (the potential base unprojected, with no
 damping at all: an ablation), ``qp-clf`` and ``qp-clf-slack`` (every leaf's CLF constraint on
 the root acceleration, hard or relaxed; ``rmp_gym.qp_clf``; ``--qp-solver`` picks the QP
 backend of these and of the filter), or a path to a saved agent folder.  Loading a saved
 agent runs pickled code: load only agents you trust.
 Every controller meets the same starts: one episode per environment of a vector env of
-``episodes`` environments reset with ``seed``.
+``episodes`` environments reset with ``seed``.  ``--dynamics robotarium`` runs every
+controller under the Robotarium profile and adds the testbed's acceptance counts and the
+cap rates to the table (``ROBOTARIUM_COLUMNS``).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from rmp_gym.cbf import attach_cbf_filter
 from rmp_gym.evaluation import rollout, summarize
 from rmp_gym.qp import QP_SOLVERS
 from rmp_gym.qp_clf import QP_CONTROLLERS, attach_qp_controller
+from rmp_gym.robotarium.barrier import attach_uni_barrier
 
 SCRIPTED = ("gds", "potential", "spiral", "sinusoidal", "random")
 #: shipped trained agents: controller name → training variant (``train.ppo.VARIANTS``)
@@ -45,9 +50,11 @@ TRAINED = {
 }
 #: the residual agent's acceleration through the CBF-QP safety filter
 FILTERED = ("cbf-filter",)
+#: RMPflow-GDS, unprojected, through the Robotarium's barrier certificate (the profile only)
+BARRIER = ("uni-barrier",)
 #: one shared per-robot policy (``agents.decentralized``), at any ``--num-robots``
 DECENTRALIZED = ("decentralized",)
-CONTROLLERS = tuple(TRAINED) + SCRIPTED + QP_CONTROLLERS + FILTERED + DECENTRALIZED
+CONTROLLERS = tuple(TRAINED) + SCRIPTED + QP_CONTROLLERS + FILTERED + BARRIER + DECENTRALIZED
 COLUMNS = (
     "controller",
     "projection",
@@ -61,17 +68,31 @@ COLUMNS = (
     "projection_rate",
     "infeasible_steps",
 )
+#: The Robotarium profile's columns (``--dynamics robotarium``): the testbed's counts, the
+#: episodes it would reject and the fraction of robot-steps where each cap bound.
+ROBOTARIUM_COLUMNS = (
+    "controller",
+    "robotarium_rejected_rate",
+    "robotarium_outside_arena",
+    "robotarium_too_close",
+    "robotarium_actuator_limit",
+    "lyapunov_violations",
+    "robotarium_speed_cap_rate",
+    "robotarium_wheel_cap_rate",
+)
 
 
 def resolve_controller(name: str, env_id: str, seed: int):
     """``(agent, env_kwargs, layer)`` for a controller name or a saved agent's path;
-    ``layer`` names the QP layer the env runs under (a QP-CLF kind, ``"cbf-filter"``) or is
-    ``None``."""
+    ``layer`` names the QP layer the env runs under (a QP-CLF kind, ``"cbf-filter"``,
+    ``"uni-barrier"``) or is ``None``."""
     if name in SCRIPTED:
         agent = scripted(name, seed)
         return agent, dict(agent.env_kwargs, projection=True), None
     if name in QP_CONTROLLERS:
         return scripted("potential"), {"nominal": "potential", "projection": False}, name
+    if name in BARRIER:
+        return scripted("gds"), {"nominal": "gds", "projection": False}, name
     if name in FILTERED:
         agent = load_agent(pretrained_path(env_id, "residual"), name=name)
         return agent, dict(agent.env_kwargs), name
@@ -87,10 +108,14 @@ def resolve_controller(name: str, env_id: str, seed: int):
     return agent, dict(agent.env_kwargs), None
 
 
-def attach_layer(task, layer: str | None, solver: str):
-    """Put the QP layer named ``layer`` under ``task``'s closed loop; ``None`` for none."""
+def attach_layer(core, layer: str | None, solver: str):
+    """Put the QP layer named ``layer`` under the closed loop of an env's ``core``; ``None``
+    for none."""
     if layer is None:
         return None
+    task = core.task
+    if layer in BARRIER:
+        return attach_uni_barrier(core, solver=solver)
     if layer in FILTERED:
         return attach_cbf_filter(task, solver=solver)
     return attach_qp_controller(task, layer, solver=solver)
@@ -115,7 +140,7 @@ def evaluate_controller(
         layer = "cbf-filter"
     kwargs.update(extra_kwargs or {})
     env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point", **kwargs)
-    qp = attach_layer(env.unwrapped.task, layer, solver)
+    qp = attach_layer(env.unwrapped.core, layer, solver)
     space = env.single_action_space
     certified = bool(kwargs.get("projection", True)) and qp is None
     # an uncertified controller may fling robots off (the episode then ends as diverged and
@@ -129,7 +154,7 @@ def evaluate_controller(
     return row
 
 
-def markdown_table(rows: list[dict]) -> str:
+def markdown_table(rows: list[dict], columns: tuple = COLUMNS) -> str:
     """The results as a markdown table: value and 95 % interval ``[low, high]`` where the row
     has one (Wilson for rates, bootstrap for means), else the value."""
 
@@ -142,8 +167,8 @@ def markdown_table(rows: list[dict]) -> str:
         ci = row.get(key + "_ci")
         return f"{value:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]" if ci is not None else f"{value:.3g}"
 
-    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-    lines += ["| " + " | ".join(cell(r, k) for k in COLUMNS) + " |" for r in rows]
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(cell(r, k) for k in columns) + " |" for r in rows]
     return "\n".join(lines) + "\n"
 
 
@@ -163,10 +188,18 @@ def main(argv=None):
         "--num-robots", type=int, default=None, help="robots of the multi-robot environment"
     )
     ap.add_argument("--qp-solver", default="daqp", choices=QP_SOLVERS, help="QP backend")
+    ap.add_argument(
+        "--dynamics",
+        default=None,
+        choices=("double_integrator", "robotarium"),
+        help="the envs' dynamics (default: the env's own, the double integrator)",
+    )
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
     extra = {} if args.num_robots is None else {"num_robots": args.num_robots}
+    if args.dynamics is not None:
+        extra["dynamics"] = args.dynamics
     rows = []
     for name in [c.strip() for c in args.controllers.split(",") if c.strip()]:
         row = evaluate_controller(name, args.env, args.episodes, args.seed, extra, args.qp_solver)
@@ -179,6 +212,8 @@ def main(argv=None):
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps({"results": rows}, indent=2))
     table = markdown_table(rows)
+    if args.dynamics == "robotarium":
+        table += "\n" + markdown_table(rows, ROBOTARIUM_COLUMNS)
     if args.md:
         Path(args.md).write_text(
             f"# {args.env}: {args.episodes} episodes, seed {args.seed}\n\n" + table
