@@ -5,7 +5,8 @@ The leader's goal leaf is RMPflow-CLF with the spiral nominal, or RMPflow-GDS (t
 attractor itself).  Writes ``formation_snapshots.png`` (snapshots at several times, as in
 Fig. 4: robots, pentagon edges, the leader's path so far and its goal),
 ``formation_error.png`` (largest edge-length error over time), ``formation_lyapunov.png``
-and ``formation.json``.
+and ``formation.json``; then the same runs under the Robotarium profile, beside the ideal
+ones (``formation_robotarium``; their metrics under ``"robotarium"`` in the JSON).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..tasks import FormationPreservation
-from . import plots
+from . import formation_robotarium, plots
 from .metrics import group_performance, merge_performance, rollout, run_metrics, write_result
 
 NAME = "formation"
@@ -58,54 +59,54 @@ def snapshot_times(arrivals: list[float], t_end: float) -> list[float]:
     return [0.0, t_end / 3, 2 * t_end / 3, t_end]
 
 
-def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
-    """Run the experiment, write its figures and JSON into ``out_dir``; return the JSON dict.
+def simulate(key: str, legs: int, progress: bool, robotarium: bool = False):
+    """One controller's shuttle run: ``(task, trace, shuttle, metrics)``.
 
-    quick: one leg instead of three.
+    robotarium: run under the Robotarium profile from its start (``formation_robotarium``).
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    legs = QUICK_LEGS if quick else LEGS
-    runs, groups, traces, shuttles = {}, {}, {}, {}
-    task = None
-    for key, nominal in CONTROLLERS.items():
-        task = FormationPreservation(batch=1, nominal=nominal)
-        p = task.params
-        task.set_goals(np.asarray(p.goals[0])[None])
-        shuttle = GoalShuttle(p.goals, 1, legs)
-        q0, qd0 = task.reference_start()
-        tr = rollout(
-            task,
-            q0[None],
-            qd0[None],
-            MAX_TIME,
-            on_step=shuttle,
-            stop=shuttle.done,
-            desc=f"{NAME} {key}",
-            progress=progress,
-        )
-        traces[key], shuttles[key] = tr, shuttle
-        groups[key] = group_performance(tr)
-        m = run_metrics(tr, 0, task, robots=[p.leader])
-        err = task.formation_error(tr.q[:, 0])
-        lead = slice(2 * p.leader, 2 * p.leader + 2)
-        arrivals = shuttle.arrivals[0]
-        m.update(
-            controller=plots.LABELS[key],
-            legs_completed=len(arrivals),
-            arrival_times=arrivals,
-            leg_durations=np.diff([0.0] + arrivals),
-            formation_error_max=float(err.max()),
-            formation_error_rms=float(np.sqrt(np.mean(err**2))),
-            formation_error_final=float(err[-1]),
-            leader_peak_speed=float(np.linalg.norm(tr.qd[:, 0, lead], axis=-1).max()),
-        )
-        runs[key] = m
-
+    task = FormationPreservation(batch=1, nominal=CONTROLLERS[key])
     p = task.params
-    edges = task.edges
-    figures = []
-    keys = list(CONTROLLERS)
+    task.set_goals(np.asarray(p.goals[0])[None])
+    shuttle = GoalShuttle(p.goals, 1, legs)
+    dynamics = formation_robotarium.placed_dynamics(task) if robotarium else None
+    if robotarium:
+        q0, qd0 = dynamics.points(dynamics.poses)[0], np.zeros(task.dim)
+    else:
+        q0, qd0 = task.reference_start()
+    tr = rollout(
+        task,
+        q0[None],
+        qd0[None],
+        MAX_TIME,
+        on_step=shuttle,
+        stop=shuttle.done,
+        desc=f"{NAME}{' robotarium' if robotarium else ''} {key}",
+        progress=progress,
+        dynamics=dynamics,
+    )
+    m = run_metrics(tr, 0, task, robots=[p.leader])
+    err = task.formation_error(tr.q[:, 0])
+    lead = slice(2 * p.leader, 2 * p.leader + 2)
+    arrivals = shuttle.arrivals[0]
+    m.update(
+        controller=plots.LABELS[key],
+        legs_completed=len(arrivals),
+        arrival_times=arrivals,
+        leg_durations=np.diff([0.0] + arrivals),
+        formation_error_max=float(err.max()),
+        formation_error_rms=float(np.sqrt(np.mean(err**2))),
+        formation_error_final=float(err[-1]),
+        leader_peak_speed=float(np.linalg.norm(tr.qd[:, 0, lead], axis=-1).max()),
+    )
+    if robotarium:
+        m.update(formation_robotarium.profile_metrics(tr, dynamics))
+    return task, tr, shuttle, m
+
+
+def snapshots(traces, shuttles, task, out, name: str, poses=None) -> str:
+    """Four snapshots per controller (Fig. 4), written to ``name``; ``poses``: per controller
+    the unicycle poses ``(T+1, N, 3)`` of a Robotarium run."""
+    p, keys = task.params, list(traces)
     # draw the arena and, should a robot stand outside it, enough around it to show the robot
     extent = (
         np.max([np.abs(tr.q[:, 0].reshape(-1, 2)).max(axis=0) for tr in traces.values()], axis=0)
@@ -126,14 +127,34 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
                 pos,
                 path,
                 tr.goal[k, 0, 0],
-                edges,
+                task.edges,
                 p.arena,
                 ROBOT_DIAMETER,
                 p.leader,
                 f"{plots.LABELS[key]}: t = {tr.t[k]:.1f} s",
                 view,
+                None if poses is None else poses[key][k],
             )
-    figures.append(plots.save(fig, out, f"{NAME}_snapshots.png"))
+    return plots.save(fig, out, name)
+
+
+def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
+    """Run the experiment, ideal and under the Robotarium profile, write its figures and
+    JSON into ``out_dir``; return the JSON dict.
+
+    quick: one leg instead of three.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    legs = QUICK_LEGS if quick else LEGS
+    runs, groups, traces, shuttles = {}, {}, {}, {}
+    task = None
+    for key in CONTROLLERS:
+        task, traces[key], shuttles[key], runs[key] = simulate(key, legs, progress)
+        groups[key] = group_performance(traces[key])
+
+    p = task.params
+    figures = [snapshots(traces, shuttles, task, out, f"{NAME}_snapshots.png")]
 
     fig = plots.new_figure(8.0, 4.5)
     ax = fig.add_subplot()
@@ -153,6 +174,18 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
     ax.set_title("root Lyapunov function V(t) (it jumps up only where the goal is swapped)")
     figures.append(plots.save(fig, out, f"{NAME}_lyapunov.png"))
 
+    # the same runs under the Robotarium profile, beside the ideal ones
+    profile, robo_traces, robo_shuttles, poses = {}, {}, {}, {}
+    for key in CONTROLLERS:
+        task, robo_traces[key], robo_shuttles[key], profile[key] = simulate(
+            key, legs, progress, robotarium=True
+        )
+        groups[f"robotarium/{key}"] = group_performance(robo_traces[key])
+        poses[key] = formation_robotarium.pose_history(task, robo_traces[key])
+    name = f"{formation_robotarium.NAME}_snapshots.png"
+    figures.append(snapshots(robo_traces, robo_shuttles, task, out, name, poses))
+    figures += formation_robotarium.figures(out, traces, robo_traces, task)
+
     result = {
         "experiment": NAME,
         "quick": quick,
@@ -167,6 +200,7 @@ def run(out_dir, quick: bool = False, progress: bool = True) -> dict:
             "controllers": {k: plots.LABELS[k] for k in CONTROLLERS},
         },
         "runs": runs,
+        "robotarium": {"runs": profile, "events": {k: t.events for k, t in robo_traces.items()}},
         "events": {key: tr.events for key, tr in traces.items()},
         "performance": {"groups": groups, "total": merge_performance(list(groups.values()))},
         "figures": figures,

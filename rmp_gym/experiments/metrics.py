@@ -28,7 +28,9 @@ class Trace:
     each state; success (T+1, B): the task's success criterion at each state;
     v_before, v_after (T, B): V at the start and end of each period; substeps (T, B);
     depth_limit_hit (T, B); min_clearance (T, B): smallest clearance during each period;
-    events: ``(time, instance, what)`` notes (goal swaps); wall_s: wall-clock seconds.
+    events: ``(time, instance, what)`` notes (goal swaps); wall_s: wall-clock seconds;
+    profile: under the Robotarium profile, its ``info`` of every period stacked ``(T, B, ...)``
+    (``rmp_gym.robotarium.dynamics.ROBOTARIUM_INFO_KEYS``; empty otherwise).
     """
 
     dt: float
@@ -44,6 +46,7 @@ class Trace:
     min_clearance: np.ndarray
     events: list = field(default_factory=list)
     wall_s: float = 0.0
+    profile: dict = field(default_factory=dict)
 
     @property
     def batch(self) -> int:
@@ -94,8 +97,12 @@ def rollout(
     stop: Callable | None = None,
     desc: str = "rollout",
     progress: bool = True,
+    dynamics=None,
 ) -> Trace:
     """Simulate ``task`` from ``q0, qd0`` (``(B, n)``) with a zero action up to ``t_end``.
+
+    ``dynamics``: a ``rmp_gym.robotarium.RobotariumDynamics`` of ``task``, already reset to
+    the start poses, to run under the Robotarium profile (``None``: the double integrators).
 
     ``on_step(task, k, t, q, qd, success)`` runs after each period (it may call
     ``task.set_goals``; it returns a list of event notes or ``None``);
@@ -117,11 +124,16 @@ def rollout(
     clear = np.empty((steps, B))
     Q[0], QD[0], goal[0], success[0] = q, qd, task.goal, task.success(q, qd)
     events: list = []
+    profile: list = []
     bar = Progress(steps, desc, progress)
     start = time.perf_counter()
     k = 0
     for k in range(steps):
         r = task.step(q, qd, t[k])
+        if dynamics is not None:
+            r, info = dynamics.execute(r)
+            dynamics.commit(info)
+            profile.append(info)
         q, qd = r.q, r.qd
         vb[k], va[k] = r.lyapunov_before, r.lyapunov_after
         sub[k], hit[k], clear[k] = r.substeps, r.depth_limit_hit, r.min_clearance
@@ -153,6 +165,7 @@ def rollout(
         clear[:T],
         events,
         wall,
+        {key: np.stack([p[key] for p in profile]) for key in (profile[0] if profile else ())},
     )
 
 

@@ -122,21 +122,27 @@ def formation_snapshot(
     leader: int,
     title: str,
     view=None,
+    poses=None,
 ):
     """Fig. 4 style: arena, pentagon edges, robots, the leader's path so far (blue), goal.
 
-    view: half-widths ``(x, y)`` of the drawn region (default: the arena plus a margin).
+    view: half-widths ``(x, y)`` of the drawn region (default: the arena plus a margin);
+    poses: unicycle poses ``(N, 3)`` (the Robotarium profile): robots are drawn there, each
+    with a line to its look-ahead point ``pos``, and the edges join the look-ahead points.
     """
     hx, hy = arena
     ax.add_patch(Rectangle((-hx, -hy), 2 * hx, 2 * hy, fill=False, color="black", lw=1))
     ax.plot(leader_path[:, 0], leader_path[:, 1], color="#1f77b4", lw=1.8, zorder=2)
     for i, j in edges:
         ax.plot(*np.stack([pos[i], pos[j]]).T, color="#555555", lw=1.0, zorder=3)
-    for r, p in enumerate(pos):
+    bodies = pos if poses is None else poses[:, :2]
+    for r, p in enumerate(bodies):
         face = "#ff7f0e" if r == leader else "#cccccc"
         ax.add_patch(
             Circle(p, robot_diameter / 2, facecolor=face, edgecolor="black", lw=0.8, zorder=4)
         )
+        if poses is not None:
+            ax.plot(*np.stack([p, pos[r]]).T, color="black", lw=1.2, zorder=5)
     ax.plot(*goal, "*", color=GOAL, ms=14, mec="black", mew=0.5, zorder=5)
     vx, vy = (hx + 0.05, hy + 0.05) if view is None else view
     ax.set_xlim(-vx, vx)

@@ -96,6 +96,31 @@ RUN_COLUMNS = {
         *COMMON[4:],
     ],
 }
+#: The formation's runs under the Robotarium profile (``result["robotarium"]["runs"]``).
+ROBOTARIUM_COLUMNS = [
+    ("controller", "controller", ""),
+    ("arrivals (s)", "arrival_times", ".2f"),
+    ("formation error max (mm)", lambda r: 1e3 * r["formation_error_max"], ".2f"),
+    ("formation error RMS (mm)", lambda r: 1e3 * r["formation_error_rms"], ".2f"),
+    ("leader peak speed (m/s)", "leader_peak_speed", ".3f"),
+    ("path length", "path_length", ".3g"),
+    (
+        "V rises (executed / virtual)",
+        lambda r: f"{r['v_violations']} / {r['virtual_v_violations']}",
+        "",
+    ),
+    ("max ΔV per step", "max_v_increase", ".2e"),
+    ("speed cap bound (robot-steps)", lambda r: f"{100 * r['speed_cap_rate']:.2f} %", ""),
+    ("wheel limit bound (robot-steps)", lambda r: f"{100 * r['wheel_cap_rate']:.2f} %", ""),
+    ("steps with a cap bound", lambda r: f"{100 * r['capped_step_rate']:.1f} %", ""),
+    (
+        "outside arena / too close / actuator",
+        lambda r: f"{r['outside_arena']} / {r['too_close']} / {r['actuator_limit']}",
+        "",
+    ),
+    ("min collider distance (m)", "min_collider_distance", ".3f"),
+    ("max wheel speed (rad/s)", "max_wheel_speed", ".3f"),
+]
 PERF_COLUMNS = [
     ("rollout", "name", ""),
     ("batch", "batch", "d"),
@@ -128,6 +153,15 @@ def section(name: str, result: dict, fig_dir: str) -> list[str]:
     lines += ["", f"Metrics ([`{name}.json`]({fig_dir}/{name}.json)):", ""]
     rows = [dict(r, name=k) for k, r in result["runs"].items()]
     lines += _table(rows, [("run", "name", "")] + RUN_COLUMNS[name])
+    if "robotarium" in result:
+        rows = [dict(r, name=k) for k, r in result["robotarium"]["runs"].items()]
+        lines += [
+            "",
+            'Under the Robotarium profile (`dynamics="robotarium"`; V rises counted against the '
+            "executed motion and in the virtual step; the testbed's counts as it counts them):",
+            "",
+        ]
+        lines += _table(rows, [("run", "name", "")] + ROBOTARIUM_COLUMNS)
     perf = result["performance"]
     rows = [dict(g, name=k) for k, g in perf["groups"].items()]
     total = perf["total"]
