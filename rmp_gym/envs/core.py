@@ -300,11 +300,11 @@ class TaskCore(ABC):
         self.task.check_start(q, qd)
         self.task.check_goal(goal)
         self.task.set_goals(goal, index)
+        if self.dynamics is not None:  # the tree sees the look-ahead points of the poses
+            q = self.dynamics.reset(index, q, heading)
         self.q[index], self.qd[index] = q, qd
         self.t[index], self.steps[index] = 0.0, 0
         self.V[index] = self._subtree(index).lyapunov(q, qd)
-        if self.dynamics is not None:
-            self.dynamics.reset(index, q, heading)
         self.ready[index] = True
         if self.recorder is not None:
             self.recorder.reset(index, self.task.positions(q), self.V[index])

@@ -107,11 +107,14 @@ class RobotariumDynamics:
         """Uniform random headings ``(n, N)`` in [−π, π) (rad)."""
         return rng.uniform(-np.pi, np.pi, (n, self.num_robots))
 
-    def reset(self, index, q: np.ndarray, theta: np.ndarray):
+    def reset(self, index, q: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """Place instances ``index`` with look-ahead points ``q (n, 2N)`` at headings
-        ``(n, N)``."""
+        ``(n, N)``; returns the look-ahead points of the placed poses ``(n, 2N)`` (``q`` up
+        to round-off: what a controller reading the poses computes)."""
         points = q.reshape(len(q), self.num_robots, 2)
-        self.poses[index] = pose_from_point(points, theta, self.params.look_ahead)
+        poses = pose_from_point(points, theta, self.params.look_ahead)
+        self.poses[index] = poses
+        return self.points(poses)
 
     def points(self, poses: np.ndarray) -> np.ndarray:
         """The tree's configuration ``(B, 2N)``: the look-ahead points of poses ``(B, N, 3)``."""

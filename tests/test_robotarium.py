@@ -1,0 +1,476 @@
+"""The Robotarium profile: the unicycle maps, the limits, the testbed's acceptance checks, the
+profile in the environments, its honest certificate, the testbed's barrier certificate, the
+numpy export of a learned policy and the exported controller against a stand-in testbed."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import rmp_gym  # noqa: F401  (registers the environments)
+from rmp_gym.envs.core import INFO_KEYS
+from rmp_gym.robotarium import (
+    ROBOTARIUM_INFO_KEYS,
+    Robotarium,
+    RobotariumController,
+    RobotariumParams,
+    UniBarrierCertificate,
+    velocity_command,
+)
+from rmp_gym.robotarium.checks import increments
+from rmp_gym.robotarium.controller import FORMATION_ID, MULTI_ROBOT_ID, formation_start
+from rmp_gym.robotarium.kinematics import (
+    look_ahead_point,
+    si_to_uni,
+    threshold_wheels,
+    uni_to_si,
+    uni_to_wheels,
+    unicycle_step,
+    wheels_to_uni,
+)
+from rmp_gym.sim import lyapunov_rose
+from rmp_gym.tasks.base import all_pairs
+from rmp_gym.tasks.multi_robot import robotarium_params
+
+ROOT = Path(__file__).resolve().parents[1]
+P = RobotariumParams()
+D = P.look_ahead
+
+
+def random_poses(rng, shape):
+    xy = rng.uniform(-1.0, 1.0, shape + (2,))
+    return np.concatenate([xy, rng.uniform(-np.pi, np.pi, shape + (1,))], axis=-1)
+
+
+def unicycle_flow(poses, vw):
+    """The continuous unicycle's ``(ẋ, ẏ, θ̇)``."""
+    th = poses[..., 2]
+    return np.stack([vw[..., 0] * np.cos(th), vw[..., 0] * np.sin(th), vw[..., 1]], axis=-1)
+
+
+def wheels_by_testbed(vw):
+    """The testbed's own formula for the wheel speeds ``(2, N)`` of commands ``(2, N)``."""
+    r, ell = P.wheel_radius, P.base_length
+    return np.vstack(
+        [(1 / (2 * r)) * (2 * vw[0] - ell * vw[1]), (1 / (2 * r)) * (2 * vw[0] + ell * vw[1])]
+    )
+
+
+# --- the maps -------------------------------------------------------------------------------
+
+
+def test_look_ahead_velocity_is_the_inverse_map_by_finite_differences():
+    """d/dt of the look-ahead point along the unicycle's motion is ``uni_to_si``, and the
+    command ``si_to_uni(ṗ)`` moves the point at exactly ``ṗ`` (central differences)."""
+    rng = np.random.default_rng(0)
+    poses = random_poses(rng, (200,))
+    vw = rng.uniform(-1, 1, (200, 2)) * [0.2, 4.0]
+    h = 1e-6
+    flow = unicycle_flow(poses, vw)
+    fd = (look_ahead_point(poses + h * flow, D) - look_ahead_point(poses - h * flow, D)) / (2 * h)
+    np.testing.assert_allclose(uni_to_si(vw, poses[:, 2], D), fd, atol=1e-8)
+    pdot = rng.uniform(-0.3, 0.3, (200, 2))
+    cmd = si_to_uni(pdot, poses[:, 2], D)
+    flow = unicycle_flow(poses, cmd)
+    fd = (look_ahead_point(poses + h * flow, D) - look_ahead_point(poses - h * flow, D)) / (2 * h)
+    np.testing.assert_allclose(fd, pdot, atol=1e-8)
+    np.testing.assert_allclose(uni_to_si(cmd, poses[:, 2], D), pdot, atol=1e-14)
+
+
+def test_wheel_maps_are_inverse_and_match_the_testbed():
+    rng = np.random.default_rng(1)
+    vw = rng.uniform(-1, 1, (100, 2)) * [0.3, 6.0]
+    wheels = uni_to_wheels(vw, P)
+    np.testing.assert_allclose(wheels, wheels_by_testbed(vw.T).T, rtol=1e-14)
+    np.testing.assert_allclose(wheels_to_uni(wheels, P), vw, atol=1e-14)
+    assert P.max_wheel_speed == pytest.approx(12.5)
+    assert P.max_turn_rate == pytest.approx(3.636, abs=1e-3)
+    # spinning on the spot at the turn-rate limit puts both wheels at their limit
+    np.testing.assert_allclose(np.abs(uni_to_wheels(np.array([0.0, P.max_turn_rate]), P)), 12.5)
+
+
+def test_forward_euler_is_the_testbeds():
+    poses = np.array([[0.1, -0.2, 3.1]])
+    vw = np.array([[0.2, 2.0]])
+    new = unicycle_step(poses, vw, P.dt)
+    expect_th = 3.1 + P.dt * 2.0 - 2 * np.pi  # wrapped
+    np.testing.assert_allclose(
+        new, [[0.1 + P.dt * 0.2 * np.cos(3.1), -0.2 + P.dt * 0.2 * np.sin(3.1), expect_th]]
+    )
+
+
+# --- the limits -----------------------------------------------------------------------------
+
+
+def test_limits_are_never_exceeded_by_a_command():
+    """Whatever velocity the tree asks for, the command keeps both wheels within the limit
+    (by the testbed's own formula), the point's speed within 0.2 m/s, and the direction."""
+    rng = np.random.default_rng(2)
+    poses = random_poses(rng, (500, 5))
+    want = rng.standard_normal((500, 5, 2)) * rng.choice([0.01, 0.1, 1.0, 100.0], (500, 5, 1))
+    cmd = velocity_command(poses, want, P)
+    flat = cmd.vw.reshape(-1, 2).T
+    assert np.abs(wheels_by_testbed(flat)).max() <= P.max_wheel_speed
+    assert np.linalg.norm(cmd.pdot, axis=-1).max() <= P.max_speed * (1 + 1e-12)
+    cos = np.einsum("bni,bni->bn", cmd.pdot, want) / (
+        np.linalg.norm(cmd.pdot, axis=-1) * np.linalg.norm(want, axis=-1)
+    )
+    np.testing.assert_allclose(cos, 1.0, atol=1e-12)
+    # a slow enough request passes untouched; the caps are reported where they bound
+    slow = 0.01 * want / np.linalg.norm(want, axis=-1, keepdims=True)
+    small = velocity_command(poses, slow, P)
+    np.testing.assert_allclose(small.pdot, slow, atol=1e-15)
+    assert not small.speed_capped.any() and not small.wheel_capped.any()
+    assert cmd.speed_capped.any() and cmd.wheel_capped.any()
+    # the testbed's clipping is then a no-op
+    np.testing.assert_allclose(threshold_wheels(cmd.vw, P), cmd.vw, atol=1e-15)
+
+
+# --- the acceptance checks ------------------------------------------------------------------
+
+
+def test_acceptance_counts_on_constructed_violations():
+    pairs = all_pairs(4)
+    facing = np.zeros(4)
+    # robots 0, 1 outside (one count for the step); 2, 3 colliders 0.13 m apart (one pair)
+    poses = np.array([[1.61, 0.0, 0.0], [0.0, -1.2, 0.0], [0.0, 0.0, 0.0], [0.13, 0.0, 0.0]])
+    poses[:, 2] = facing
+    vw = np.zeros((4, 2))
+    c = increments(poses[None], vw[None], pairs, P)
+    assert c["outside_arena"][0] == 1 and c["too_close"][0] == 1 and c["actuator_limit"][0] == 0
+    # colliders sit 0.025 m ahead: facing each other the same poses are closer still,
+    # facing away 0.18 m apart they are not too close
+    away = poses.copy()
+    away[2, 2], away[3] = np.pi, [0.13, 0.0, 0.0]
+    assert increments(away[None], vw[None], pairs, P)["too_close"][0] == 0
+    # three robots in a tight triangle: three pairs
+    tri = np.array([[0, 0, 0], [0.1, 0, 0], [0.05, 0.08, 0], [1.0, 0.5, 0]], dtype=float)
+    assert increments(tri[None], vw[None], pairs, P)["too_close"][0] == 3
+    # one wheel just above its limit trips the actuator check
+    over = vw.copy()
+    over[1] = [0.2 * (1 + 1e-6), 0.0]
+    assert increments(tri[None], over[None], pairs, P)["actuator_limit"][0] == 1
+    over[1] = [0.2, 0.0]  # exactly at the limit: fine
+    assert increments(tri[None], over[None], pairs, P)["actuator_limit"][0] == 0
+
+
+def test_stand_in_testbed_counts_clips_and_enforces_the_call_order():
+    x0 = np.array([[1.62, 0.0, 0.3], [0.0, 0.0, 0.5], [0.10, 0.0, 0.0]]).T
+    r = Robotarium(number_of_robots=3, initial_conditions=x0)
+    for _ in range(2):
+        x = r.get_poses()
+        r.set_velocities(np.arange(3), np.array([[0.5, 0.0], [0.0, 0.0], [0.0, 0.0]]).T)
+        r.step()
+    assert r.errors == {
+        "robots_outside_boundaries": 2,
+        "robots_too_close": 2,
+        "exceeded_actuator_limits": 2,
+    }
+    # the wheels were clipped: robot 0 moved 0.2 m/s for two periods
+    np.testing.assert_allclose(r.get_poses()[0, 0] - x[0, 0], P.dt * 0.2 * np.cos(0.3), rtol=1e-12)
+    with pytest.raises(RuntimeError):
+        r.get_poses()
+    assert r.debug()["robots_too_close"] == 2
+
+
+# --- the profile in the environments ---------------------------------------------------------
+
+
+def make(env_id, **kw):
+    if env_id == MULTI_ROBOT_ID:
+        kw.setdefault("num_robots", 3)
+    return gym.make(env_id, dynamics="robotarium", **kw)
+
+
+@pytest.mark.parametrize("env_id", [FORMATION_ID, MULTI_ROBOT_ID])
+def test_profile_info_and_honest_certificate(env_id):
+    """The virtual step keeps the certificate; V of the executed motion may rise, and every
+    step says whether it did; no command exceeds a limit; the tree's configuration is the
+    look-ahead points of the poses."""
+    env = make(env_id, nominal="potential")
+    rng = np.random.default_rng(3)
+    obs, info = env.reset(seed=0)
+    assert tuple(info) == INFO_KEYS + ROBOTARIUM_INFO_KEYS
+    v, rises, capped = info["lyapunov"], 0, 0
+    for _ in range(600):
+        obs, _, term, trunc, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        assert info["robotarium_virtual_lyapunov"] <= v + 1e-9 * max(1.0, abs(v))
+        assert info["lyapunov_rate"] <= info["lyapunov_rate_bound"] + 1e-9 * max(1.0, abs(v))
+        assert info["robotarium_lyapunov_rise"] == bool(lyapunov_rose(v, info["lyapunov"]))
+        assert info["robotarium_actuator_limit"] == 0
+        vw = info["robotarium_command"].T
+        assert np.abs(wheels_by_testbed(vw)).max() <= P.max_wheel_speed
+        np.testing.assert_allclose(
+            look_ahead_point(info["robotarium_pose"], D), info["position"], atol=1e-15
+        )
+        rises += info["robotarium_lyapunov_rise"]
+        capped += info["robotarium_wheel_capped"] + info["robotarium_speed_capped"]
+        v = info["lyapunov"]
+        if term or trunc:
+            break
+    # random headings at the start: the robots turn and the wheel limit binds; in the
+    # formation (seed 0) V then rises in some steps (counted, not forbidden)
+    assert capped > 0
+    assert rises > 0 or env_id == MULTI_ROBOT_ID
+
+
+def test_default_dynamics_keep_the_plain_info():
+    env = gym.make(FORMATION_ID)
+    _, info = env.reset(seed=0)
+    assert tuple(info) == INFO_KEYS
+    with pytest.raises(ValueError, match="heading"):
+        env.reset(options={"heading": np.zeros(5)})
+
+
+@pytest.mark.parametrize(
+    "env_id, kwargs, match",
+    [
+        (FORMATION_ID, {"dynamics": "unicycle"}, "dynamics"),
+        ("rmp_gym/GoalReaching2D-v0", {"dynamics": "robotarium"}, "Robotarium"),
+        (FORMATION_ID, {"dynamics": "robotarium", "dt": 0.05}, "0.033"),
+    ],
+)
+def test_bad_profile_arguments_raise(env_id, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(env_id, **kwargs)
+
+
+def test_heading_option_and_metre_scale_team():
+    env = make(MULTI_ROBOT_ID)
+    task = env.unwrapped.task
+    assert task.params == robotarium_params(3)
+    start = np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.5]])
+    _, info = env.reset(options={"start": start, "heading": [0.0, np.pi / 2, -1.0]})
+    np.testing.assert_allclose(info["robotarium_pose"][:, 2], [0.0, np.pi / 2, -1.0])
+    np.testing.assert_allclose(info["position"], start)
+    np.testing.assert_allclose(task.goal[0], -start)
+
+
+def test_vector_env_of_one_is_the_single_env():
+    single = make(FORMATION_ID, nominal="spiral")
+    vec = gym.make_vec(
+        FORMATION_ID,
+        num_envs=1,
+        vectorization_mode="vector_entry_point",
+        dynamics="robotarium",
+        nominal="spiral",
+    )
+    _, a = single.reset(seed=5)
+    _, b = vec.reset(seed=5)
+    for _ in range(20):
+        _, _, _, _, a = single.step(np.zeros(2))
+        _, _, _, _, b = vec.step(np.zeros((1, 2)))
+    for key in ROBOTARIUM_INFO_KEYS:
+        np.testing.assert_array_equal(np.asarray(a[key]), np.asarray(b[key])[0])
+
+
+def test_constructed_violations_reach_info():
+    """Two robots whose look-ahead points keep a (reduced) 0.1 m safety distance but whose
+    colliders overlap, one of them outside the arena: the counts of the first step."""
+    from dataclasses import replace
+
+    params = replace(robotarium_params(2), safety_distance=0.1)
+    env = make(MULTI_ROBOT_ID, num_robots=None, params=params)
+    start = np.array([[1.58, 0.0], [1.43, 0.0]])  # 0.15 m apart, facing away from each other
+    env.reset(options={"start": start, "heading": [0.0, np.pi], "goal": start})
+    _, _, _, _, info = env.step(np.zeros(4))
+    assert info["robotarium_outside_arena"] == 0  # the poses are 0.05 m behind the points
+    assert info["robotarium_too_close"] == 1
+    env.reset(options={"start": [[1.63, 0.0], [1.0, 0.0]], "heading": [np.pi, 0.0]})
+    _, _, _, _, info = env.step(np.zeros(4))
+    assert info["robotarium_outside_arena"] == 1 and info["robotarium_too_close"] == 0
+
+
+# --- the testbed's barrier certificate ------------------------------------------------------
+
+
+def test_barrier_rows_and_filter():
+    cert = UniBarrierCertificate()
+    poses = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, np.pi]])  # facing each other, 0.3 m apart
+    points = look_ahead_point(poses, 0.03)
+    A, b = cert.constraints(points)
+    assert A.shape == (1 + 12 * 2, 4)
+    diff = points[0] - points[1]
+    np.testing.assert_allclose(A[0], np.concatenate([-2 * diff, 2 * diff]))
+    h = diff @ diff - (0.12 + 2 * 0.03) ** 2
+    assert b[0] == pytest.approx(150 * h**3)
+    # +y wall of robot 0, octagon rows inscribed in the 0.2 m/s disk
+    assert b[1] == pytest.approx(0.4 * 150 * (1.0 - 0.09 - points[0, 1]) ** 3)
+    np.testing.assert_allclose(b[-16:], 0.2 * np.cos(np.pi / 8))
+    # driving at each other at full speed is slowed down to what the rows allow
+    vw = np.array([[0.2, 0.0], [0.2, 0.0]])
+    safe = cert(poses[None], vw[None])[0]
+    u = uni_to_si(safe, poses[:, 2], 0.03).reshape(-1)
+    assert np.all(A @ u <= b + 1e-9)
+    assert safe[0, 0] < 0.2 and not cert.pop_infeasible().any()
+    # far apart and slow: untouched
+    apart = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, np.pi]])
+    slow = np.array([[0.05, 0.0], [0.05, 0.0]])
+    np.testing.assert_array_equal(cert(apart[None], slow[None])[0], slow)
+    # the Robotarium's own calling convention
+    np.testing.assert_allclose(cert.robotarium(vw.T, poses.T), safe.T)
+
+
+def test_barrier_stops_the_team_when_its_qp_fails():
+    cert = UniBarrierCertificate()
+    # three robots already much closer than the barrier's radius: no velocity satisfies all
+    poses = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.005, 0.01, 0.0]])
+    out = cert(poses[None], np.full((1, 3, 2), 0.1))
+    if cert.pop_infeasible()[0]:
+        np.testing.assert_array_equal(out, 0.0)
+    else:  # the solver found the (tiny) feasible set: the rows hold
+        A, b = cert.constraints(look_ahead_point(poses, 0.03))
+        u = uni_to_si(out[0], poses[:, 2], 0.03).reshape(-1)
+        assert np.all(A @ u <= b + 1e-9)
+
+
+def test_uni_barrier_in_the_evaluation():
+    from train.evaluate import ROBOTARIUM_COLUMNS, evaluate_controller, markdown_table
+
+    extra = {"dynamics": "robotarium", "max_episode_steps": 40}
+    row = evaluate_controller("uni-barrier", FORMATION_ID, 2, 0, extra)
+    assert row["projection"] is False
+    for key in ROBOTARIUM_COLUMNS[1:]:
+        assert key in row, key
+    assert row["robotarium_actuator_limit"] == 0
+    assert 0.0 <= row["robotarium_rejected_rate"] <= 1.0
+    assert "uni-barrier" in markdown_table([row], ROBOTARIUM_COLUMNS)
+    with pytest.raises(ValueError, match="robotarium"):
+        evaluate_controller("uni-barrier", FORMATION_ID, 1, 0, {"max_episode_steps": 2})
+
+
+# --- export and the controller --------------------------------------------------------------
+
+
+@pytest.mark.parametrize("env_id", [FORMATION_ID, MULTI_ROBOT_ID])
+def test_exported_numpy_policy_equals_the_torch_policy(env_id, tmp_path):
+    from agents import load_agent, pretrained_path
+    from agents.export import to_numpy
+    from rmp_gym.robotarium import MlpPolicy
+
+    agent = load_agent(pretrained_path(env_id))
+    to_numpy(agent).save(tmp_path / "policy.npz")
+    policy = MlpPolicy.load(tmp_path / "policy.npz")
+    assert policy.env_id == env_id and policy.env_kwargs == agent.env_kwargs
+    rng = np.random.default_rng(6)
+    std = np.sqrt(agent.obs_rms.var)
+    obs = (agent.obs_rms.mean + 3 * std * rng.standard_normal((2000, len(std)))).astype(np.float32)
+    space = gym.spaces.Box(-1.0, 1.0, (policy.act_dim,), np.float32)
+    np.testing.assert_allclose(policy(obs), agent.act(obs, space), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "env_id, kwargs",
+    [(FORMATION_ID, {"nominal": "spiral"}), (MULTI_ROBOT_ID, {"nominal": "gds", "num_robots": 4})],
+)
+def test_controller_on_the_testbed_is_the_env_bit_for_bit(env_id, kwargs):
+    env = make(env_id, **kwargs)
+    _, info = env.reset(seed=7)
+    controller = RobotariumController.from_config(env_id, kwargs)
+    controller.set_goals(env.unwrapped.task.goal[0])
+    N = controller.num_robots
+    r = Robotarium(number_of_robots=N, initial_conditions=info["robotarium_pose"].T)
+    for _ in range(200):
+        x = r.get_poses()
+        np.testing.assert_array_equal(x.T, info["robotarium_pose"])
+        dxu = controller(x)
+        r.set_velocities(np.arange(N), dxu)
+        r.step()
+        _, _, term, trunc, info = env.step(np.zeros(env.action_space.shape))
+        np.testing.assert_array_equal(dxu.T, info["robotarium_command"])
+        assert controller.last["virtual_lyapunov"] == info["robotarium_virtual_lyapunov"]
+        assert not (term or trunc)
+    assert r.errors["exceeded_actuator_limits"] == 0
+
+
+def test_controller_with_a_policy_is_the_env_with_that_policy(tmp_path):
+    from agents import load_agent, pretrained_path
+    from agents.export import to_numpy
+
+    policy = to_numpy(load_agent(pretrained_path(FORMATION_ID)))
+    policy.save(tmp_path / "formation.npz")
+    controller = RobotariumController.load(tmp_path / "formation.npz")
+    env = make(FORMATION_ID, **policy.env_kwargs)
+    obs, info = env.reset(seed=8)
+    controller.set_goals(env.unwrapped.task.goal[0])
+    r = Robotarium(number_of_robots=5, initial_conditions=info["robotarium_pose"].T)
+    for _ in range(100):
+        dxu = controller(r.get_poses())
+        r.set_velocities(np.arange(5), dxu)
+        r.step()
+        obs, _, _, _, info = env.step(policy(obs[None])[0])
+        np.testing.assert_array_equal(dxu.T, info["robotarium_command"])
+
+
+def test_formation_start_fits_the_arena():
+    controller = RobotariumController.from_config(FORMATION_ID)
+    poses, turn = formation_start(controller.task)
+    assert turn != 0 and abs(turn) < 72
+    assert increments(poses[None], np.zeros((1, 5, 2)), all_pairs(5), P)["outside_arena"][0] == 0
+    np.testing.assert_allclose(look_ahead_point(poses, D)[0], controller.task.params.goals[1])
+
+
+BLOCKER = """
+import sys
+BLOCKED = {"gymnasium", "torch", "stable_baselines3", "scipy", "matplotlib", "qpsolvers"}
+class Blocker:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in BLOCKED:
+            raise ImportError(f"blocked: {name}")
+sys.meta_path.insert(0, Blocker())
+"""
+
+
+def run_numpy_only(code: str, tmp_path) -> str:
+    script = tmp_path / "numpy_only.py"
+    script.write_text(BLOCKER + code)
+    out = subprocess.run(
+        [sys.executable, str(script)],
+        cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT), "PATH": ""},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+def test_the_package_imports_with_numpy_alone(tmp_path):
+    out = run_numpy_only(
+        """
+import rmp_gym.robotarium as rr
+c = rr.RobotariumController.from_config("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 3})
+x = c.start_poses(-c.task.goal[0], 0.0)
+print(c(x).shape, sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED))
+""",
+        tmp_path,
+    )
+    assert out.strip() == "(2, 3) []"
+
+
+def test_example_script_runs_end_to_end(tmp_path):
+    """The Robotarium-style script, numpy only, against the stand-in testbed: once with the
+    spiral nominal, once with the shipped PPO leader exported to numpy."""
+    from agents import load_agent, pretrained_path
+    from agents.export import to_numpy
+
+    to_numpy(load_agent(pretrained_path(FORMATION_ID))).save(tmp_path / "leader.npz")
+    out = run_numpy_only(
+        f"""
+import runpy
+example = runpy.run_path("docs/examples/robotarium_formation.py")
+for argv in (["--legs", "2"], ["--legs", "1", "--policy", {str(tmp_path / "leader.npz")!r}]):
+    arrivals, errors = example["main"](argv)
+    assert len(arrivals) == int(argv[1]), arrivals
+    assert not any(errors.values()), errors
+print("ok")
+""",
+        tmp_path,
+    )
+    assert "no errors" in out and out.strip().endswith("ok")
