@@ -151,6 +151,24 @@ def test_formation_leader_arrives_and_pentagon_holds(experiments):
         assert m["leader_peak_speed"] < 0.4, run
 
 
+def test_formation_under_the_robotarium_profile(experiments):
+    """The same runs on the testbed's unicycles: the leader arrives, the virtual step keeps V,
+    no command exceeds a limit, nothing collides; the executed V's rises and the caps are
+    counted (not forbidden) and the pentagon is kept to centimetres."""
+    _, results = experiments
+    runs = results["formation"]["robotarium"]["runs"]
+    assert set(runs) == set(results["formation"]["runs"])
+    for run, m in runs.items():
+        assert m["legs_completed"] == 1, run
+        assert 10.0 < m["time_to_goal"] < 22.0, run
+        assert m["virtual_v_violations"] == 0, run
+        assert m["actuator_limit"] == 0 and m["too_close"] == 0, run
+        assert m["max_wheel_speed"] <= 12.5 and m["leader_peak_speed"] <= 0.2 + 1e-12, run
+        assert m["min_clearance"] > 0 and m["min_collider_distance"] > 0.135, run
+        assert m["formation_error_max"] < 0.05, run
+        assert m["capped_step_rate"] > 0 and isinstance(m["v_violations"], int), run
+
+
 # --- figures --------------------------------------------------------------------------------
 
 

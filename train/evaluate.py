@@ -144,8 +144,9 @@ def evaluate_controller(
     space = env.single_action_space
     certified = bool(kwargs.get("projection", True)) and qp is None
     # an uncertified controller may fling robots off (the episode then ends as diverged and
-    # its V rises are counted); numpy's overflow warnings on the way would only be noise
-    with np.errstate(all="warn" if certified else "ignore"):
+    # its V rises are counted); numpy's overflow warnings on the way would only be noise, and
+    # so would underflow anywhere (a narrow goal attractor's weight far from its goal)
+    with np.errstate(all="warn" if certified else "ignore", under="ignore"):
         agent.bind(env)
         metrics = rollout(env, lambda obs: agent.act(obs, space), seed, qp=qp)
     env.close()

@@ -118,6 +118,12 @@ class FormationPreservationEnv(RMPEnv):
     - ``params``: a ``rmp_gym.tasks.FormationParams`` for everything else.
     - ``reward``: a ``rmp_gym.envs.FormationRewardParams`` (the reward's weights).
     - ``render_mode``: ``None`` or ``"rgb_array"``.
+    - ``dynamics``: ``"double_integrator"`` (default) or ``"robotarium"``: the Robotarium
+      profile (unicycles driven through look-ahead points 0.05 m ahead, 0.2 m/s and 12.5 rad/s
+      per wheel applied outside the tree, forward Euler at 0.033 s; ``reset`` also takes
+      ``"heading"`` ``(5,)``; ``info`` adds the ``robotarium_*`` keys: poses, commands, V after
+      the virtual step, whether V rose on the executed motion, the robots whose caps bound
+      and the testbed's acceptance counts; docs/design.md §3.7).
     """
 
     core_class = FormationCore

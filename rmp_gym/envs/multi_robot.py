@@ -56,6 +56,8 @@ class MultiRobotCore(TaskCore):
                 f"num_neighbors must be an integer in [0, {n - 1}], got {num_neighbors!r}"
             )
         self.num_neighbors = int(num_neighbors)
+        if dynamics == "robotarium":  # near misses: a tenth of the metre-scale safety distance
+            self.cost_margin = 0.1 * params.safety_distance
         super().__init__(batch, params=params, dynamics=dynamics, **kwargs)
 
     @property
@@ -155,6 +157,12 @@ class MultiRobotGoalReachingEnv(RMPEnv):
     - ``params``: a ``rmp_gym.tasks.MultiRobotParams`` for everything else.
     - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
     - ``render_mode``: ``None`` or ``"rgb_array"``.
+    - ``dynamics``: ``"double_integrator"`` (default) or ``"robotarium"``: the Robotarium
+      profile (unicycles driven through look-ahead points 0.05 m ahead, 0.2 m/s and 12.5 rad/s
+      per wheel applied outside the tree, forward Euler at 0.033 s) on a metre-scale team
+      (``rmp_gym.tasks.multi_robot.robotarium_params``: ring radius 0.75 m, safety distance
+      0.2 m, success within 0.05 m at ≤ 0.05 m/s); ``reset`` also takes ``"heading"``
+      ``(N,)``; ``info`` adds the ``robotarium_*`` keys (docs/design.md §3.7).
     """
 
     core_class = MultiRobotCore
