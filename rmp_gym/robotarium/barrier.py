@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..qp import check_solver, solve_qp
+from ..qp_clf import QpLayer
 from ..tasks.base import all_pairs
 from .kinematics import look_ahead_point, si_to_uni, uni_to_si
 
@@ -28,14 +29,15 @@ from .kinematics import look_ahead_point, si_to_uni, uni_to_si
 _OCTAGON = np.stack([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)], axis=1)
 
 
-class UniBarrierCertificate:
+class UniBarrierCertificate(QpLayer):
     """The unicycle barrier certificate with boundary, for batches of teams.
 
     safety_radius (m), barrier_gain (γ), projection_distance (d, m), magnitude_limit (m/s):
     the testbed's defaults 0.12, 150, 0.03, 0.2; arena: ``(x_min, x_max, y_min, y_max)``
     (m); solver: the QP backend (``rmp_gym.qp.QP_SOLVERS``).  Call it on poses ``(B, N, 3)``
     and commands ``(B, N, 2)`` (the profile's ``command_filter``), or Robotarium-style with
-    ``robotarium(dxu (2, N), x (3, N))``.
+    ``robotarium(dxu (2, N), x (3, N))``.  A QP layer that filters commands, not a tree:
+    of ``QpLayer`` it uses the record of failed QPs (``pop_infeasible``).
     """
 
     def __init__(
@@ -51,7 +53,6 @@ class UniBarrierCertificate:
         self.gain, self.d = float(barrier_gain), float(projection_distance)
         self.limit, self.arena = float(magnitude_limit), tuple(float(a) for a in arena)
         self.solver = check_solver(solver)
-        self.infeasible_seen = np.zeros(0, dtype=bool)
 
     def constraints(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows ``A (C, 2N)`` and bounds ``b (C,)`` of ``A u ≤ b`` at look-ahead points
@@ -107,15 +108,8 @@ class UniBarrierCertificate:
         failed = np.zeros(len(vw), dtype=bool)
         for i in range(len(vw)):
             out[i], failed[i] = self.filter_team(poses[i], vw[i])
-        if len(self.infeasible_seen) != len(vw):
-            self.infeasible_seen = np.zeros(len(vw), dtype=bool)
-        self.infeasible_seen |= failed
+        self.record_infeasible(failed)
         return out
-
-    def pop_infeasible(self) -> np.ndarray:
-        """Which teams met an infeasible QP since the last call, then clear."""
-        seen, self.infeasible_seen = self.infeasible_seen, np.zeros(0, dtype=bool)
-        return seen
 
     def robotarium(self, dxu: np.ndarray, x: np.ndarray) -> np.ndarray:
         """The Robotarium's calling convention: commands ``(2, N)``, poses ``(3, N)``."""
