@@ -1,15 +1,15 @@
 """Safe-RL rollouts and metrics for any batched policy on an rmp_gym vector environment.
 
 ``rollout`` runs exactly one episode in each of B environments of a native vector env reset
-with one seed, so every controller evaluated with the same ``(episodes, seed)`` meets the
-same starts and goals.  Per episode it records success, collision, return, time to goal,
-the smallest clearance, the fraction of steps where the projection changed the nominal, the
-number of steps where V rose past the tolerance of docs/design.md §3.5 (``lyapunov_violations``) and
-where ``lyapunov_rate`` exceeded its bound, the safe-RL cost (``rmp_gym.envs.reward.safety_cost``:
-near misses and V rises), and, for the QP baselines, infeasible steps.  Under the Robotarium
-profile (``dynamics="robotarium"``) V rises are counted against the executed motion, and each
-episode also sums the testbed's acceptance counts and the steps where the speed and wheel
-caps bound (``ROBOTARIUM_SUMS``).
+with one seed (either autoreset mode), so every controller evaluated with the same
+``(episodes, seed)`` meets the same starts and goals.  Per episode it records success,
+collision, return, time to goal, the smallest clearance, the fraction of steps where the
+projection changed the nominal, the number of steps where V rose past the tolerance of
+docs/design.md §3.5 (``lyapunov_violations``) and where ``lyapunov_rate`` exceeded its bound,
+the safe-RL cost (``rmp_gym.envs.reward.safety_cost``: near misses and V rises), and, for the
+QP baselines, infeasible steps.  Under the Robotarium profile (``dynamics="robotarium"``) V
+rises are counted against the executed motion, and each episode also sums the testbed's
+acceptance counts and the steps where the speed and wheel caps bound (``ROBOTARIUM_SUMS``).
 """
 
 from __future__ import annotations
@@ -47,7 +47,9 @@ ROBOTARIUM_SUMS = (
 
 def step_info(info: dict, done: np.ndarray) -> dict:
     """The info of the step just taken, per env: under ``SAME_STEP`` autoreset an env that
-    finished reports its last step in ``info["final_info"]`` and its reset in ``info``."""
+    finished reports its last step in ``info["final_info"]`` and its reset in ``info``; under
+    ``NEXT_STEP`` ``info`` is the step's own (an env resets at its next step, after its
+    episode)."""
     final = info.get("final_info")
     out = {}
     for key, value in info.items():

@@ -140,8 +140,15 @@ def test_info_matches_the_state_and_the_task():
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
-def test_gymnasium_and_sb3_checkers_pass(env_id, kwargs):
+def test_gymnasium_and_sb3_checkers_pass(env_id, kwargs, monkeypatch):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    from rmp_gym.envs import rendering
+
+    # Gymnasium's checker makes every declared render mode, "human" included: let it draw
+    # its window with the test session's non-interactive backend (tests/test_envs_render.py)
+    monkeypatch.setattr(rendering, "check_display", lambda: None)
+    monkeypatch.setattr("matplotlib.pyplot.pause", lambda interval: None)
 
     env = gym.make(env_id, **kwargs)
     with warnings.catch_warnings():
@@ -157,7 +164,7 @@ def test_make_vec_gives_the_native_vector_env(env_id, kwargs, request):
     env = gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point", **kwargs)
     pos_shape, goal_shape, obs_size, act_size = shapes(env, request.node.callspec.id)
     assert isinstance(env.unwrapped, RMPVectorEnv)
-    assert env.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    assert env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP  # Gymnasium's default
     assert env.unwrapped.max_episode_steps == RECORDS[env_id].max_episode_steps
     assert env.observation_space.shape == (3, obs_size)
     assert env.action_space.shape == (3, act_size)
@@ -178,7 +185,9 @@ def test_vector_env_truncates_itself_and_autoresets_in_the_same_step():
         num_envs=4,
         vectorization_mode="vector_entry_point",
         max_episode_steps=5,
+        autoreset_mode=AutoresetMode.SAME_STEP,
     )
+    assert env.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
     obs, info = env.reset(seed=1)
     for k in range(5):
         obs, reward, term, trunc, info = env.step(np.zeros((4, 2), np.float32))
@@ -213,8 +222,10 @@ def test_vector_partial_reset_with_mask():
             np.testing.assert_array_equal(x[i], y[i])
 
 
-def test_single_env_matches_vector_env_of_one():
-    """Step by step, through a truncation: obs, reward, flags and every info value."""
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_single_env_matches_vector_env_of_one(mode):
+    """Step by step, through truncations and autoresets: obs, reward, flags and every info
+    value (a single env reset where the vector env autoresets)."""
     for param in REGISTERED:
         env_id, kwargs = param.values
         single = gym.make(env_id, max_episode_steps=12, **kwargs)
@@ -223,6 +234,7 @@ def test_single_env_matches_vector_env_of_one():
             num_envs=1,
             vectorization_mode="vector_entry_point",
             max_episode_steps=12,
+            autoreset_mode=mode,
             **kwargs,
         )
         obs_a, info_a = single.reset(seed=5)
@@ -235,17 +247,24 @@ def test_single_env_matches_vector_env_of_one():
 
         np.testing.assert_array_equal(obs_a, obs_b[0])
         same_info(info_a, info_b)
+        done = False
         for _ in range(30):
             action = rng.uniform(-1.2, 1.2, single.action_space.shape).astype(np.float32)
-            obs_a, rew_a, term_a, trunc_a, info_a = single.step(action)
             obs_b, rew_b, term_b, trunc_b, info_b = vector.step(action[None])
+            if done and mode == AutoresetMode.NEXT_STEP:  # this step resets, ignoring action
+                obs_a, info_a = single.reset()
+                rew_a, term_a, trunc_a = 0.0, False, False
+            else:
+                obs_a, rew_a, term_a, trunc_a, info_a = single.step(action)
             assert rew_a == rew_b[0] and term_a == term_b[0] and trunc_a == trunc_b[0]
-            if term_a or trunc_a:
+            done = term_a or trunc_a
+            if done and mode == AutoresetMode.SAME_STEP:
                 np.testing.assert_array_equal(obs_a, info_b["final_obs"][0])
                 same_info(info_a, info_b["final_info"])
                 obs_a, info_a = single.reset()
             np.testing.assert_array_equal(obs_a, obs_b[0])
             same_info(info_a, info_b)
+        assert ("final_obs" in info_b) == (done and mode == AutoresetMode.SAME_STEP)
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS)

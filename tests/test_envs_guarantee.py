@@ -7,6 +7,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.vector import AutoresetMode
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -81,29 +82,42 @@ def run_single(env_id, kwargs, policy, steps, seed=0) -> Tally:
     return tally
 
 
+TALLIED = ("lyapunov", "lyapunov_rate", "lyapunov_rate_bound", "collision", "cost")
+
+
 def step_info(info, done):
-    """The step's own info per env (a finished env's is in ``final_info``)."""
-    out = {
-        k: np.array(info[k])
-        for k in ("lyapunov", "lyapunov_rate", "lyapunov_rate_bound", "collision", "cost")
-    }
+    """The step's own info per env (a finished env's is in ``final_info``: SAME_STEP)."""
+    out = {k: np.array(info[k]) for k in TALLIED}
     if done.any():
         for k in out:
             out[k][done] = info["final_info"][k][done]
     return out
 
 
-def run_vector(env_id, kwargs, policy, steps, num_envs=6, seed=0) -> Tally:
-    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+def run_vector(
+    env_id, kwargs, policy, steps, num_envs=6, seed=0, mode=AutoresetMode.SAME_STEP
+) -> Tally:
+    env = gym.make_vec(
+        env_id,
+        num_envs=num_envs,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=mode,
+        **kwargs,
+    )
     rng = np.random.default_rng(seed)
     _, info = env.reset(seed=seed)
     tally, dim = Tally(), env.single_action_space.shape[0]
+    done = np.zeros(num_envs, dtype=bool)
     for _ in range(steps):
         v = info["lyapunov"].copy()
         velocity = info["velocity"].reshape(num_envs, -1)
         actions = np.stack([policy(rng, velocity[i], dim) for i in range(num_envs)])
         _, _, term, trunc, info = env.step(actions.astype(np.float32))
-        tally.add(v, step_info(info, term | trunc))
+        if mode == AutoresetMode.SAME_STEP:
+            tally.add(v, step_info(info, term | trunc))
+        elif not done.all():  # NEXT_STEP: an env that finished last step resets now
+            tally.add(v[~done], {k: np.asarray(info[k])[~done] for k in TALLIED})
+        done = term | trunc
     env.close()
     return tally
 
@@ -138,13 +152,19 @@ def test_ten_robot_default_env_certificate_holds():
     )
 
 
-def test_short_episodes_with_autoreset_certificate_holds():
+@pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP])
+def test_short_episodes_with_autoreset_certificate_holds(mode):
     """Many autoresets (episodes of 7 steps): a reset's V is never compared with the last."""
-    assert_certified(
-        run_vector(
-            "rmp_gym/GoalReaching2D-v0", {"max_episode_steps": 7}, random_policy, 60, num_envs=5
-        )
+    tally = run_vector(
+        "rmp_gym/GoalReaching2D-v0",
+        {"max_episode_steps": 7},
+        random_policy,
+        60,
+        num_envs=5,
+        mode=mode,
     )
+    assert_certified(tally)
+    assert tally.steps == 5 * (60 if mode == AutoresetMode.SAME_STEP else 60 - 60 // 8)
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.vector import AutoresetMode
 from registry_cases import REGISTERED
 
 import rmp_gym  # noqa: F401
@@ -73,9 +74,55 @@ def test_seeding_is_reproducible_and_attributes_are_shared():
         a.set_attr("foo", 1, indices=[0])
 
 
-def test_adapter_rejects_next_step_autoreset():
-    sync = gym.make_vec("rmp_gym/GoalReaching2D-v0", num_envs=2, vectorization_mode="sync")
-    with pytest.raises(ValueError, match="SAME_STEP"):
+def sb3_stream(venv, steps=12):
+    """Everything SB3 sees of ``steps`` random steps: observations, rewards, dones, terminal
+    observations, the steps' and the resets' V."""
+    env = SB3VecEnv(venv, seed=0)
+    out = [env.reset()]
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        obs, rewards, dones, infos = env.step(rng.uniform(-1, 1, (3, 2)).astype(np.float32))
+        terminal = [i.get("terminal_observation", np.zeros(9, np.float32)) for i in infos]
+        out += [obs, rewards, dones, np.stack(terminal)]
+        out += [np.array([i["lyapunov"] for i in infos])]
+        out += [np.array([i["lyapunov"] for i in env.reset_infos])]
+    assert sum(dones.sum() for dones in out[3::6]) >= 6  # episodes ended and restarted
+    return out
+
+
+@pytest.mark.parametrize("vectorization", ["vector_entry_point", "sync"])
+def test_both_autoreset_modes_give_sb3_the_same_stream(vectorization):
+    """SB3's semantics over NEXT_STEP (the default) and SAME_STEP, native or Gymnasium's
+    SyncVectorEnv: the same observations, rewards, dones and infos step for step."""
+
+    def make(mode):
+        if vectorization == "sync":
+            kwargs = {"vector_kwargs": {"autoreset_mode": mode}}
+        else:
+            kwargs = {"autoreset_mode": mode}
+        return gym.make_vec(
+            "rmp_gym/GoalReaching2D-v0",
+            num_envs=3,
+            vectorization_mode=vectorization,
+            max_episode_steps=5,
+            **kwargs,
+        )
+
+    ours = sb3_stream(make(AutoresetMode.NEXT_STEP))
+    theirs = sb3_stream(make(AutoresetMode.SAME_STEP))
+    assert len(ours) == len(theirs)
+    for a, b in zip(ours, theirs):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_adapter_rejects_disabled_autoreset():
+    sync = gym.make_vec(
+        "rmp_gym/GoalReaching2D-v0",
+        num_envs=2,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED},
+    )
+    with pytest.raises(ValueError, match="NEXT_STEP or SAME_STEP"):
         SB3VecEnv(sync)
 
 

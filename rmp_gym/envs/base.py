@@ -2,7 +2,7 @@
 
 Concrete environments (one module per task) subclass both and set ``core_class``; the env
 classes add only Gymnasium's conventions: spaces, seeding, Python scalars for the single env,
-the vector ``info`` format and same-step autoreset for the vector env, and rendering.
+the vector ``info`` format and the autoreset modes for the vector env, and rendering.
 """
 
 from __future__ import annotations
@@ -11,33 +11,51 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .core import TaskCore, single_info
 
-RENDER_MODES = ["rgb_array"]
+#: Render modes of the single env (``"human"``: a matplotlib window) and of the vector env.
+RENDER_MODES = ["human", "rgb_array"]
+VECTOR_RENDER_MODES = ["rgb_array"]
+#: The vector envs' autoreset modes; the first is the default.
+AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
 
 
-def _check_render_mode(render_mode):
-    if render_mode is not None and render_mode not in RENDER_MODES:
-        raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+def _check_render_mode(render_mode, modes):
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"render_mode must be None or one of {modes}, got {render_mode!r}")
+
+
+def _is_seed(seed) -> bool:
+    return isinstance(seed, int | np.integer) and not isinstance(seed, bool) and seed >= 0
 
 
 class RMPEnv(gym.Env):
-    """One instance of a task (a ``TaskCore`` of batch one); see the concrete subclasses."""
+    """One instance of a task (a ``TaskCore`` of batch one); see the concrete subclasses.
+
+    ``render_mode="human"`` shows every ``reset`` and ``step`` in a matplotlib window (at
+    ``metadata["render_fps"]``); it needs a display and raises ``RuntimeError`` at make time
+    without one.  ``"rgb_array"``: ``render()`` returns the frame, ``uint8 (H, W, 3)``.
+    """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": 20}
     core_class: type[TaskCore]
+    _renderer = None  # here, not only in __init__: closing a half-made env must work
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any):
-        _check_render_mode(render_mode)
+        _check_render_mode(render_mode, RENDER_MODES)
+        if render_mode == "human":
+            from . import rendering
+
+            rendering.check_display()
         self.core = self.core_class(1, **kwargs)
         self.observation_space = self.core.observation_space
         self.action_space = self.core.action_space
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.core.dt))}
-        self._renderer = None
         if render_mode is not None:
             from .rendering import History
 
@@ -52,11 +70,15 @@ class RMPEnv(gym.Env):
         super().reset(seed=seed)
         index = np.zeros(1, dtype=np.int64)
         self.core.reset(self.np_random, index, options)
+        if self.render_mode == "human":
+            self.render()
         return self.core.observe()[0], single_info(self.core.reset_info(index))
 
     def step(self, action):
         a = self.core.check_action(action, None)
         reward, terminated, _, info = self.core.step(a)
+        if self.render_mode == "human":
+            self.render()
         return (
             self.core.observe()[0],
             float(reward[0]),
@@ -66,8 +88,14 @@ class RMPEnv(gym.Env):
         )
 
     def render(self):
+        """The frame (``"rgb_array"``), or ``None`` after showing it (``"human"``)."""
         renderer = _renderer(self)
-        return None if renderer is None else renderer.draw(0)
+        if renderer is None:
+            return None
+        if self.render_mode == "human":
+            renderer.show(0, self.metadata["render_fps"])
+            return None
+        return renderer.draw(0)
 
     def close(self):
         if self._renderer is not None:
@@ -78,27 +106,51 @@ class RMPEnv(gym.Env):
 class RMPVectorEnv(VectorEnv):
     """``num_envs`` instances of a task in one batched simulation; see the subclasses.
 
-    Autoreset is ``SAME_STEP``: an instance that terminates or truncates is reset within the
-    same ``step``; its last observation is in ``info["final_obs"]`` and its last ``info`` in
-    ``info["final_info"]`` (each with a ``"_final_obs"`` / ``"_final_info"`` mask), and the
-    returned observation and ``info`` are those of the new episode.
+    Autoreset, chosen by ``autoreset_mode`` and reported in ``metadata["autoreset_mode"]``:
+
+    - ``AutoresetMode.NEXT_STEP`` (the default, as in Gymnasium): a step that terminates or
+      truncates an instance returns its last observation and ``info``; the next ``step``
+      resets it (its action is ignored) and returns the new episode's first observation and
+      reset ``info``, with reward 0 and ``terminated = truncated = False``.
+    - ``AutoresetMode.SAME_STEP``: an instance that terminates or truncates is reset within
+      the same ``step``; its last observation is in ``info["final_obs"]`` and its last
+      ``info`` in ``info["final_info"]`` (each with a ``"_final_obs"`` / ``"_final_info"``
+      mask), and the returned observation and ``info`` are those of the new episode.
+
+    Seeding (``reset(seed=...)``): an int seeds one generator for the whole batch, from which
+    every instance's starts and goals are drawn in turn (not Gymnasium's ``seed + i`` per
+    sub-env); a list of ``num_envs`` seeds (ints or ``None``) gives each instance a generator
+    of its own, so that instance ``i`` plays the episodes, autoresets included, of a single env
+    reset with ``seed[i]`` (``None`` keeps the instance's generator).  The next int seed goes
+    back to one generator.
     """
 
     metadata = {
         "render_modes": RENDER_MODES,
         "render_fps": 20,
-        "autoreset_mode": AutoresetMode.SAME_STEP,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
     core_class: type[TaskCore]
+    _renderer = None  # here, not only in __init__: closing a half-made env must work
 
     def __init__(
         self,
         num_envs: int = 1,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **kwargs: Any,
     ):
-        _check_render_mode(render_mode)
+        _check_render_mode(render_mode, VECTOR_RENDER_MODES)
+        try:
+            autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            autoreset_mode = None
+        if autoreset_mode not in AUTORESET_MODES:
+            raise ValueError(
+                f"autoreset_mode must be one of {[m.name for m in AUTORESET_MODES]} "
+                "(gymnasium.vector.AutoresetMode)"
+            )
         if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if max_episode_steps is None:  # made directly, not by gymnasium.make_vec
@@ -111,8 +163,14 @@ class RMPVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.render_mode = render_mode
-        self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.core.dt))}
-        self._renderer = None
+        self.autoreset_mode = autoreset_mode
+        self.metadata = {
+            **self.metadata,
+            "render_fps": max(1, round(1.0 / self.core.dt)),
+            "autoreset_mode": autoreset_mode,
+        }
+        self._rngs = None  # one generator per instance after a list of seeds, else None
+        self._pending = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: reset at next step
         if render_mode is not None:
             from .rendering import History
 
@@ -123,13 +181,16 @@ class RMPVectorEnv(VectorEnv):
         """The underlying task (``rmp_gym.tasks``), batch ``num_envs``."""
         return self.core.task
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Reset every instance (or those of ``options["reset_mask"]``); ``options`` may hold
+    def reset(self, *, seed: int | list | None = None, options: dict | None = None):
+        """Reset every instance (or those of ``options["reset_mask"]``).
+
+        seed: an int (one generator for the batch), a list of ``num_envs`` ints or ``None``
+        (one generator per instance; see the class docstring) or ``None``; options: may hold
         ``start``, ``start_velocity`` and ``goal``, each of one instance's shape (applied to
-        every reset instance) or with a leading ``num_envs`` axis."""
-        if seed is not None and not isinstance(seed, int | np.integer):
-            raise ValueError(f"seed must be an int (one seed for the whole batch), got {seed!r}")
-        super().reset(seed=None if seed is None else int(seed))
+        every reset instance) or with a leading ``num_envs`` axis, and ``reset_mask``, a bool
+        array ``(num_envs,)``.  Returns observations ``(num_envs, obs_dim)`` and the vector
+        ``info`` of the reset instances.
+        """
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if mask is None:
@@ -138,6 +199,7 @@ class RMPVectorEnv(VectorEnv):
         if mask.shape != (self.num_envs,) or mask.dtype != bool:
             raise ValueError(f"reset_mask must be a bool array of shape ({self.num_envs},)")
         index = np.flatnonzero(mask)
+        seeds = self._check_seed(seed)
         # Options with a leading num_envs axis are restricted to the instances being reset.
         for key, value in list(options.items()):
             arr = np.asarray(value)
@@ -148,18 +210,41 @@ class RMPVectorEnv(VectorEnv):
                 and arr.shape[1:] in (self.core.position_shape, self.core.goal_shape)
             ):
                 options[key] = arr[index]
-        self.core.reset(self.np_random, index, options)
+        if seeds is None:
+            super().reset(seed=None if seed is None else int(seed))
+            if seed is not None:
+                self._rngs = None
+        else:
+            self._seed_instances(seeds, index)
+        self.core.reset(self._generators(index), index, options)
+        self._pending[index] = False
         obs = self.core.observe()
         info = self._vector_info(self.core.reset_info(index), index)
         return obs, info
 
     def step(self, actions):
+        """One control period of every instance, autoresetting as ``autoreset_mode`` says.
+
+        actions: ``(num_envs, *action_shape)``.  Returns observations ``(num_envs, obs_dim)``,
+        rewards, ``terminated`` and ``truncated`` ``(num_envs,)`` and the vector ``info``.
+        """
         a = self.core.check_action(actions, self.num_envs)
-        reward, terminated, truncated, info = self.core.step(a)
+        restart = np.flatnonzero(self._pending)
+        reward, terminated, truncated, info = self.core.step(a, restart)
+        reward = reward.astype(np.float64)
+        if len(restart):  # NEXT_STEP: the instances that finished last step start anew
+            self._restart(restart)
+            reward[restart] = 0.0
+            terminated[restart] = truncated[restart] = False
         obs = self.core.observe()
         info = self._vector_info(info, None)
+        if len(restart):
+            for key, value in self.core.reset_info(restart).items():
+                info[key][restart] = value
         done = terminated | truncated
-        if done.any():
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._pending = done
+        elif done.any():
             index = np.flatnonzero(done)
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in index:
@@ -169,14 +254,49 @@ class RMPVectorEnv(VectorEnv):
                 if not key.startswith("_"):
                     final_info[key] = value.copy()
                     final_info["_" + key] = done.copy()
-            self.core.reset(self.np_random, index, None)
+            self._restart(index)
             fresh = self.core.reset_info(index)
             obs[index] = self.core.observe(index)
             for key, value in fresh.items():
                 info[key][index] = value
             info["final_obs"], info["_final_obs"] = final_obs, done.copy()
             info["final_info"], info["_final_info"] = final_info, done.copy()
-        return obs, reward.astype(np.float64), terminated, truncated, info
+        return obs, reward, terminated, truncated, info
+
+    def _restart(self, index: np.ndarray):
+        """Autoreset instances ``index``: new episodes from their generators, no options."""
+        self.core.reset(self._generators(index), index, None)
+
+    def _check_seed(self, seed) -> list | None:
+        """``seed`` validated: ``None`` for an int or ``None``, else the list of seeds."""
+        if seed is None or _is_seed(seed):
+            return None
+        if (
+            isinstance(seed, list | tuple | np.ndarray)
+            and len(seed) == self.num_envs
+            and all(s is None or _is_seed(s) for s in seed)
+        ):
+            return list(seed)
+        raise ValueError(
+            "seed must be a non-negative int (one generator for the batch), None, or a list of "
+            f"{self.num_envs} such ints or None (one generator per instance), got {seed!r}"
+        )
+
+    def _seed_instances(self, seeds: list, index: np.ndarray):
+        """Per-instance generators: ``seeds[i]`` for each reset instance ``i`` (``None``: its
+        generator as it is); instances without one of their own get one spawned from the
+        batch generator."""
+        if self._rngs is None:
+            self._rngs = self.np_random.spawn(self.num_envs)
+        for i in index:
+            if seeds[i] is not None:
+                self._rngs[i] = seeding.np_random(int(seeds[i]))[0]
+
+    def _generators(self, index: np.ndarray):
+        """What instances ``index`` draw their episodes from (see ``TaskCore.reset``)."""
+        if self._rngs is None:
+            return self.np_random
+        return [self._rngs[i] for i in index]
 
     def _vector_info(self, values: dict, index) -> dict:
         """Gymnasium's vector ``info``: ``(num_envs, ...)`` arrays with ``"_key"`` masks."""

@@ -167,6 +167,8 @@ class TaskCore(ABC):
         self.t, self.V = np.zeros(self.batch), np.zeros(self.batch)
         self.steps = np.zeros(self.batch, dtype=np.int64)
         self.ready = np.zeros(self.batch, dtype=bool)
+        # each instance's episode start (q, q̇, V): where step(restart=...) integrates it from
+        self.start_state = (np.zeros_like(self.q), np.zeros_like(self.qd), np.zeros(self.batch))
         low, high = self.observation_bounds()
         self.observation_space = spaces.Box(
             low.astype(np.float32), high.astype(np.float32), dtype=np.float32
@@ -257,14 +259,17 @@ class TaskCore(ABC):
         return np.clip(a, -1.0, 1.0).reshape(self.batch, G, 2)
 
     # -- reset ----------------------------------------------------------------------------
-    def reset(self, rng: np.random.Generator, index: np.ndarray, options: dict | None):
-        """Start new episodes in instances ``index`` (int array): sample starts and goals from
-        ``rng``, then apply ``options`` (``start``, ``start_velocity``, ``goal``; under the
-        Robotarium profile ``heading``, the robots' headings ``(N,)`` in rad, sampled
+    def reset(self, rng, index: np.ndarray, options: dict | None):
+        """Start new episodes in instances ``index`` (int array ``(n,)``): sample starts and
+        goals from ``rng``, then apply ``options`` (``start``, ``start_velocity``, ``goal``;
+        under the Robotarium profile ``heading``, the robots' headings ``(N,)`` in rad, sampled
         uniformly otherwise).
 
-        Everything is validated before anything changes: a bad option raises ``ValueError``
-        and leaves every instance as it was.
+        ``rng``: one ``np.random.Generator`` for all ``n`` instances (they draw from it in
+        turn, in one call of ``task.sample``), or a sequence of ``n`` generators, one per
+        instance, each drawing that instance's episode as a batch of one would (a single env
+        with that generator draws the same episode).  Everything is validated before anything
+        changes: a bad option raises ``ValueError`` and leaves every instance as it was.
         """
         options = dict(options or {})
         unknown = set(options) - set(self.reset_options)
@@ -275,7 +280,7 @@ class TaskCore(ABC):
         n = len(index)
         if n == 0:
             return
-        q, qd, goal = self.task.sample(rng, n)
+        q, qd, goal = self._draw(rng, self.task.sample, n)
         if "start" in options:
             start = self._one_per_instance("start", options["start"], self.position_shape, n)
             q = start.reshape(n, -1)
@@ -296,7 +301,7 @@ class TaskCore(ABC):
                     "heading", options["heading"], (self.num_robots,), n
                 )
             else:
-                heading = self.dynamics.sample_heading(rng, n)
+                heading = self._draw(rng, self.dynamics.sample_heading, n)
         self.task.check_start(q, qd)
         self.task.check_goal(goal)
         self.task.set_goals(goal, index)
@@ -305,9 +310,22 @@ class TaskCore(ABC):
         self.q[index], self.qd[index] = q, qd
         self.t[index], self.steps[index] = 0.0, 0
         self.V[index] = self._subtree(index).lyapunov(q, qd)
+        self.start_state[0][index], self.start_state[1][index] = q, qd
+        self.start_state[2][index] = self.V[index]
         self.ready[index] = True
         if self.recorder is not None:
             self.recorder.reset(index, self.task.positions(q), self.V[index])
+
+    @staticmethod
+    def _draw(rng, draw, n: int):
+        """``draw(rng, n)`` (arrays with a leading ``n`` axis, or a tuple of them) from one
+        generator, or ``draw(g, 1)`` from each of a sequence of ``n``, concatenated."""
+        if isinstance(rng, np.random.Generator):
+            return draw(rng, n)
+        parts = [draw(g, 1) for g in rng]
+        if isinstance(parts[0], tuple):
+            return tuple(np.concatenate(arrays) for arrays in zip(*parts))
+        return np.concatenate(parts)
 
     def reset_info(self, index: np.ndarray) -> dict:
         """The ``info`` arrays of instances ``index`` at their current (start) state; the
@@ -339,7 +357,7 @@ class TaskCore(ABC):
         return self.task.tree.take(np.asarray(index))
 
     # -- step -----------------------------------------------------------------------------
-    def step(self, action: np.ndarray):
+    def step(self, action: np.ndarray, restart: np.ndarray | None = None):
         """One control period of every instance with a checked action ``(B, G, 2)``.
 
         Returns ``(reward, terminated, truncated, info)`` as arrays ``(B,)`` and a dict of
@@ -347,11 +365,21 @@ class TaskCore(ABC):
         only possible without the projection); ``truncated``: ``max_episode_steps`` reached.
         Under the Robotarium profile the tree's step is the virtual one and the state after
         it is the one the testbed executes (``RobotariumDynamics.execute``).
+
+        ``restart``: indices ``(m,)`` of finished instances that the caller resets right after
+        this step (next-step autoreset).  Their last state may be a contact or a divergence
+        that cannot be integrated, so they are integrated from their episode's start instead;
+        whatever this step reports or leaves for them is meaningless until they are reset.
         """
         if not self.ready.all():
             raise RuntimeError("call reset() before step()")
         task = self.task
-        r = task.step(self.q, self.qd, self.t, action, lyapunov=self.V)
+        q, qd, t, V = self.q, self.qd, self.t, self.V
+        if restart is not None and len(restart):
+            q, qd, t, V = q.copy(), qd.copy(), t.copy(), V.copy()
+            q[restart], qd[restart], V[restart] = (s[restart] for s in self.start_state)
+            t[restart] = 0.0
+        r = task.step(q, qd, t, action, lyapunov=V)
         profile = {}
         if self.dynamics is not None:
             r, profile = self.dynamics.execute(r)
@@ -372,7 +400,7 @@ class TaskCore(ABC):
                 f"{bad.tolist()}; the state is unchanged"
             )
         success = task.success(r.q, r.qd)
-        reward = self.reward(self.q, r.q, success)
+        reward = self.reward(q, r.q, success)
         collision = r.min_clearance <= 0.0
         # only an uncertified controller gets here: a near-contact fling sent a robot off
         escaped = ~((np.abs(r.q) < ESCAPE).all(axis=1) & (np.abs(r.qd) < ESCAPE).all(axis=1))

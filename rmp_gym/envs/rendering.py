@@ -1,10 +1,11 @@
-"""``rgb_array`` frames with matplotlib's Agg canvas (no display, no pyplot state).
+"""Frames drawn with matplotlib's Agg canvas, returned (``rgb_array``) or shown (``human``).
 
 A frame shows the arena, the obstacles, every robot (a disc of its safety radius) with its
 trail, the goals (crosses in the colour of their robot), the formation's edges, and below the
 arena a strip of the root Lyapunov function V over the episode, which the certificate keeps
-non-increasing.  Nothing here is imported or allocated unless an env has
-``render_mode="rgb_array"``.
+non-increasing.  ``rgb_array`` needs no display and no pyplot state; ``human`` shows the same
+frame in a pyplot window, which needs an interactive matplotlib backend.  Nothing here is
+imported or allocated unless an env has a render mode.
 """
 
 from __future__ import annotations
@@ -13,6 +14,23 @@ import numpy as np
 
 WIDTH, HEIGHT, DPI = 512, 640, 100
 TRAIL = 2000  # most points of a trail kept per robot
+
+
+def check_display() -> None:
+    """Raise ``RuntimeError`` unless matplotlib can open a window (``render_mode="human"``)."""
+    import matplotlib
+    import matplotlib.pyplot  # noqa: F401  (resolves the backend: Agg when there is no display)
+    from matplotlib.backends import BackendFilter, backend_registry
+
+    backend = matplotlib.get_backend()
+    if backend.lower() in backend_registry.list_builtin(BackendFilter.NON_INTERACTIVE):
+        raise RuntimeError(
+            f"render_mode='human' needs a display, but matplotlib's backend is {backend!r} "
+            "(no display was found, or MPLBACKEND names a non-interactive backend). Use "
+            "render_mode='rgb_array' (frames from render(); videos with "
+            "gymnasium.wrappers.RecordVideo), or set DISPLAY to your display and MPLBACKEND "
+            "to an interactive backend such as TkAgg or QtAgg."
+        )
 
 
 class History:
@@ -53,6 +71,7 @@ class Renderer:
 
         cmap = mpl.colormaps["tab10"]
         self.colors = [cmap(i % 10) for i in range(core.num_robots)]
+        self.window, self.image = None, None  # the pyplot window of render_mode="human"
 
     def draw(self, i: int) -> np.ndarray:
         from matplotlib.patches import Circle, Rectangle
@@ -137,5 +156,25 @@ class Renderer:
         frame = np.asarray(self.canvas.buffer_rgba())[..., :3]
         return np.ascontiguousarray(frame)
 
+    def show(self, i: int, fps: float) -> None:
+        """Draw instance ``i`` into a pyplot window (made, or made again, as needed) and let
+        the window show it for ``1 / fps`` seconds."""
+        import matplotlib.pyplot as plt
+
+        frame = self.draw(i)
+        if self.window is None or not plt.fignum_exists(self.window.number):
+            self.window = plt.figure("rmp_gym", figsize=(WIDTH / DPI, HEIGHT / DPI), dpi=DPI)
+            ax = self.window.add_axes((0, 0, 1, 1))
+            ax.set_axis_off()
+            self.image = ax.imshow(frame)
+        else:
+            self.image.set_data(frame)
+        plt.pause(1.0 / fps)
+
     def close(self):
         self.figure.clear()
+        if self.window is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self.window)
+            self.window = None

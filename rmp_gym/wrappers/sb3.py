@@ -1,11 +1,16 @@
-"""A Stable-Baselines3 ``VecEnv`` over a native Gymnasium vector environment.
+"""A Stable-Baselines3 ``VecEnv`` over a Gymnasium vector environment.
 
-SB3 does not accept a ``gymnasium.vector.VectorEnv``.  ``SB3VecEnv`` presents one (made with
-``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``, whose autoreset mode is
-``SAME_STEP``) to SB3 with SB3's semantics: ``step`` returns ``(obs, rewards, dones, infos)``
-with one ``info`` dict per environment; a finished environment's dict is its last step's
-``info`` plus ``"terminal_observation"`` and ``"TimeLimit.truncated"``, the returned
-observation is the first of its next episode, and the reset ``info`` is in ``reset_infos``.
+SB3 does not accept a ``gymnasium.vector.VectorEnv``.  ``SB3VecEnv`` presents one (best the
+native one, ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``; any vector env
+with autoreset mode ``NEXT_STEP`` or ``SAME_STEP`` works) to SB3 with SB3's semantics: ``step``
+returns ``(obs, rewards, dones, infos)`` with one ``info`` dict per environment; a finished
+environment's dict is its last step's ``info`` plus ``"terminal_observation"`` and
+``"TimeLimit.truncated"``, the returned observation is the first of its next episode, and the
+reset ``info`` is in ``reset_infos``.  Under ``SAME_STEP`` these come from the step's
+``final_obs`` and ``final_info``; under ``NEXT_STEP`` the adapter resets the finished
+environments at once (``reset(options={"reset_mask": dones})``), so SB3 never sees the
+resetting step.  Both give the same episodes: the native env draws a new episode from the
+same generator either way.
 
     import gymnasium as gym, rmp_gym
     from rmp_gym.wrappers.sb3 import SB3VecEnv
@@ -47,7 +52,8 @@ def _split_info(info: dict, n: int, skip=("final_obs", "final_info")) -> list[di
 
 
 class SB3VecEnv(VecEnv):
-    """Stable-Baselines3 view of a native Gymnasium vector env with ``SAME_STEP`` autoreset.
+    """Stable-Baselines3 view of a Gymnasium vector env (autoreset ``NEXT_STEP`` or
+    ``SAME_STEP``).
 
     venv: the vector environment (``num_envs`` instances); seed: the seed of the first
     ``reset`` (``None``: unseeded, or whatever ``seed()`` sets later).
@@ -55,13 +61,12 @@ class SB3VecEnv(VecEnv):
 
     def __init__(self, venv: gym.vector.VectorEnv, seed: int | None = None):
         mode = venv.metadata.get("autoreset_mode")
-        if mode != AutoresetMode.SAME_STEP:
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
             raise ValueError(
-                "SB3VecEnv needs a vector env with AutoresetMode.SAME_STEP (the rmp_gym vector "
-                f"envs have it; make them with vectorization_mode='vector_entry_point'), got "
-                f"{mode!r}"
+                "SB3VecEnv needs a vector env with AutoresetMode.NEXT_STEP or SAME_STEP (the "
+                f"rmp_gym vector envs offer both), got {mode!r}"
             )
-        self.venv = venv
+        self.venv, self.autoreset_mode = venv, mode
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         if seed is not None:
             self.seed(seed)
@@ -86,10 +91,17 @@ class SB3VecEnv(VecEnv):
         dones = terminated | truncated
         infos = _split_info(info, self.num_envs)
         if dones.any():
-            final_infos = _split_info(info.get("final_info", {}), self.num_envs)
-            final_obs = info.get("final_obs")
+            if self.autoreset_mode == AutoresetMode.SAME_STEP:
+                final_obs = info["final_obs"]
+                final_infos = _split_info(info["final_info"], self.num_envs)
+                reset_infos = infos
+            else:
+                final_obs, final_infos = obs, infos
+                new_obs, reset_info = self.venv.reset(options={"reset_mask": dones})
+                obs = np.where(dones.reshape(-1, *[1] * (obs.ndim - 1)), new_obs, obs)
+                reset_infos = _split_info(reset_info, self.num_envs)
             for i in np.flatnonzero(dones):
-                self.reset_infos[i] = infos[i]
+                self.reset_infos[i] = reset_infos[i]
                 infos[i] = final_infos[i]
                 infos[i]["terminal_observation"] = final_obs[i]
         for i in range(self.num_envs):
