@@ -29,6 +29,11 @@ class Agent(ABC):
         observation (the decentralized one reads every robot's state) keep it."""
         return None
 
+    def check_env(self, env) -> None:
+        """Raise ``ValueError`` if this agent cannot act in ``env`` (a trained agent in an
+        env other than its own); scripted agents act in any."""
+        return None
+
 
 class ScriptedAgent(Agent):
     """Zero action over a built-in nominal: exactly the paper's controller of that name."""

@@ -33,6 +33,11 @@ class DecentralizedAgent(Agent):
     def bind(self, env) -> None:
         self.core = env.unwrapped.core
 
+    def check_env(self, env) -> None:
+        """Any team size of the env it was trained on, no other env."""
+        if env.spec is None or env.spec.id != self.env_id:
+            raise ValueError(f"agent {self.name!r} was trained on {self.env_id}, not {env.spec}")
+
     def act(self, obs, action_space):
         """The team's actions ``(B, 2N)`` from every robot's own observation."""
         if self.core is None:
@@ -45,11 +50,21 @@ class DecentralizedAgent(Agent):
 
 
 def load_decentralized(path, name: str = "decentralized") -> DecentralizedAgent:
-    """Load a folder written by ``python -m train.marl``.  Runs pickled code: trusted only."""
+    """Load a folder written by ``python -m train.marl``.  Runs pickled code: trusted only.
+
+    Its observation statistics load onto the shared-policy VecEnv it was trained on (one
+    team of the recorded env)."""
+    from rmp_gym.envs.multi_robot import MultiRobotCore
+    from rmp_gym.marl.sb3 import SharedPolicyVecEnv
+
     record = json.loads((Path(path) / "agent.json").read_text())
     if record.get("kind") != "decentralized":
         raise ValueError(f"{path} holds no decentralized agent (agent.json has no kind)")
-    return DecentralizedAgent(load_agent(path, name=name), record["num_neighbours"], name)
+    spec, k = record["env_spec"], record["num_neighbours"]
+    venv = SharedPolicyVecEnv(
+        MultiRobotCore, 1, spec["max_episode_steps"], num_neighbours=k, **spec["kwargs"]
+    )
+    return DecentralizedAgent(load_agent(path, name=name, venv=venv), k, name)
 
 
 def is_decentralized(path) -> bool:

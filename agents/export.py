@@ -34,7 +34,8 @@ def to_numpy(agent: SB3Agent) -> MlpPolicy:
         raise ValueError(f"only MLPs with one tanh or relu activation export, got {kinds}")
     if not isinstance(policy.pi_features_extractor.flatten, torch.nn.Flatten):
         raise ValueError("only flat observations export")
-    rms = agent.obs_rms
+    norm = agent.vecnormalize
+    rms = None if norm is None else norm.obs_rms
     space = agent.model.action_space
     return MlpPolicy(
         weights=[m.weight.detach().cpu().numpy().astype(float) for m in linear],
@@ -42,8 +43,8 @@ def to_numpy(agent: SB3Agent) -> MlpPolicy:
         activation=names[kinds.pop()] if kinds else "tanh",
         obs_mean=None if rms is None else np.asarray(rms.mean, dtype=float),
         obs_var=None if rms is None else np.asarray(rms.var, dtype=float),
-        epsilon=float(agent.epsilon),
-        clip_obs=float(agent.clip_obs),
+        epsilon=1e-8 if norm is None else float(norm.epsilon),
+        clip_obs=10.0 if norm is None else float(norm.clip_obs),
         action_low=np.asarray(space.low, dtype=float),
         action_high=np.asarray(space.high, dtype=float),
         env_id=agent.env_id,

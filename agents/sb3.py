@@ -1,25 +1,38 @@
-"""Trained SB3 agents: a PPO model plus its VecNormalize statistics and its run record.
+"""Trained SB3 agents: a model plus its VecNormalize statistics and its run record.
 
 A saved agent is a folder with ``model.zip`` (SB3), ``vecnormalize.pkl`` (observation
-statistics) and ``agent.json`` (environment id and keyword arguments, training seed and
-config).  Loading a model file unpickles parts of it and can run arbitrary code: load only
-agents you trust (the shipped ones in ``agents/pretrained/`` are produced by
-``python -m train.ppo``).
+statistics, SB3's ``VecNormalize``) and ``agent.json``: the algorithm (``"algo"``, an SB3
+class by its lower-case name), the environment (``"env_spec"``: Gymnasium's
+``env.spec.to_json()`` of the single env it was trained on, id and keyword arguments
+included), the training seed and config.  Loading a model file unpickles parts of it and can
+run arbitrary code: load only agents you trust (the shipped ones in ``agents/pretrained/``
+are produced by ``python -m train.ppo``).
 """
 
 from __future__ import annotations
 
 import json
-import pickle
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 
 from rmp_gym.registry import ENVS
 
 from .base import Agent
 
 PRETRAINED = Path(__file__).parent / "pretrained"
+#: SB3's algorithms, by the name ``agent.json`` records.
+ALGORITHMS = ("a2c", "ddpg", "dqn", "ppo", "sac", "td3")
+#: Keyword arguments that say how an env is run, not what it is: never a mismatch.
+RUN_KWARGS = (
+    "num_envs",
+    "vectorization_mode",
+    "autoreset_mode",
+    "max_episode_steps",
+    "render_mode",
+)
 
 
 def pretrained_path(env_id: str, variant: str = "projected") -> Path:
@@ -33,57 +46,115 @@ def pretrained_path(env_id: str, variant: str = "projected") -> Path:
     return PRETRAINED / (record.agent + ("" if variant == "projected" else f"_{variant}"))
 
 
-class SB3Agent(Agent):
-    """A deterministic SB3 policy; observations are normalized with the saved statistics."""
+def spec_record(spec: EnvSpec) -> dict:
+    """An env spec as ``agent.json`` stores it: the parsed ``spec.to_json()``."""
+    return json.loads(spec.to_json())
 
-    def __init__(
-        self,
-        model,
-        obs_rms=None,
-        clip_obs: float = 10.0,
-        epsilon: float = 1e-8,
-        env_id: str | None = None,
-        env_kwargs: dict | None = None,
-        name: str = "ppo",
-    ):
-        self.model, self.obs_rms, self.clip_obs, self.epsilon = model, obs_rms, clip_obs, epsilon
-        self.env_id, self.env_kwargs, self.name = env_id, dict(env_kwargs or {}), name
+
+def env_kwargs(spec: EnvSpec) -> dict:
+    """What an env is (its spec's keyword arguments without ``RUN_KWARGS``), JSON-normalised
+    (tuples as lists) so that a recorded spec and a live one compare equal."""
+    kwargs = {k: v for k, v in spec.kwargs.items() if k not in RUN_KWARGS}
+    return json.loads(json.dumps(kwargs, default=repr))
+
+
+class SB3Agent(Agent):
+    """A deterministic SB3 policy; observations are normalised by SB3's ``VecNormalize``.
+
+    model: the SB3 model; vecnormalize: its ``VecNormalize`` (``training=False``,
+    ``norm_reward=False``) or ``None``; spec: the ``EnvSpec`` of the env it was trained on.
+    """
+
+    def __init__(self, model, vecnormalize=None, spec: EnvSpec | None = None, name: str = "ppo"):
+        self.model, self.vecnormalize, self.spec, self.name = model, vecnormalize, spec, name
+        self.env_id = None if spec is None else spec.id
+        self.env_kwargs = {} if spec is None else env_kwargs(spec)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
-        if self.obs_rms is None:
+        """Observations ``(B, obs_dim)`` as the policy saw them in training."""
+        if self.vecnormalize is None:
             return obs
-        z = (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
-        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+        return self.vecnormalize.normalize_obs(obs)
 
     def act(self, obs, action_space):
         action, _ = self.model.predict(self.normalize(np.asarray(obs)), deterministic=True)
         return np.asarray(action, dtype=np.float32).reshape((obs.shape[0],) + action_space.shape)
 
+    def check_env(self, env) -> None:
+        """Refuse (``ValueError``) an env, single or vector, other than the one this agent was
+        trained on: another id, other keyword arguments (``RUN_KWARGS`` aside) or another
+        observation or action space."""
+        space = getattr(env, "single_observation_space", env.observation_space)
+        actions = getattr(env, "single_action_space", env.action_space)
+        problems = []
+        if self.spec is not None:
+            spec = env.spec
+            if spec is None or spec.id != self.spec.id:
+                problems.append(f"env {None if spec is None else spec.id} instead of {self.env_id}")
+            else:
+                ours, theirs = self.env_kwargs, env_kwargs(spec)
+                for key in sorted(set(ours) | set(theirs)):
+                    if ours.get(key) != theirs.get(key):
+                        problems.append(f"{key}={theirs.get(key)!r} instead of {ours.get(key)!r}")
+        if space.shape != self.model.observation_space.shape:
+            problems.append(
+                f"observations of shape {space.shape} instead of "
+                f"{self.model.observation_space.shape}"
+            )
+        if actions.shape != self.model.action_space.shape:
+            problems.append(
+                f"actions of shape {actions.shape} instead of {self.model.action_space.shape}"
+            )
+        if problems:
+            raise ValueError(
+                f"agent {self.name!r} was trained on {self.env_id} with {self.env_kwargs}; "
+                f"this env differs: {'; '.join(problems)}"
+            )
 
-def load_agent(path, name: str | None = None) -> SB3Agent:
-    """Load a saved agent folder (or a ``model.zip`` inside one).  Runs pickled code."""
-    from stable_baselines3 import PPO
+
+def algorithm(name: str):
+    """The SB3 algorithm class recorded as ``name`` (``"ppo"``, ``"sac"``, ...)."""
+    if name not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {name!r}; agent.json may name one of {ALGORITHMS}")
+    import stable_baselines3
+
+    return getattr(stable_baselines3, name.upper())
+
+
+def load_agent(path, name: str | None = None, venv=None) -> SB3Agent:
+    """Load a saved agent folder (or a ``model.zip`` inside one).  Runs pickled code.
+
+    The algorithm and the environment come from ``agent.json``; the observation statistics
+    load through ``VecNormalize.load``, frozen (``training=False``, ``norm_reward=False``),
+    onto ``venv``: the SB3 ``VecEnv`` the policy was trained on (default: a one-instance
+    vector env made from the recorded spec, behind ``SB3VecEnv``).
+    """
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from rmp_gym.wrappers.sb3 import SB3VecEnv
 
     path = Path(path)
     folder = path.parent if path.suffix == ".zip" else path
     model_file = path if path.suffix == ".zip" else folder / "model.zip"
     if not model_file.exists():
         raise FileNotFoundError(f"no model at {model_file}")
-    record = {}
-    if (folder / "agent.json").exists():
-        record = json.loads((folder / "agent.json").read_text())
-    obs_rms, clip = None, 10.0
+    record_file = folder / "agent.json"
+    record = json.loads(record_file.read_text()) if record_file.exists() else {}
+    missing = [k for k in ("algo", "env_spec") if k not in record]
+    if missing:
+        raise ValueError(
+            f"{record_file} does not record {' and '.join(missing)}: an agent folder needs "
+            "agent.json with the algorithm and the env spec (as python -m train.ppo writes it)"
+        )
+    spec = EnvSpec.from_json(json.dumps(record["env_spec"]))
+    model = algorithm(record["algo"]).load(model_file, device="cpu")
+    vecnormalize = None
     norm_file = folder / "vecnormalize.pkl"
     if norm_file.exists():
-        with open(norm_file, "rb") as fh:
-            vecnorm = pickle.load(fh)
-        obs_rms, clip = vecnorm.obs_rms, vecnorm.clip_obs
-    model = PPO.load(model_file, device="cpu")
-    return SB3Agent(
-        model,
-        obs_rms,
-        clip,
-        env_id=record.get("env"),
-        env_kwargs=record.get("env_kwargs", {}),
-        name=name or folder.name,
-    )
+        if venv is None:
+            venv = SB3VecEnv(
+                gym.make_vec(spec, num_envs=1, vectorization_mode="vector_entry_point")
+            )
+        vecnormalize = VecNormalize.load(str(norm_file), venv)
+        vecnormalize.training, vecnormalize.norm_reward = False, False
+    return SB3Agent(model, vecnormalize, spec, name=name or folder.name)

@@ -3,10 +3,13 @@
 import json
 import tomllib
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
+
+from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
 
 from agents import RandomAgent, ScriptedAgent, load_agent  # noqa: E402
 from train import evaluate as ev  # noqa: E402
@@ -42,16 +45,61 @@ def test_training_saves_a_loadable_agent(trained):
         assert (trained / name).exists()
     record = json.loads((trained / "agent.json").read_text())
     assert record["seed"] == 3 and record["timesteps"] >= 2048
-    assert record["env_kwargs"]["projection"] is True
+    assert record["algo"] == "ppo"
+    assert record["env_spec"]["kwargs"]["projection"] is True
+    # the record is Gymnasium's spec: it makes the env it was trained on
+    spec = gym.envs.registration.EnvSpec.from_json(json.dumps(record["env_spec"]))
+    assert gym.make(spec).spec.to_json() == spec.to_json()
     agent = load_agent(trained)
-    obs = np.zeros((5, agent.obs_rms.mean.shape[0]), dtype=np.float32)
-    import gymnasium as gym
-
+    # SB3's own VecNormalize, frozen: observations normalised with the training statistics
+    assert isinstance(agent.vecnormalize, VecNormalize)
+    assert not agent.vecnormalize.training and not agent.vecnormalize.norm_reward
+    obs = np.zeros((5, agent.vecnormalize.obs_rms.mean.shape[0]), dtype=np.float32)
+    rms = agent.vecnormalize.obs_rms
+    expected = np.broadcast_to(-rms.mean / np.sqrt(rms.var + 1e-8), obs.shape)
+    np.testing.assert_allclose(agent.normalize(obs), expected, rtol=1e-6)
     space = gym.spaces.Box(-1, 1, (1, 2), np.float32)
     act = agent.act(obs, space)
     assert act.shape == (5, 1, 2) and np.all(np.abs(act) <= 1)
     assert list(trained.glob("checkpoints/rl_model_*_steps.zip"))
     assert (trained / "evaluations.jsonl").read_text().strip()
+
+
+def test_an_agent_refuses_an_env_it_was_not_trained_on(trained):
+    agent = load_agent(trained)
+    agent.check_env(gym.make("rmp_gym/GoalReaching2D-v0", **agent.env_kwargs))
+    agent.check_env(  # how an env is run is no mismatch
+        gym.make_vec(
+            "rmp_gym/GoalReaching2D-v0",
+            num_envs=2,
+            vectorization_mode="vector_entry_point",
+            max_episode_steps=9,
+            **agent.env_kwargs,
+        )
+    )
+    with pytest.raises(ValueError, match="nominal='spiral' instead of 'potential'"):
+        agent.check_env(gym.make("rmp_gym/GoalReaching2D-v0", nominal="spiral"))
+    with pytest.raises(ValueError, match="instead of rmp_gym/GoalReaching2D-v0"):
+        agent.check_env(gym.make("rmp_gym/FormationPreservation-v0"))
+    with pytest.raises(ValueError, match=r"num_robots=4 instead of 10.*observations of shape"):
+        ev.evaluate_controller(
+            "pretrained", "rmp_gym/MultiRobotGoalReaching-v0", 2, 0, {"num_robots": 4}
+        )
+
+
+def test_an_agent_folder_must_record_its_algorithm_and_env(trained, tmp_path):
+    import shutil
+
+    for name in ("model.zip", "vecnormalize.pkl", "agent.json"):
+        shutil.copy2(trained / name, tmp_path / name)
+    record = json.loads((tmp_path / "agent.json").read_text())
+    (tmp_path / "agent.json").write_text(json.dumps({**record, "algo": "muzero"}))
+    with pytest.raises(ValueError, match="unknown algorithm 'muzero'"):
+        load_agent(tmp_path)
+    del record["algo"], record["env_spec"]
+    (tmp_path / "agent.json").write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="does not record algo and env_spec"):
+        load_agent(tmp_path)
 
 
 def test_training_resumes_from_the_last_checkpoint(trained, tmp_path, capsys):
@@ -116,8 +164,6 @@ def test_projected_controllers_are_safe_everywhere(env_id):
 
 def test_unfiltered_violations_are_counted_not_hidden():
     """Random actions with projection off raise V: the evaluation must count it."""
-    import gymnasium as gym
-
     from rmp_gym.evaluation import rollout, summarize
 
     env = gym.make_vec(

@@ -66,6 +66,7 @@ def record_gif(
 
     agent = load_agent(pretrained_path(env_id))
     env = gym.make(env_id, render_mode="rgb_array", **agent.env_kwargs)
+    agent.check_env(env)
     obs, _ = env.reset(seed=seed)
     frames = [env.render()]
     for step in range(max_frames * every):

@@ -103,8 +103,6 @@ def resolve_controller(name: str, env_id: str, seed: int):
         agent = load_agent(pretrained_path(env_id, TRAINED[name]), name=name)
     else:
         agent = load_decentralized(name) if is_decentralized(name) else load_agent(name)
-        if agent.env_id and agent.env_id != env_id:
-            raise ValueError(f"agent {name} was trained on {agent.env_id}, not {env_id}")
     return agent, dict(agent.env_kwargs), None
 
 
@@ -140,6 +138,7 @@ def evaluate_controller(
         layer = "cbf-filter"
     kwargs.update(extra_kwargs or {})
     env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point", **kwargs)
+    agent.check_env(env)  # a trained agent only in the env it was trained on
     qp = attach_layer(env.unwrapped.core, layer, solver)
     space = env.single_action_space
     certified = bool(kwargs.get("projection", True)) and qp is None

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from rmp_gym.registry import ENVS
-from train.ppo import load_config, new_normalization, new_ppo
+from train.ppo import env_spec, load_config, new_normalization, new_ppo
 
 
 def make_env(cfg: dict, seed: int):
@@ -59,9 +59,8 @@ def train(cfg: dict, seed: int, out, config_path: str | None = None) -> Path:
     venv.save(str(out / "vecnormalize.pkl"))
     record = {
         "kind": "decentralized",
-        "algorithm": "PPO",
-        "env": cfg["env"],
-        "env_kwargs": dict(cfg.get("env_kwargs", {})),
+        "algo": "ppo",
+        "env_spec": env_spec(cfg["env"], dict(cfg.get("env_kwargs", {}))),
         "num_neighbours": int(cfg["num_neighbours"]),
         "seed": seed,
         "config": cfg,

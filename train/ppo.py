@@ -10,8 +10,8 @@ safety metrics (success, collisions, V violations) through ``EvalCallback``, che
 same command again after an interruption and it resumes from the last checkpoint.
 ``--no-projection`` trains the unfiltered baseline (the nominal enters the tree unprojected).
 
-OUT receives ``model.zip``, ``vecnormalize.pkl`` and ``agent.json`` (env id and kwargs, seed,
-config): the folder loads with ``agents.load_agent``.
+OUT receives ``model.zip``, ``vecnormalize.pkl`` and ``agent.json`` (the algorithm, the env
+spec, seed, config): the folder loads with ``agents.load_agent``.
 """
 
 from __future__ import annotations
@@ -85,16 +85,28 @@ def latest_checkpoint(folder: Path):
     return best, norm if norm.exists() else None
 
 
-def check_resumable(out: Path, env_id: str, env_kwargs: dict) -> None:
+def env_spec(env_id: str, env_kwargs: dict) -> dict:
+    """The spec of the single env ``env_id`` with ``env_kwargs``, as ``agent.json`` stores it."""
+    import gymnasium as gym
+
+    from agents.sb3 import spec_record
+
+    env = gym.make(env_id, **env_kwargs)
+    env.close()
+    return spec_record(env.spec)
+
+
+def check_resumable(out: Path, spec: dict) -> None:
     """Refuse to resume a run that was started for another environment or projection."""
     record_file = out / "agent.json"
     if not record_file.exists():
         return
-    record = json.loads(record_file.read_text())
-    if record.get("env") != env_id or record.get("env_kwargs") != env_kwargs:
+    known = json.loads(record_file.read_text()).get("env_spec")
+    if known != spec:
+        was = "an unknown env" if known is None else f"{known['id']} with {known['kwargs']}"
         raise ValueError(
-            f"{out} holds a run of {record.get('env')} with {record.get('env_kwargs')}; "
-            f"cannot resume it as {env_id} with {env_kwargs} (use another --out)"
+            f"{out} holds a run of {was}; cannot resume it as {spec['id']} with "
+            f"{spec['kwargs']} (use another --out)"
         )
 
 
@@ -244,12 +256,13 @@ def train(
     total = int(cfg["total_timesteps"])
     torch.set_num_threads(1)
 
+    spec = env_spec(env_id, env_kwargs)
     venv = make_vec(env_id, n_envs, env_kwargs, seed)
     if VARIANTS[variant][1]:
         venv = lagrangian_env(venv, cfg.get("lagrangian", {}), out)
     ckpt, ckpt_norm = latest_checkpoint(out / "checkpoints")
     if ckpt is not None:
-        check_resumable(out, env_id, env_kwargs)
+        check_resumable(out, spec)
         venv = VecNormalize.load(str(ckpt_norm), venv) if ckpt_norm else VecNormalize(venv)
         model = PPO.load(ckpt, env=venv, device="cpu")
         print(f"resuming from {ckpt.name} at {model.num_timesteps} steps", flush=True)
@@ -258,8 +271,8 @@ def train(
         model = new_ppo(cfg, venv, seed, out)
     remaining = total - model.num_timesteps
     record = {
-        "env": env_id,
-        "env_kwargs": env_kwargs,
+        "algo": "ppo",
+        "env_spec": spec,
         "seed": seed,
         "config": cfg,
         "variant": variant,
