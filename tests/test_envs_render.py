@@ -79,3 +79,54 @@ def test_record_video_writes_a_file(tmp_path):
     env.close()
     videos = list((tmp_path / "videos").glob("*.mp4"))
     assert videos and videos[0].stat().st_size > 1000
+
+
+def test_human_mode_without_a_display_names_the_fix(monkeypatch):
+    import matplotlib
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    backend = matplotlib.get_backend()
+    matplotlib.use("agg")  # what matplotlib falls back to without a display
+    try:
+        with pytest.raises(RuntimeError, match="render_mode='rgb_array'.*DISPLAY.*MPLBACKEND"):
+            gym.make("rmp_gym/GoalReaching2D-v0", render_mode="human")
+    finally:
+        matplotlib.use(backend)
+
+
+def test_human_mode_shows_every_step_in_a_window(monkeypatch):
+    """With the display check passed (as on a desktop), every reset and step draws the
+    rgb_array frame into one pyplot window, paced at render_fps; close() closes it."""
+    import matplotlib.pyplot as plt
+
+    from rmp_gym.envs import rendering
+
+    monkeypatch.setattr(rendering, "check_display", lambda: None)
+    pauses = []
+    monkeypatch.setattr(plt, "pause", pauses.append)
+    env = gym.make("rmp_gym/GoalReaching2D-v0", render_mode="human")
+    twin = gym.make("rmp_gym/GoalReaching2D-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    twin.reset(seed=0)
+    for _ in range(3):
+        action = env.action_space.sample()
+        env.step(action)
+        twin.step(action)
+    assert env.render() is None
+    assert len(pauses) == 5 and pauses[0] == pytest.approx(1 / env.metadata["render_fps"])
+    window = env.unwrapped._renderer.window
+    assert plt.fignum_exists(window.number) and len(plt.get_fignums()) >= 1
+    shown = env.unwrapped._renderer.image.get_array()
+    np.testing.assert_array_equal(shown, twin.render())
+    env.close()
+    assert not plt.fignum_exists(window.number)
+
+
+def test_vector_envs_render_frames_only():
+    with pytest.raises(ValueError, match=r"render_mode must be None or one of \['rgb_array'\]"):
+        gym.make_vec(
+            "rmp_gym/GoalReaching2D-v0",
+            num_envs=2,
+            vectorization_mode="vector_entry_point",
+            render_mode="human",
+        )
