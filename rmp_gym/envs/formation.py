@@ -117,7 +117,7 @@ class FormationPreservationEnv(RMPEnv):
     - ``goal``: a fixed leader goal ``(2,)`` for every episode (default: random).
     - ``params``: a ``rmp_gym.tasks.FormationParams`` for everything else.
     - ``reward``: a ``rmp_gym.envs.FormationRewardParams`` (the reward's weights).
-    - ``render_mode``: ``None`` or ``"rgb_array"``.
+    - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"`` (a window; needs a display).
     - ``dynamics``: ``"double_integrator"`` (default) or ``"robotarium"``: the Robotarium
       profile (unicycles driven through look-ahead points 0.05 m ahead, 0.2 m/s and 12.5 rad/s
       per wheel applied outside the tree, forward Euler at 0.033 s; ``reset`` also takes
@@ -134,8 +134,9 @@ class FormationPreservationVectorEnv(RMPVectorEnv):
 
     Made by ``gymnasium.make_vec("rmp_gym/FormationPreservation-v0", num_envs=B)``; same
     arguments, spaces, rewards and ``info`` keys as the single env (batched, Gymnasium's
-    vector ``info`` format), same-step autoreset, and it truncates after
-    ``max_episode_steps`` (default 1200) itself.
+    vector ``info`` format), autoreset as ``autoreset_mode`` says (``NEXT_STEP`` by
+    default, or ``SAME_STEP``), and it truncates after ``max_episode_steps`` (default 1200)
+    itself.
     """
 
     core_class = FormationCore

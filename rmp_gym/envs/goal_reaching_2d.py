@@ -113,7 +113,7 @@ class GoalReaching2DEnv(RMPEnv):
     - ``goal``: a fixed goal ``(2,)`` for every episode (default: random).
     - ``params``: a ``rmp_gym.tasks.GoalReaching2DParams`` for everything else.
     - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
-    - ``render_mode``: ``None`` or ``"rgb_array"``.
+    - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"`` (a window; needs a display).
     """
 
     core_class = GoalReaching2DCore
@@ -122,9 +122,10 @@ class GoalReaching2DEnv(RMPEnv):
 class GoalReaching2DVectorEnv(RMPVectorEnv):
     """``num_envs`` instances of ``GoalReaching2DEnv`` in one batched simulation.
 
-    Made by ``gymnasium.make_vec("rmp_gym/GoalReaching2D-v0", num_envs=B)``; same arguments,
-    spaces, rewards and ``info`` keys as the single env (batched, Gymnasium's vector ``info``
-    format), same-step autoreset, and it truncates after ``max_episode_steps`` (default 800)
+    Made by ``gymnasium.make_vec("rmp_gym/GoalReaching2D-v0", num_envs=B)``; same
+    arguments, spaces, rewards and ``info`` keys as the single env (batched, Gymnasium's
+    vector ``info`` format), autoreset as ``autoreset_mode`` says (``NEXT_STEP`` by
+    default, or ``SAME_STEP``), and it truncates after ``max_episode_steps`` (default 800)
     itself.
     """
 

@@ -156,7 +156,7 @@ class MultiRobotGoalReachingEnv(RMPEnv):
     - ``goal``: fixed goals ``(N, 2)`` for every episode (default: the antipodes).
     - ``params``: a ``rmp_gym.tasks.MultiRobotParams`` for everything else.
     - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
-    - ``render_mode``: ``None`` or ``"rgb_array"``.
+    - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"`` (a window; needs a display).
     - ``dynamics``: ``"double_integrator"`` (default) or ``"robotarium"``: the Robotarium
       profile (unicycles driven through look-ahead points 0.05 m ahead, 0.2 m/s and 12.5 rad/s
       per wheel applied outside the tree, forward Euler at 0.033 s) on a metre-scale team
@@ -173,8 +173,9 @@ class MultiRobotGoalReachingVectorEnv(RMPVectorEnv):
 
     Made by ``gymnasium.make_vec("rmp_gym/MultiRobotGoalReaching-v0", num_envs=B)``; same
     arguments, spaces, rewards and ``info`` keys as the single env (batched, Gymnasium's
-    vector ``info`` format), same-step autoreset, and it truncates after
-    ``max_episode_steps`` (default 2000) itself.
+    vector ``info`` format), autoreset as ``autoreset_mode`` says (``NEXT_STEP`` by
+    default, or ``SAME_STEP``), and it truncates after ``max_episode_steps`` (default 2000)
+    itself.
     """
 
     core_class = MultiRobotCore
