@@ -140,15 +140,8 @@ def test_info_matches_the_state_and_the_task():
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
-def test_gymnasium_and_sb3_checkers_pass(env_id, kwargs, monkeypatch):
+def test_gymnasium_and_sb3_checkers_pass(env_id, kwargs, headless_human):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-    from rmp_gym.envs import rendering
-
-    # Gymnasium's checker makes every declared render mode, "human" included: let it draw
-    # its window with the test session's non-interactive backend (tests/test_envs_render.py)
-    monkeypatch.setattr(rendering, "check_display", lambda: None)
-    monkeypatch.setattr("matplotlib.pyplot.pause", lambda interval: None)
 
     env = gym.make(env_id, **kwargs)
     with warnings.catch_warnings():

@@ -94,16 +94,12 @@ def test_human_mode_without_a_display_names_the_fix(monkeypatch):
         matplotlib.use(backend)
 
 
-def test_human_mode_shows_every_step_in_a_window(monkeypatch):
+def test_human_mode_shows_every_step_in_a_window(headless_human):
     """With the display check passed (as on a desktop), every reset and step draws the
     rgb_array frame into one pyplot window, paced at render_fps; close() closes it."""
     import matplotlib.pyplot as plt
 
-    from rmp_gym.envs import rendering
-
-    monkeypatch.setattr(rendering, "check_display", lambda: None)
-    pauses = []
-    monkeypatch.setattr(plt, "pause", pauses.append)
+    pauses = headless_human
     env = gym.make("rmp_gym/GoalReaching2D-v0", render_mode="human")
     twin = gym.make("rmp_gym/GoalReaching2D-v0", render_mode="rgb_array")
     env.reset(seed=0)

@@ -109,7 +109,7 @@ def toy_id():
     return toy_env.register().id
 
 
-def test_toy_env_registers_in_one_call_and_passes_the_checkers(toy_id):
+def test_toy_env_registers_in_one_call_and_passes_the_checkers(toy_id, headless_human):
     from rmp_gym.registry import ENVS
 
     assert ENVS[toy_id] is toy_env.RECORD and gym.spec(toy_id).max_episode_steps == 200
