@@ -154,7 +154,7 @@ def test_decentralized_agent_trains_once_and_runs_at_any_team_size(tmp_path):
     cfg["ppo"].update(n_steps=64, batch_size=256, n_epochs=1)
     folder = marl.train(cfg, seed=0, out=tmp_path / "dec")
     record = (folder / "agent.json").read_text()
-    assert '"kind": "decentralized"' in record and '"algorithm": "PPO"' in record
+    assert '"kind": "decentralized"' in record and '"algo": "ppo"' in record
     for n in (3, 6):
         row = evaluate.evaluate_controller(
             str(folder), "rmp_gym/MultiRobotGoalReaching-v0", 2, 5, {"num_robots": n}
