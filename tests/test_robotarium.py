@@ -358,8 +358,9 @@ def test_exported_numpy_policy_equals_the_torch_policy(env_id, tmp_path):
     policy = MlpPolicy.load(tmp_path / "policy.npz")
     assert policy.env_id == env_id and policy.env_kwargs == agent.env_kwargs
     rng = np.random.default_rng(6)
-    std = np.sqrt(agent.obs_rms.var)
-    obs = (agent.obs_rms.mean + 3 * std * rng.standard_normal((2000, len(std)))).astype(np.float32)
+    rms = agent.vecnormalize.obs_rms
+    std = np.sqrt(rms.var)
+    obs = (rms.mean + 3 * std * rng.standard_normal((2000, len(std)))).astype(np.float32)
     space = gym.spaces.Box(-1.0, 1.0, (policy.act_dim,), np.float32)
     np.testing.assert_allclose(policy(obs), agent.act(obs, space), rtol=0, atol=1e-6)
 
