@@ -84,13 +84,21 @@ def register_env(record: EnvRecord) -> EnvRecord:
     return record
 
 
-def record_of_class(cls: type) -> EnvRecord | None:
-    """The first record whose single or vector entry point names ``cls``, or ``None``."""
+def record_of_class(cls: type, kwargs=None) -> EnvRecord | None:
+    """The record whose single or vector entry point names ``cls`` and whose registered
+    keyword arguments all appear in ``kwargs`` (the most such arguments wins; several ids may
+    share a class, e.g. a preset), or ``None``."""
     path = f"{cls.__module__}:{cls.__qualname__}"
+    kwargs = kwargs or {}
+    best = None
     for record in ENVS.values():
-        if path in (record.env, record.vector_env):
-            return record
-    return None
+        if path not in (record.env, record.vector_env):
+            continue
+        if any(k not in kwargs or kwargs[k] != v for k, v in record.kwargs.items()):
+            continue
+        if best is None or len(record.kwargs) > len(best.kwargs):
+            best = record
+    return best
 
 
 for _record in (
@@ -121,6 +129,16 @@ for _record in (
         agent="multi_robot",
         demo=("pretrained", "gds", "spiral", "ppo-unfiltered", "qp-clf-slack"),
         test_kwargs={"num_robots": 3},
+    ),
+    EnvRecord(
+        id="rmp_gym/MultiRobotCrowd-v0",
+        env="rmp_gym.envs.multi_robot:MultiRobotGoalReachingEnv",
+        vector_env="rmp_gym.envs.multi_robot:MultiRobotGoalReachingVectorEnv",
+        max_episode_steps=1200,  # 60 s at dt = 0.05 (docs/crowd.md)
+        kwargs={"preset": "crowd"},
+        # no shipped agent yet (docs/crowd.md): train/configs/crowd.toml is run by hand
+        demo=("gds", "spiral"),
+        test_kwargs={"num_robots": 4},
     ),
     EnvRecord(
         id="rmp_gym/FormationPreservation-v0",

@@ -55,5 +55,10 @@ def test_reward_weights_are_an_env_keyword():
         env.reset(seed=0, options=options)
         rewards.append(env.step(np.zeros(2, np.float32))[1])
     assert rewards[1] == pytest.approx(rewards[0] - 0.99)
+    # a mapping of fields (a TOML table of a training config) is the same weights
+    env = gym.make("rmp_gym/GoalReaching2D-v0", reward={"time_cost": 1.0})
+    assert env.unwrapped.core.reward_params == RewardParams(time_cost=1.0)
+    with pytest.raises(ValueError, match="unknown reward fields"):
+        gym.make("rmp_gym/GoalReaching2D-v0", reward={"time": 1.0})
     with pytest.raises(ValueError, match="reward must be a RewardParams"):
-        gym.make("rmp_gym/GoalReaching2D-v0", reward={"time_cost": 1.0})
+        gym.make("rmp_gym/GoalReaching2D-v0", reward=1.0)

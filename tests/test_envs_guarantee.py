@@ -18,8 +18,9 @@ ENVS = [
     ("rmp_gym/GoalReaching2D-v0", {}),
     ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 4}),
     ("rmp_gym/FormationPreservation-v0", {}),
+    ("rmp_gym/MultiRobotCrowd-v0", {"num_robots": 4}),
 ]
-IDS = ["2d", "multi4", "formation"]
+IDS = ["2d", "multi4", "formation", "crowd4"]
 
 
 def random_policy(rng, velocity, dim):
@@ -150,6 +151,12 @@ def test_ten_robot_default_env_certificate_holds():
     assert_certified(
         run_vector("rmp_gym/MultiRobotGoalReaching-v0", {}, corner_policy, 60, num_envs=4)
     )
+
+
+def test_eight_robot_crowd_certificate_holds():
+    """The full preset: pillars, crowd and every layout (the symmetric swap among them)."""
+    for policy in (corner_policy, pump_policy):
+        assert_certified(run_vector("rmp_gym/MultiRobotCrowd-v0", {}, policy, 80, num_envs=6))
 
 
 @pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP])

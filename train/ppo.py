@@ -110,6 +110,27 @@ def check_resumable(out: Path, spec: dict) -> None:
         )
 
 
+def policy_spec(ppo: dict, venv):
+    """The policy class and its keyword arguments; pops ``policy``, ``net_arch`` and
+    ``log_std_init`` from the ``[ppo]`` table ``ppo``.
+
+    ``policy = "MlpPolicy"`` (default): SB3's MLP over the whole observation, layers
+    ``net_arch``; ``"SharedRobotPolicy"`` (``agents.policies``): one MLP of layers
+    ``net_arch`` shared by every robot of a multi-robot env (its layout read from ``venv``).
+    """
+    name = ppo.pop("policy", "MlpPolicy")
+    net_arch, log_std = ppo.pop("net_arch", [64, 64]), ppo.pop("log_std_init", 0.0)
+    if name == "MlpPolicy":
+        return name, {"net_arch": net_arch, "log_std_init": log_std}
+    if name != "SharedRobotPolicy":
+        raise ValueError(f"unknown policy {name!r}; choose 'MlpPolicy' or 'SharedRobotPolicy'")
+    from agents.policies import SharedRobotPolicy
+
+    core = venv.get_attr("core")[0]
+    kwargs = {"num_robots": core.num_robots, "per_robot": core.per_robot, "hidden": net_arch}
+    return SharedRobotPolicy, {**kwargs, "log_std_init": log_std}
+
+
 def new_normalization(cfg: dict, venv):
     """``venv`` under a fresh ``VecNormalize`` with the config's ``[normalize]`` settings."""
     from stable_baselines3.common.vec_env import VecNormalize
@@ -125,17 +146,15 @@ def new_normalization(cfg: dict, venv):
 
 
 def new_ppo(cfg: dict, venv, seed: int, out: Path):
-    """A fresh PPO model with the config's ``[ppo]`` hyperparameters (``net_arch`` and
-    ``log_std_init`` go to the policy), TensorBoard logs under ``out/tb``."""
+    """A fresh PPO model with the config's ``[ppo]`` hyperparameters (``policy``,
+    ``net_arch`` and ``log_std_init`` choose the policy, see ``policy_spec``), TensorBoard
+    logs under ``out/tb``."""
     from stable_baselines3 import PPO
 
     p = dict(cfg["ppo"])
-    policy_kwargs = {
-        "net_arch": p.pop("net_arch", [64, 64]),
-        "log_std_init": p.pop("log_std_init", 0.0),
-    }
+    policy, policy_kwargs = policy_spec(p, venv)
     return PPO(
-        "MlpPolicy",
+        policy,
         venv,
         seed=seed,
         device="cpu",

@@ -154,7 +154,7 @@ class RMPVectorEnv(VectorEnv):
         if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if max_episode_steps is None:  # made directly, not by gymnasium.make_vec
-            max_episode_steps = default_max_episode_steps(type(self))
+            max_episode_steps = default_max_episode_steps(type(self), kwargs)
         self.num_envs = int(num_envs)
         self.core = self.core_class(self.num_envs, max_episode_steps=max_episode_steps, **kwargs)
         self.max_episode_steps = self.core.max_episode_steps
@@ -325,11 +325,11 @@ class RMPVectorEnv(VectorEnv):
             self._renderer = None
 
 
-def default_max_episode_steps(cls: type) -> int | None:
-    """The time limit of the registry record whose entry point is ``cls`` (``None``: none)."""
+def default_max_episode_steps(cls: type, kwargs=None) -> int | None:
+    """The time limit of the registry record of ``cls`` made with ``kwargs`` (``None``: none)."""
     from ..registry import record_of_class
 
-    record = record_of_class(cls)
+    record = record_of_class(cls, kwargs)
     return None if record is None else record.max_episode_steps
 
 

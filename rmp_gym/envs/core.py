@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import numbers
 from abc import ABC, abstractmethod
-from dataclasses import replace
+from collections.abc import Mapping
+from dataclasses import fields, replace
 
 import numpy as np
 from gymnasium import spaces
@@ -84,7 +85,8 @@ class TaskCore(ABC):
     control period (s, ``None``: the task's default); goal: a fixed goal for every episode
     (shape of one instance's goals, see ``goal_shape``), ``None`` for random goals; params: the
     task's parameter dataclass (``None``: its defaults; ``action_scale`` and ``dt`` override
-    its ``control``); reward: a ``RewardParams`` of ``reward_class`` (``None``: its defaults);
+    its ``control``); reward: a ``RewardParams`` of ``reward_class``, or a mapping of some of
+    its fields (a TOML table, say) over ``default_reward()``, or ``None``: ``default_reward()``;
     max_episode_steps: truncate an instance after this many steps (the vector envs; ``None``:
     never); dynamics: ``"double_integrator"`` (the tree's state is the robots' state) or
     ``"robotarium"`` (unicycles driven through their look-ahead points, the testbed's limits
@@ -119,11 +121,7 @@ class TaskCore(ABC):
             raise ValueError(f"dynamics must be one of {DYNAMICS}, got {dynamics!r}")
         if dynamics == "robotarium" and not self.robotarium_profile:
             raise ValueError(f"{type(self).__name__} has no Robotarium profile")
-        if reward is None:
-            reward = self.reward_class()
-        elif not isinstance(reward, self.reward_class):
-            raise ValueError(f"reward must be a {self.reward_class.__name__}, got {reward!r}")
-        self.reward_params = reward
+        self.reward_params = self.make_reward(reward)
         if not isinstance(projection, bool | np.bool_):
             raise ValueError(f"projection must be True or False, got {projection!r}")
         params = self.make_params(params)
@@ -197,6 +195,24 @@ class TaskCore(ABC):
     @abstractmethod
     def scene(self, i: int) -> Scene:
         """What a rendered frame of instance ``i`` shows besides robots, goals and trails."""
+
+    def default_reward(self) -> RewardParams:
+        """The reward's weights without a ``reward`` argument (and under a mapping's fields)."""
+        return self.reward_class()
+
+    def make_reward(self, reward) -> RewardParams:
+        """The reward's weights from the ``reward`` argument (see the class docstring)."""
+        if reward is None:
+            return self.default_reward()
+        if isinstance(reward, Mapping):
+            known = {f.name for f in fields(self.reward_class)}
+            unknown = sorted(set(reward) - known)
+            if unknown:
+                raise ValueError(f"unknown reward fields {unknown}; accepted: {sorted(known)}")
+            return replace(self.default_reward(), **reward)
+        if not isinstance(reward, self.reward_class):
+            raise ValueError(f"reward must be a {self.reward_class.__name__}, got {reward!r}")
+        return reward
 
     def goal_for_start(self, start: np.ndarray, sampled_goal: np.ndarray) -> np.ndarray:
         """Goals ``(n, G, 2)`` when the user gives a start but no goal (default: sampled)."""

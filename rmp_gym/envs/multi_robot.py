@@ -8,10 +8,15 @@ import numpy as np
 
 from ..observations import multi_robot_observation
 from ..tasks import MultiRobotGoalReaching, MultiRobotParams
-from ..tasks.multi_robot import robotarium_params
+from ..tasks.multi_robot import PRESETS, robotarium_params
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
+from .reward import RewardParams
 from .scene import Scene
+
+#: The reward weights of each preset of ``rmp_gym.tasks.multi_robot.PRESETS``: a crowd episode
+#: is long and may fail, so time costs more and success pays more than by default.
+PRESET_REWARDS = {"crowd": RewardParams(time_cost=0.02, success_bonus=10.0)}
 
 
 class MultiRobotCore(TaskCore):
@@ -27,14 +32,24 @@ class MultiRobotCore(TaskCore):
         *,
         num_robots: int | None = None,
         num_neighbors: int | None = None,
+        preset: str | None = None,
         params=None,
         dynamics: str = "double_integrator",
         **kwargs,
     ):
         if params is not None and not isinstance(params, MultiRobotParams):
             raise ValueError(f"params must be a MultiRobotParams, got {params!r}")
-        # the Robotarium profile's team is in metres, inside the arena
-        default = robotarium_params() if dynamics == "robotarium" else MultiRobotParams()
+        if preset is not None and preset not in PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+        if preset is not None and dynamics == "robotarium":
+            raise ValueError(f"the {preset!r} preset has no Robotarium profile")
+        self.preset = preset
+        if preset is not None:
+            default = PRESETS[preset]
+        elif dynamics == "robotarium":  # the Robotarium profile's team is in metres
+            default = robotarium_params()
+        else:
+            default = MultiRobotParams()
         if num_robots is not None:
             if (
                 isinstance(num_robots, bool)
@@ -60,6 +75,11 @@ class MultiRobotCore(TaskCore):
             self.cost_margin = 0.1 * params.safety_distance
         super().__init__(batch, params=params, dynamics=dynamics, **kwargs)
 
+    def default_reward(self):
+        if self.preset is None:
+            return super().default_reward()
+        return PRESET_REWARDS[self.preset]
+
     @property
     def per_robot(self) -> int:
         return 6 + 4 * self.num_neighbors
@@ -81,12 +101,18 @@ class MultiRobotCore(TaskCore):
         return -start.reshape(sampled_goal.shape)
 
     def scene(self, i):
-        a = self.params.ring_radius + 2.0
+        p = self.params
+        a = p.ring_radius + 2.0
+        name = "MultiRobotGoalReaching" if self.preset is None else f"MultiRobot {self.preset}"
+        radii = p.obstacle_distances - 0.5 * p.safety_distance
         return Scene(
             limits=((-a, a), (-a, a)),
-            robot_radius=0.5 * self.params.safety_distance,
+            robot_radius=0.5 * p.safety_distance,
             goal_robots=tuple(range(self.num_robots)),
-            title=f"MultiRobotGoalReaching (N = {self.num_robots})",
+            obstacles=tuple(
+                ((float(c[0]), float(c[1])), float(r)) for c, r in zip(p.obstacle_centers, radii)
+            ),
+            title=f"{name} (N = {self.num_robots})",
         )
 
 
@@ -154,8 +180,16 @@ class MultiRobotGoalReachingEnv(RMPEnv):
     - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
     - ``dt``: control period in seconds (default 0.05).
     - ``goal``: fixed goals ``(N, 2)`` for every episode (default: the antipodes).
-    - ``params``: a ``rmp_gym.tasks.MultiRobotParams`` for everything else.
-    - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
+    - ``preset``: ``None`` (default) or the name of a preset (``PRESETS`` here and
+      ``rmp_gym.tasks.multi_robot.PRESETS``: task parameters and reward weights; ``"crowd"``
+      is ``rmp_gym/MultiRobotCrowd-v0``: 8 robots, four pillars, a mix of antipodal, exactly
+      symmetric and deranged swaps, a 60 s limit; see docs/crowd.md); ``num_robots``,
+      ``params`` and ``reward`` apply on top of it.
+    - ``params``: a ``rmp_gym.tasks.MultiRobotParams`` for everything else (start layouts
+      ``layout``, static obstacles ``obstacles``; with obstacles the reward's distance is the
+      shortest path around the disc enclosing them).
+    - ``reward``: a ``rmp_gym.envs.RewardParams`` or a mapping of its fields (the reward's
+      weights).
     - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"`` (a window; needs a display).
     - ``dynamics``: ``"double_integrator"`` (default) or ``"robotarium"``: the Robotarium
       profile (unicycles driven through look-ahead points 0.05 m ahead, 0.2 m/s and 12.5 rad/s
