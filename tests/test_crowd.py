@@ -117,6 +117,7 @@ def test_obstacles_are_leaves_and_part_of_the_clearance():
     ("kwargs", "match"),
     [
         ({"preset": "jam"}, "unknown preset"),
+        ({"dynamics": "robotarium"}, "no Robotarium profile"),
         ({"reward": {"bonus": 1.0}}, "unknown reward fields"),
         ({"reward": {"time_cost": float("nan")}}, "finite"),
         ({"reward": 3.0}, "RewardParams"),
