@@ -17,7 +17,7 @@ CASES = [  # env id, episodes, least success rate
 
 @pytest.mark.parametrize("env_id,episodes,least", CASES)
 def test_shipped_agent_is_safe_and_beats_gds(env_id, episodes, least):
-    for variant in ("projected", "unfiltered"):
+    for variant in ("projected", "unfiltered", "residual", "lagrangian"):
         record = pretrained_path(env_id, variant) / "agent.json"
         assert record.exists(), f"no shipped agent at {record.parent}"
     agent = evaluate_controller("pretrained", env_id, episodes, HELD_OUT)
