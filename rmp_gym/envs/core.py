@@ -36,6 +36,9 @@ INFO_KEYS = (
     "lyapunov",
     "lyapunov_rate",
     "lyapunov_rate_bound",
+    # ∫ lyapunov_rate_bound dt over the step's RK4 stages (≤ 0; 0.0 at reset): the check
+    # ``lyapunov − lyapunov_before ≤ lyapunov_bound_integral + ε`` can fail (rmp_gym.sim)
+    "lyapunov_bound_integral",
     "clf_active",
     "nominal_force",
     "projected_force",
@@ -355,6 +358,7 @@ class TaskCore(ABC):
         info = self._state_info(q, qd, self.t[index], self.V[index])
         info.update(self._certificate(ev))
         info.update(
+            lyapunov_bound_integral=np.zeros(n),
             min_clearance=clear,
             collision=collision,
             cost=collision.astype(float),
@@ -427,6 +431,7 @@ class TaskCore(ABC):
         info = self._state_info(self.q, self.qd, self.t, self.V)
         info.update(self._certificate(r.start))
         info.update(
+            lyapunov_bound_integral=np.array(r.bound_integral, dtype=float),
             min_clearance=np.array(r.min_clearance, dtype=float),
             collision=collision,
             cost=collision.astype(float),

@@ -42,7 +42,13 @@ class StepResult:
     start (TreeEval): the tree at the start state under the applied controller (its ``vdot``
     and ``bound`` are the certificate at that state); substeps (B,): RK4 substeps used;
     depth_limit_hit (B,): a substep failed step control even at the depth limit;
-    min_clearance (B,): the smallest clearance over the period (``inf`` if the task has none).
+    min_clearance (B,): the smallest clearance over the period (``inf`` if the task has none);
+    bound_integral (B,): ``∫ bound dt`` over the period (V units, ≤ 0), the certified rate
+    ``bound`` of every RK4 stage combined with the RK4 weights ``h/6·(1, 2, 2, 1)`` over every
+    accepted substep (halvings included), so that a correct closed loop satisfies
+    ``lyapunov_after − lyapunov_before ≤ bound_integral + ε`` with ``ε`` the integration
+    error (see ``bound_integral_tolerance``); a substep whose stages left the finite numbers
+    (the instance stays put and is reported) contributes 0.
     """
 
     q: np.ndarray
@@ -54,6 +60,7 @@ class StepResult:
     substeps: np.ndarray
     depth_limit_hit: np.ndarray
     min_clearance: np.ndarray
+    bound_integral: np.ndarray
 
 
 class Simulator:
@@ -95,6 +102,24 @@ class Simulator:
             lyapunov_control = _certified(tree)
         self.lyapunov_control = bool(lyapunov_control)
 
+    def like(
+        self,
+        tree: RMPTree | None = None,
+        dt: float | None = None,
+        lyapunov_control: bool | None = None,
+    ) -> Simulator:
+        """A simulator with this one's settings but another ``tree``, period ``dt`` (s) or
+        ``lyapunov_control`` (each ``None``: this one's)."""
+        return Simulator(
+            self.tree if tree is None else tree,
+            self.dt if dt is None else dt,
+            self.clearance,
+            self.max_depth,
+            self.tol,
+            self.chunk,
+            self.lyapunov_control if lyapunov_control is None else lyapunov_control,
+        )
+
     def step(self, q, qd, t, actions: dict | None = None, lyapunov=None) -> StepResult:
         """Integrate one control period from ``(q, qd)`` at time ``t`` (scalar or ``(B,)``).
 
@@ -133,29 +158,30 @@ class Simulator:
         if V0 is None:
             V0 = tree.lyapunov(q, qd)
         budget = self.tol * np.maximum(1.0, np.abs(V0))
-        q1, qd1, V1, clear, substeps, hit = self._integrate(
-            tree, q, qd, V0, t, self.dt, 0, acts, budget, start.a
+        q1, qd1, V1, clear, substeps, hit, bound = self._integrate(
+            tree, q, qd, V0, t, self.dt, 0, acts, budget, (start.a, start.bound)
         )
         clear = np.minimum(clear, self._clearance(q))
-        return StepResult(q1, qd1, t + self.dt, V0, V1, start, substeps, hit, clear)
+        return StepResult(q1, qd1, t + self.dt, V0, V1, start, substeps, hit, clear, bound)
 
     def _clearance(self, q):
         if self.clearance is None:
             return np.full(q.shape[0], np.inf)
         return self.clearance(q)
 
-    def _integrate(self, tree, q, qd, V, t, h, depth, acts, budget, a0=None):
+    def _integrate(self, tree, q, qd, V, t, h, depth, acts, budget, stage0=None):
         """Advance every instance of this (sub)batch by ``h`` seconds, halving where needed.
 
-        Returns ``(q, qd, V, min_clearance, substeps, depth_limit_hit)`` after ``h``.
+        Returns ``(q, qd, V, min_clearance, substeps, depth_limit_hit, bound_integral)``
+        after ``h``; ``stage0`` is ``(a, bound)`` at the start if already known.
         """
-        q1, qd1 = self._rk4(tree, q, qd, t, h, acts, a0)
+        q1, qd1, bound = self._rk4(tree, q, qd, t, h, acts, stage0)
         # where resolve was undefined at some stage (a robot all but touching another, which
         # only an uncertified controller reaches) the substep fails: the instance stays put,
         # in contact (clearance 0), and is halved or, at the depth limit, reported
         lost = ~(np.isfinite(q1).all(axis=1) & np.isfinite(qd1).all(axis=1))
         if lost.any():
-            q1[lost], qd1[lost] = q[lost], qd[lost]
+            q1[lost], qd1[lost], bound[lost] = q[lost], qd[lost], 0.0
         V1 = tree.lyapunov(q1, qd1)
         clear = self._path_clearance(q, qd, q1, qd1, h)
         clear[lost] = 0.0
@@ -164,7 +190,7 @@ class Simulator:
             ok &= V1 <= V + budget * (h / self.dt)
         substeps = np.ones(len(q), dtype=int)
         if depth == self.max_depth or ok.all():
-            return q1, qd1, V1, clear, substeps, ~ok
+            return q1, qd1, V1, clear, substeps, ~ok, bound
         hit = np.zeros(len(q), dtype=bool)
         bad = np.flatnonzero(~ok)
         sub, sub_acts = tree.take(bad), {k: v[bad] for k, v in acts.items()}
@@ -177,26 +203,32 @@ class Simulator:
         clear[bad] = np.minimum(first[3], second[3])
         substeps[bad] = first[4] + second[4]
         hit[bad] = first[5] | second[5]
-        return q1, qd1, V1, clear, substeps, hit
+        bound[bad] = first[6] + second[6]
+        return q1, qd1, V1, clear, substeps, hit, bound
 
     @staticmethod
-    def _rk4(tree, q, qd, t, h, acts, a0=None):
-        """One classical RK4 step of ``(q, q̇)``; ``a0`` is the acceleration at the start if
-        already known."""
+    def _rk4(tree, q, qd, t, h, acts, stage0=None):
+        """One classical RK4 step of ``(q, q̇)``; ``stage0`` is ``(a, bound)`` at the start if
+        already known.
 
-        def accel(x, v, tt):
-            return tree.evaluate(x, v, tt, acts, strict=False).a
+        Returns ``(q1, qd1, bound_integral)``: the state after ``h`` and the RK4 quadrature
+        ``h/6·(b₁ + 2b₂ + 2b₃ + b₄)`` of the stages' certified rates ``bound`` ``(B,)``.
+        """
 
-        k1a = accel(q, qd, t) if a0 is None else a0
+        def stage(x, v, tt):
+            ev = tree.evaluate(x, v, tt, acts, strict=False)
+            return ev.a, ev.bound
+
+        k1a, b1 = stage(q, qd, t) if stage0 is None else stage0
         k2v = qd + 0.5 * h * k1a
-        k2a = accel(q + 0.5 * h * qd, k2v, t + 0.5 * h)
+        k2a, b2 = stage(q + 0.5 * h * qd, k2v, t + 0.5 * h)
         k3v = qd + 0.5 * h * k2a
-        k3a = accel(q + 0.5 * h * k2v, k3v, t + 0.5 * h)
+        k3a, b3 = stage(q + 0.5 * h * k2v, k3v, t + 0.5 * h)
         k4v = qd + h * k3a
-        k4a = accel(q + h * k3v, k4v, t + h)
+        k4a, b4 = stage(q + h * k3v, k4v, t + h)
         q1 = q + h / 6.0 * (qd + 2 * k2v + 2 * k3v + k4v)
         qd1 = qd + h / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
-        return q1, qd1
+        return q1, qd1, h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
 
     def _path_clearance(self, q0, qd0, q1, qd1, h):
         """Smallest clearance at the substep's end and on its cubic Hermite interpolant."""
