@@ -4,11 +4,16 @@ limit and clearance tracking inside a control period."""
 import numpy as np
 import pytest
 
-from rmp_gym.sim import Simulator
+from rmp_gym.sim import Simulator, rate_excess, refine_rate_check
 from rmp_gym.tasks import ControlParams, GoalReaching2D, GoalReaching2DParams
 
-# docs/theory.md §4: RMPflow-GDS 2D example, positions at t = 1, 5, 20 s
+# Independent values: the authors' reference implementation (docs/theory.md §4), RMPflow-GDS
+# 2D example, positions at t = 1, 5, 20 s and the closest approach to the obstacle centre
+# (1.24466, clearance 0.24466, at t ≈ 6.23 s), printed to 5 decimals.
 REFERENCE = {1.0: (1.87587, -2.54966), 5.0: (0.64612, -1.22357), 20.0: (-2.69048, 2.26536)}
+# The accuracy the design claims for RK4 at dt = 0.05 s against these values (measured with
+# this code: 2.7e-6 for the positions, 2.8e-6 for the clearance).
+REFERENCE_ATOL = 3e-6
 
 
 def task_2d(dt=0.05, nominal=None, **kwargs):
@@ -39,13 +44,15 @@ def test_gds_reproduces_reference_trajectory(nominal):
     q0, qd0 = task.reference_start()
     qs, results = simulate(task, q0, qd0, 20.0)
     for t, ref in REFERENCE.items():
-        np.testing.assert_allclose(qs[int(round(t / 0.05)), 0], ref, atol=1e-3)
-    # closest approach to the obstacle centre: 1.24466 (clearance 0.24466) at t ≈ 6.23 s
+        np.testing.assert_allclose(qs[int(round(t / 0.05)), 0], ref, atol=REFERENCE_ATOL)
+    # the closest approach falls between the 0.05 s samples (4.3e-5 above the minimum here):
+    # the sampled distance is checked to that resolution, the in-period clearance (Hermite
+    # interpolation inside every substep) to the design's accuracy
     d = np.linalg.norm(qs[:, 0], axis=1)
-    assert abs(d.min() - 1.24466) < 1e-3
+    assert 0.0 <= d.min() - 1.24466 < 1e-4
     assert abs(0.05 * d.argmin() - 6.23) < 0.06
     clearance = min(r.min_clearance[0] for r in results)
-    assert abs(clearance - 0.24466) < 1e-3
+    assert abs(clearance - 0.24466) < REFERENCE_ATOL
     assert all(r.substeps[0] == 1 and not r.depth_limit_hit[0] for r in results)
 
 
@@ -177,7 +184,66 @@ def test_adversarial_actions_keep_v_monotone_and_clear():
         assert np.all(r.min_clearance > 0)
         assert not r.depth_limit_hit.any()
         assert np.all(r.start.vdot <= r.start.bound + tol)
+        # V falls at least as fast as certified over the step: rate_excess ≤ 0 at this dt,
+        # or once RK4 resolves the step (refine_rate_check)
+        excess = rate_excess(r.lyapunov_before, r.lyapunov_after, r.bound_integral)
+        bad = np.flatnonzero(excess > 0)
+        if len(bad):
+            sim = task.simulator.like(tree=task.tree.take(bad))
+            excess[bad], _ = refine_rate_check(
+                sim, q[bad], qd[bad], k * 0.05, {"goal": action[bad]}
+            )
+        assert np.all(excess <= 0), excess.max()
         q, qd = r.q, r.qd
+
+
+def _gds_slack(dt):
+    """``ΔV − ∫ bound dt`` of RMPflow-GDS over its first 0.4 s from the 2D reference start,
+    integrated at ``dt`` (V̇ = bound exactly for a GDS tree, so this is RK4's error)."""
+    task = task_2d(dt=dt)
+    q0, qd0 = task.reference_start()
+    q, qd = q0[None], qd0[None]
+    V0, integral = task.tree.lyapunov(q, qd)[0], 0.0
+    for k in range(int(round(0.4 / dt))):
+        r = task.step(q, qd, k * dt)
+        q, qd, integral = r.q, r.qd, integral + r.bound_integral[0]
+    return r.lyapunov_after[0] - V0 - integral, integral
+
+
+def test_bound_integral_is_rk4_accurate():
+    """The stage bounds combined with RK4's weights h/6·(1, 2, 2, 1): for a GDS tree (V̇ equal
+    to its bound) ``ΔV − ∫ bound dt`` shrinks as dt⁴ (16× per halving; equal weights, say,
+    would leave an O(dt) error), and ∫ bound dt matches the integral of a fine run."""
+    slack = {dt: _gds_slack(dt) for dt in (0.1, 0.05, 0.025)}
+    for coarse, fine in ((0.1, 0.05), (0.05, 0.025)):
+        assert 10 < abs(slack[coarse][0] / slack[fine][0]) < 24
+    assert abs(slack[0.025][0]) < 1e-6 * abs(slack[0.025][1])
+    assert slack[0.05][1] < 0
+    np.testing.assert_allclose(slack[0.05][1], _gds_slack(0.005)[1], rtol=1e-6)
+
+
+def test_bound_integral_sums_over_halved_substeps():
+    """A coarse period that step control splits (2 s: halves of 1 s, the first halved again):
+    the bound integral is the sum over the accepted substeps, the same as two 1 s periods
+    with the same splits; at this dt the RK4 estimate is far off (ΔV − ∫ bound dt ≈ 15), and
+    ``refine_rate_check`` resolves it (the excess falls below 0 with enough substeps)."""
+    task = task_2d(dt=2.0, nominal="potential")
+    q0, qd0 = task.reference_start()
+    action = np.ones((1, 1, 2))
+    r = task.step(q0[None], qd0[None], 0.0, action)
+    assert r.substeps[0] == 3
+    half = task.simulator.like(dt=1.0)
+    first = half.step(q0[None], qd0[None], 0.0, {"goal": action})
+    second = half.step(first.q, first.qd, 1.0, {"goal": action})
+    assert first.substeps[0] + second.substeps[0] == 3
+    np.testing.assert_allclose(
+        r.bound_integral, first.bound_integral + second.bound_integral, rtol=1e-12
+    )
+    assert rate_excess(r.lyapunov_before, r.lyapunov_after, r.bound_integral)[0] > 10
+    excess, substeps = refine_rate_check(
+        task.simulator, q0[None], qd0[None], 0.0, {"goal": action}, levels=(4, 16, 64, 256)
+    )
+    assert excess[0] <= 0 and substeps[0] > 4
 
 
 def test_undefined_resolve_is_held_and_reported_not_raised():
@@ -205,3 +271,4 @@ def test_undefined_resolve_is_held_and_reported_not_raised():
     np.testing.assert_array_equal(r.q, q)
     np.testing.assert_array_equal(r.qd, qd)
     assert r.depth_limit_hit.all() and np.all(r.min_clearance == 0.0)
+    np.testing.assert_array_equal(r.bound_integral, 0.0)  # no dynamics, no certified decrease

@@ -1,6 +1,31 @@
-"""Closed-loop simulation of an RMP-tree with Lyapunov step control."""
+"""Closed-loop simulation of an RMP-tree with Lyapunov step control, and the certificate's
+rules and checks (``rmp_gym.sim.certificate``)."""
 
-from .certificate import LYAPUNOV_TOL, lyapunov_budget, lyapunov_rose
+from .certificate import (
+    BOUND_ATOL,
+    BOUND_RTOL,
+    LYAPUNOV_TOL,
+    bound_tolerance,
+    fd_lyapunov_rate,
+    lyapunov_budget,
+    lyapunov_rose,
+    rate_excess,
+    refine_rate_check,
+    refined_excess,
+)
 from .integrator import Simulator, StepResult
 
-__all__ = ["LYAPUNOV_TOL", "Simulator", "StepResult", "lyapunov_budget", "lyapunov_rose"]
+__all__ = [
+    "BOUND_ATOL",
+    "BOUND_RTOL",
+    "LYAPUNOV_TOL",
+    "Simulator",
+    "StepResult",
+    "bound_tolerance",
+    "fd_lyapunov_rate",
+    "lyapunov_budget",
+    "lyapunov_rose",
+    "rate_excess",
+    "refine_rate_check",
+    "refined_excess",
+]
