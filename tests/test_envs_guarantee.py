@@ -1,19 +1,33 @@
-"""The certificate in the environments (docs/design.md §3.5): with the projection, V never rises by
-more than 1e-9·max(1, |V|) in a step, ``lyapunov_rate ≤ lyapunov_rate_bound`` and nothing
-collides, whatever the actions; without it the same checks find the violations."""
+"""The certificate in the environments (docs/design.md §3.5): with the projection, whatever the
+actions, V never rises by more than 1e-9·max(1, |V|) in a step, V falls at least as fast as
+certified over each step (``V_after − V_before ≤ ∫ bound dt + ε``), the analytic V̇ in
+``info`` matches a finite difference of V along the resolved dynamics, and nothing collides;
+without it the same checks find the violations.  The checks live in ``certificate_checks``;
+``test_certificate_mutations`` plants bugs in the core and shows that they fail."""
 
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from certificate_checks import (
+    POLICIES,
+    PreStep,
+    Tally,
+    assert_certified,
+    corner_policy,
+    extreme_policy,
+    pump_policy,
+    random_policy,
+    run_single,
+    run_vector,
+)
 from gymnasium.vector import AutoresetMode
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import rmp_gym  # noqa: F401
 
-TOL = 1e-9
 ENVS = [
     ("rmp_gym/GoalReaching2D-v0", {}),
     ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 4}),
@@ -21,112 +35,6 @@ ENVS = [
     ("rmp_gym/MultiRobotCrowd-v0", {"num_robots": 4}),
 ]
 IDS = ["2d", "multi4", "formation", "crowd4"]
-
-
-def random_policy(rng, velocity, dim):
-    return rng.uniform(-1, 1, dim)
-
-
-def extreme_policy(rng, velocity, dim):
-    return np.ones(dim)
-
-
-def corner_policy(rng, velocity, dim):
-    return rng.choice([-1.0, 1.0], dim)
-
-
-def pump_policy(rng, velocity, dim):
-    """Push along the goal robots' velocities: pumps energy in as fast as the action allows."""
-    v = np.asarray(velocity, dtype=float).reshape(-1)[:dim]
-    return v / (1e-9 + np.abs(v))
-
-
-POLICIES = {
-    "random": random_policy,
-    "extreme": extreme_policy,
-    "corners": corner_policy,
-    "pump": pump_policy,
-}
-
-
-class Tally:
-    """Counts certificate violations over consecutive steps of one episode stream."""
-
-    def __init__(self):
-        self.steps = self.v_rises = self.rate_violations = self.collisions = 0
-        self.max_rise = 0.0
-
-    def add(self, v_before, info):
-        tol = TOL * np.maximum(1.0, np.abs(v_before))
-        rise = np.asarray(info["lyapunov"]) - v_before
-        self.steps += np.size(rise)
-        self.v_rises += int(np.sum(rise > tol))
-        self.max_rise = max(self.max_rise, float(np.max(rise - tol)))
-        rate = np.asarray(info["lyapunov_rate"]) - np.asarray(info["lyapunov_rate_bound"])
-        self.rate_violations += int(np.sum(rate > tol))
-        self.collisions += int(np.sum(info["collision"]))
-        assert np.all(np.asarray(info["cost"]) == np.asarray(info["collision"], dtype=float))
-
-
-def run_single(env_id, kwargs, policy, steps, seed=0) -> Tally:
-    env = gym.make(env_id, **kwargs)
-    rng = np.random.default_rng(seed)
-    _, info = env.reset(seed=seed)
-    tally, dim = Tally(), env.action_space.shape[0]
-    for _ in range(steps):
-        v = info["lyapunov"]
-        _, _, term, trunc, info = env.step(policy(rng, info["velocity"], dim).astype(np.float32))
-        tally.add(v, info)
-        if term or trunc:
-            _, info = env.reset()
-    env.close()
-    return tally
-
-
-TALLIED = ("lyapunov", "lyapunov_rate", "lyapunov_rate_bound", "collision", "cost")
-
-
-def step_info(info, done):
-    """The step's own info per env (a finished env's is in ``final_info``: SAME_STEP)."""
-    out = {k: np.array(info[k]) for k in TALLIED}
-    if done.any():
-        for k in out:
-            out[k][done] = info["final_info"][k][done]
-    return out
-
-
-def run_vector(
-    env_id, kwargs, policy, steps, num_envs=6, seed=0, mode=AutoresetMode.SAME_STEP
-) -> Tally:
-    env = gym.make_vec(
-        env_id,
-        num_envs=num_envs,
-        vectorization_mode="vector_entry_point",
-        autoreset_mode=mode,
-        **kwargs,
-    )
-    rng = np.random.default_rng(seed)
-    _, info = env.reset(seed=seed)
-    tally, dim = Tally(), env.single_action_space.shape[0]
-    done = np.zeros(num_envs, dtype=bool)
-    for _ in range(steps):
-        v = info["lyapunov"].copy()
-        velocity = info["velocity"].reshape(num_envs, -1)
-        actions = np.stack([policy(rng, velocity[i], dim) for i in range(num_envs)])
-        _, _, term, trunc, info = env.step(actions.astype(np.float32))
-        if mode == AutoresetMode.SAME_STEP:
-            tally.add(v, step_info(info, term | trunc))
-        elif not done.all():  # NEXT_STEP: an env that finished last step resets now
-            tally.add(v[~done], {k: np.asarray(info[k])[~done] for k in TALLIED})
-        done = term | trunc
-    env.close()
-    return tally
-
-
-def assert_certified(tally: Tally):
-    assert tally.v_rises == 0, f"V rose in {tally.v_rises} steps (by up to {tally.max_rise:g})"
-    assert tally.rate_violations == 0
-    assert tally.collisions == 0
 
 
 @pytest.mark.parametrize("policy", list(POLICIES))
@@ -147,10 +55,22 @@ def test_other_nominals_with_random_residuals(env_id, kwargs, nominal):
     assert_certified(run_vector(env_id, {**kwargs, "nominal": nominal}, random_policy, 100))
 
 
+@pytest.mark.parametrize("policy", ["random", "pump"])
+@pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
+def test_near_goal_certificate_holds(env_id, kwargs, policy):
+    """Goal robots start within 1.5 σ of their goals and every robot moves: the states where
+    the goal metric's curvature ξ and the pair leaves of a deforming formation are at work."""
+    assert_certified(run_vector(env_id, kwargs, POLICIES[policy], 80, start="near_goal"))
+    assert_certified(run_single(env_id, kwargs, POLICIES[policy], 80, seed=1, start="near_goal"))
+
+
 def test_ten_robot_default_env_certificate_holds():
-    assert_certified(
-        run_vector("rmp_gym/MultiRobotGoalReaching-v0", {}, corner_policy, 60, num_envs=4)
-    )
+    for start in ("random", "near_goal"):
+        assert_certified(
+            run_vector(
+                "rmp_gym/MultiRobotGoalReaching-v0", {}, corner_policy, 60, num_envs=4, start=start
+            )
+        )
 
 
 def test_eight_robot_crowd_certificate_holds():
@@ -176,12 +96,16 @@ def test_short_episodes_with_autoreset_certificate_holds(mode):
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=IDS)
 def test_without_projection_the_same_checks_find_violations(env_id, kwargs):
-    """The test above can fail: pumping energy into the unfiltered baseline raises V."""
+    """The test above can fail: pumping energy into the unfiltered baseline raises V, and V
+    falls slower than certified; the finite-difference check still holds (it checks the
+    RMPflow algebra, which holds with or without the projection)."""
     kwargs = {**kwargs, "projection": False}
     single = run_single(env_id, kwargs, pump_policy, 100)
     vector = run_vector(env_id, kwargs, extreme_policy, 60)
     for tally in (single, vector):
         assert tally.v_rises > 10 and tally.rate_violations > 10
+        assert tally.rate_check_failures > 10
+        assert tally.fd_failures == 0 and tally.fd_checked > 0
         with pytest.raises(AssertionError, match="V rose"):
             assert_certified(tally)
 
@@ -194,12 +118,14 @@ def test_without_projection_the_same_checks_find_violations(env_id, kwargs):
 def test_arbitrary_action_sequences_keep_v_monotone(seed, actions):
     """Any sequence (values beyond [-1, 1] are clipped), from any sampled start."""
     env = gym.make("rmp_gym/GoalReaching2D-v0", nominal="spiral")
-    _, info = env.reset(seed=seed)
+    env.reset(seed=seed)
     tally = Tally()
-    for a in actions:
-        v = info["lyapunov"]
-        _, _, term, trunc, info = env.step(np.asarray(a, dtype=np.float32))
-        tally.add(v, info)
+    for k, a in enumerate(actions):
+        action = np.asarray(a, dtype=np.float32)
+        pre = PreStep.capture(env.unwrapped.core, action)
+        fd = pre.fd()
+        _, _, term, trunc, info = env.step(action)
+        tally.add(k, pre, {key: np.atleast_1d(value) for key, value in info.items()}, fd)
         if term or trunc:
             break
     assert_certified(tally)
