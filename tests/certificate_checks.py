@@ -117,9 +117,10 @@ class Tally:
         self._fail("fd", step, n)
         self.max_fd_ratio = max(self.max_fd_ratio, float(np.max(ratio)))
 
-    def failed(self, check: str) -> bool:
-        """Whether ``check`` (one of ``CHECKS``) failed at some step."""
-        return check in self.first
+    def failed(self, checks) -> bool:
+        """Whether ``checks`` (a name of ``CHECKS`` or several) failed at some step."""
+        checks = (checks,) if isinstance(checks, str) else checks
+        return any(check in self.first for check in checks)
 
 
 @dataclass
@@ -242,7 +243,8 @@ def run_single(
 ) -> Tally:
     """A single-env rollout of ``steps`` steps (episodes reset as they end) from a
     ``"random"`` or ``"near_goal"`` start; every ``fd_every``-th step start gets the
-    finite-difference check; ``stop``: a check name, end the rollout at its first failure."""
+    finite-difference check; ``stop``: a check name (or several), end the rollout at its
+    first failure."""
     env = gym.make(env_id, **kwargs)
     core = env.unwrapped.core
     rng = np.random.default_rng(seed)
