@@ -61,6 +61,15 @@ class GoalReaching2DEnv(RMPEnv):
     the root Lyapunov function ``V`` never increases and the robot never touches the
     obstacle; ``info`` reports this certificate at every step.
 
+    ## Certificate in ``info``
+
+    ``lyapunov`` is V after the step; ``lyapunov_rate`` and ``lyapunov_rate_bound`` are the
+    analytic V̇ and its certified bound at the step's start under the applied action;
+    ``lyapunov_bound_integral`` is ``∫ lyapunov_rate_bound dt`` over the step's RK4 stages
+    (≤ 0; 0.0 at reset). The check that can fail is ``info["lyapunov"] − V_before ≤
+    info["lyapunov_bound_integral"] + ε`` (V falls at least as fast as certified, not only
+    does not rise; ``rmp_gym.sim.rate_excess`` computes it with ε from RK4's error).
+
     ## Action Space
 
     ``Box(-1, 1, (2,), float32)``: the action ``a`` of the goal leaf, held over the control

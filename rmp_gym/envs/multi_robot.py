@@ -129,6 +129,15 @@ class MultiRobotGoalReachingEnv(RMPEnv):
     the root Lyapunov function ``V`` never increases and no two robots touch; ``info``
     reports this certificate at every step.
 
+    ## Certificate in ``info``
+
+    ``lyapunov`` is V after the step; ``lyapunov_rate`` and ``lyapunov_rate_bound`` are the
+    analytic V̇ and its certified bound at the step's start under the applied action;
+    ``lyapunov_bound_integral`` is ``∫ lyapunov_rate_bound dt`` over the step's RK4 stages
+    (≤ 0; 0.0 at reset). The check that can fail is ``info["lyapunov"] − V_before ≤
+    info["lyapunov_bound_integral"] + ε`` (V falls at least as fast as certified, not only
+    does not rise; ``rmp_gym.sim.rate_excess`` computes it with ε from RK4's error).
+
     ## Action Space
 
     ``Box(-1, 1, (2N,), float32)``: entries ``2i, 2i+1`` are robot i's action ``a_i``, held

@@ -10,14 +10,14 @@ evaluation, training-time safety counts and the experiments' metrics all use thi
 (``−Σ α_k`` over CLF leaves, ``−Σ żᵀBż`` over GDS leaves), so over a control period
 ``ΔV ≤ ∫ bound dt``.  The simulator integrates the bound with the RK4 stages it evaluates anyway (``StepResult.bound_integral``,
 ``info["lyapunov_bound_integral"]``); for a correct closed loop ``ΔV − ∫ bound dt`` is then at
-most RK4's error, and a wrong projection, pullback, curvature term or resolve shows as a
-larger excess.  Two checks:
+most RK4's error, and a wrong projection shows as a larger excess (so may a wrong pullback,
+curvature term or resolve, where it makes V fall slower than certified).  Two checks:
 
 * the **rate check** of a step: ``V_after − V_before ≤ ∫ bound dt + ε`` with
   ``ε = BOUND_RTOL·|∫ bound dt| + BOUND_ATOL·max(1, |V_before|)`` (``rate_excess``).  The
   constants cover RK4's error on every step it resolves at the environments' default ``dt``
-  (measured over 7·10⁵ env steps, see ``BOUND_RTOL``); near a contact a step may be
-  unresolved at that ``dt`` (RK4's error there reached 90 % of ``|∫ bound dt|`` in our
+  (measured over 4.7·10⁵ env steps, see ``BOUND_RTOL``); near a contact a step may be
+  unresolved at that ``dt`` (RK4's error there reached 88 % of ``|∫ bound dt|`` in our
   rollouts), so a step past ``ε`` is re-integrated in ``m`` equal substeps
   (``refine_rate_check``): RK4's error shrinks as ``m⁻⁴``, a violation of the certificate does
   not;
@@ -53,11 +53,13 @@ def lyapunov_rose(v_before, v_after) -> np.ndarray:
 
 
 #: Relative part of the rate check's ε (of ``|∫ bound dt|``).  Measured on correct code over
-#: 3.1·10⁵ vector-env steps (the three envs with 4 and 10 robots, every nominal, random,
-#: extreme, corner and energy-pumping actions) at the default ``dt``: ``ΔV − ∫ bound dt`` was
-#: below 5·10⁻⁴ ``|∫ bound dt|`` on 99 % of the steps and below 2.4·10⁻³ on 99.9 %; with this
-#: ε and ``BOUND_ATOL`` no 2D, formation or 10-robot step and 0.08 % of the 4-robot steps under
-#: the pumping policy (near contact, unresolved at ``dt = 0.05``) exceeded it.
+#: 4.7·10⁵ vector-env steps at the default ``dt`` (the three envs with 4 and 10 robots, every
+#: nominal; random, constant, corner and energy-pumping actions): ``ΔV − ∫ bound dt`` was below
+#: 9·10⁻⁴ ``|∫ bound dt|`` on 99 % of the steps of every env and below 5·10⁻³ on 99.9 %; with
+#: this ε no 2D, formation or 10-robot step exceeded it, and 0.08 % of the 4-robot steps did
+#: (robots pushed towards each other, near contact: unresolved at ``dt = 0.05``, RK4's error
+#: up to 88 % of ``|∫ bound dt|``, gone after refinement).  RK4's error grows as ``dt⁴``: at
+#: twice the default ``dt`` 1.6 % of the 2D steps exceed ε.
 BOUND_RTOL = 1e-2
 #: Absolute part of the rate check's ε, per unit of ``max(1, |V|)`` (steps whose certified
 #: decrease is tiny: a robot almost at rest far from its goal).
