@@ -5,6 +5,10 @@ This is a *regression pin* (values from this code, not an independent reference)
 that a refactor changed no behaviour.  Re-record only for an intended behaviour change:
 
     python tests/test_regression.py --record
+
+The trajectories were recorded at commit 4e7a705, before the simulator recorded
+``info["lyapunov_bound_integral"]`` (issue 15), and are unchanged by it; that key of the same
+rollouts is pinned separately (regression pin: values from this code at commit 346dcbd).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import pytest
 import rmp_gym  # noqa: F401  (registers the environments)
 
 DATA = Path(__file__).parent / "data" / "regression_trajectories.npz"
+BOUND_DATA = Path(__file__).parent / "data" / "regression_bound_integral.npz"
 CASES = {
     "GoalReaching2D": ("rmp_gym/GoalReaching2D-v0", {"nominal": "spiral"}, 60),
     "MultiRobot": ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 4}, 40),
@@ -26,6 +31,7 @@ CASES = {
     "GoalReaching2DUnfiltered": ("rmp_gym/GoalReaching2D-v0", {"projection": False}, 40),
 }
 KEYS = ("obs", "reward", "lyapunov", "lyapunov_rate", "lyapunov_rate_bound", "min_clearance")
+BOUND_KEYS = ("lyapunov_bound_integral",)
 
 
 def rollout(env_id: str, kwargs: dict, steps: int, seed: int = 3) -> dict[str, np.ndarray]:
@@ -33,12 +39,12 @@ def rollout(env_id: str, kwargs: dict, steps: int, seed: int = 3) -> dict[str, n
     env = gym.make(env_id, **kwargs)
     rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=seed)
-    out = {k: [] for k in KEYS}
+    out = {k: [] for k in KEYS + BOUND_KEYS}
     for _ in range(steps):
         obs, reward, term, trunc, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
         out["obs"].append(obs)
         out["reward"].append(reward)
-        for k in KEYS[2:]:
+        for k in KEYS[2:] + BOUND_KEYS:
             out[k].append(info[k])
         if term or trunc:
             break
@@ -48,12 +54,12 @@ def rollout(env_id: str, kwargs: dict, steps: int, seed: int = 3) -> dict[str, n
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_trajectories_unchanged(case):
-    recorded = np.load(DATA)
+    recorded, bounds = np.load(DATA), np.load(BOUND_DATA)
     now = rollout(*CASES[case])
-    for key in KEYS:
+    for key in KEYS + BOUND_KEYS:
         np.testing.assert_allclose(
             now[key],
-            recorded[f"{case}/{key}"],
+            (bounds if key in BOUND_KEYS else recorded)[f"{case}/{key}"],
             rtol=1e-12,
             atol=1e-12,
             err_msg=f"{case}: {key} changed",
@@ -61,6 +67,8 @@ def test_trajectories_unchanged(case):
 
 
 if __name__ == "__main__" and "--record" in sys.argv:
-    arrays = {f"{c}/{k}": v for c, args in CASES.items() for k, v in rollout(*args).items()}
-    np.savez_compressed(DATA, **arrays)
-    print(f"recorded {len(arrays)} arrays into {DATA}")
+    runs = {c: rollout(*args) for c, args in CASES.items()}
+    for path, keys in ((DATA, KEYS), (BOUND_DATA, BOUND_KEYS)):
+        arrays = {f"{c}/{k}": run[k] for c, run in runs.items() for k in keys}
+        np.savez_compressed(path, **arrays)
+        print(f"recorded {len(arrays)} arrays into {path}")
