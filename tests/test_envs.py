@@ -140,15 +140,20 @@ def test_info_matches_the_state_and_the_task():
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
-def test_gymnasium_and_sb3_checkers_pass(env_id, kwargs, headless_human):
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
+def test_gymnasium_checker_passes(env_id, kwargs, headless_human):
     env = gym.make(env_id, **kwargs)
     with warnings.catch_warnings():
         # the observation bounds are honestly infinite where the quantity is unbounded
         warnings.filterwarnings("ignore", message=".*Box observation space .*infinity")
         check_env(env.unwrapped)
-    sb3_check_env(env.unwrapped, warn=False)
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
+def test_sb3_checker_passes(env_id, kwargs, headless_human):
+    """Needs the ``train`` extra (stable-baselines3); skipped with ``[test]`` alone."""
+    env_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = gym.make(env_id, **kwargs)
+    env_checker.check_env(env.unwrapped, warn=False)
 
 
 # -- the vector envs -----------------------------------------------------------------------
