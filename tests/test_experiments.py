@@ -88,7 +88,8 @@ def test_json_files_parse_and_hold_metrics(experiments):
 
 def test_guarantee_holds_along_every_run(experiments):
     """V never rises beyond 1e-9·max(1,|V|) in a step, nothing collides, step control stays
-    cheap and never reaches its depth limit."""
+    cheap and never reaches its depth limit.  (Regression thresholds: with this code at commit
+    4e7a705 every run needs one substep per step; 4 and 1 % are margins.)"""
     _, results = experiments
     n = 0
     for name, result in results.items():
@@ -111,20 +112,29 @@ def test_2d_every_controller_reaches_the_goal(experiments):
     _, results = experiments
     runs = results["goal_reaching_2d"]["runs"]
     for run, m in runs.items():
+        # regression threshold: the slowest run takes 25.3 s with this code at commit 4e7a705
         assert m["time_to_goal"] is not None and m["time_to_goal"] < 30.0, run
-        assert m["final_goal_distance"] < 0.1, run
-    # from the reference start: GDS ≈ 23.5 s; the potential nominal is faster
+        assert m["final_goal_distance"] < 0.1, run  # the task's success radius
+    # from the reference start: regression pin, GDS's time to goal with this code at commit
+    # 4e7a705 (23.45 s; a time to goal is a multiple of dt = 0.05 s, ±0.2 s is four steps);
+    # the potential nominal is faster
     assert runs["gds/start0"]["time_to_goal"] == pytest.approx(23.45, abs=0.2)
     assert runs["clf_potential/start0"]["time_to_goal"] < runs["gds/start0"]["time_to_goal"]
-    # the reference trajectory's closest approach (clearance 0.24466)
-    assert runs["gds/start0"]["min_clearance"] == pytest.approx(0.24466, abs=1e-3)
+    # independent value: the reference trajectory's closest approach, clearance 0.24466
+    # (docs/theory.md §4), at the design's RK4 accuracy 3e-6 (measured: 2.8e-6)
+    assert runs["gds/start0"]["min_clearance"] == pytest.approx(0.24466, abs=3e-6)
     # the spiral swings wide: a longer path than the straight-ish GDS one
     assert runs["clf_spiral/start3"]["path_length"] > runs["gds/start3"]["path_length"] + 1.0
 
 
 def test_multi_robot_spiral_beats_gds_deadlock(experiments):
     """From the exactly symmetric start the spiral robots all arrive (≈ 36 s); the GDS robots
-    are still stuck near the centre when the quick run ends (45 s; they need ≈ 110–125 s)."""
+    are still stuck near the centre when the quick run ends (45 s; they need ≈ 110–125 s).
+
+    The paper's claim is qualitative; the thresholds are regression thresholds, margins
+    around this code's values at commit 4e7a705: spiral 35.65 s, closest to the centre
+    4.73, never within the centre radius; GDS closest 1.01, 30.5 s within the centre radius
+    at mean speed 0.068, stalled 23.75 s, jerk 24× the spiral's."""
     _, results = experiments
     runs = results["multi_robot"]["runs"]
     spiral, gds = runs["clf_spiral/symmetric"], runs["gds/symmetric"]
@@ -142,7 +152,9 @@ def test_multi_robot_spiral_beats_gds_deadlock(experiments):
 
 
 def test_formation_leader_arrives_and_pentagon_holds(experiments):
-    """Both leaders arrive; edge-length error stays below 1 mm (measured ≈ 0.33 mm)."""
+    """Both leaders arrive; edge-length error stays below 1 mm.  Regression thresholds:
+    margins around this code's values at commit 4e7a705 (arrival 15.2 s and 15.8 s, edge
+    error 0.26 mm and 0.24 mm, leader peak speed 0.15)."""
     _, results = experiments
     for run, m in results["formation"]["runs"].items():
         assert m["legs_completed"] == 1, run

@@ -210,7 +210,8 @@ def test_damper_against_finite_differences(dim, seed):
 
 
 # ---------------------------------------------------------------------------------------------
-# reference values (docs/theory.md §4)
+# Independent values: the authors' reference implementation (docs/theory.md §4), to the digits
+# it prints (the damped obstacle force to 4 decimals, hence its 5e-5).
 
 
 @pytest.mark.parametrize(

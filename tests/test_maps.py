@@ -239,12 +239,14 @@ def test_blocks_to_dense():
 
 
 def test_known_values():
-    # obstacle map of the 2D example at its start state (docs/theory.md §4)
+    # obstacle map of the 2D example at its start state: independent values, the authors'
+    # reference implementation (docs/theory.md §4)
     m = CircleDistance(np.zeros(2), 1.0)
     s, sd, _ = m.forward(np.array([[2.5, -3.2]]), np.array([[-1.0, 1.0]]))
     np.testing.assert_allclose(s[0, 0], 3.06078810, atol=1e-8)
     np.testing.assert_allclose(sd[0, 0], -1.40366842, atol=1e-8)
-    # pair distance with the relative velocity in its curvature term (docs/theory.md §2.3)
+    # pair distance with the relative velocity in its curvature term (docs/theory.md §2.3):
+    # analytic values, the robots move together so δ̇ = 0 and J̇ẋ = 0
     p = PairwiseDistance(2, [(0, 1)], offset=1.0, scale=1.0)
     x = np.array([[0.0, 0.0, 2.0, 0.0]])
     xd = np.array([[0.0, 1.0, 0.0, 1.0]])  # both robots move together: δ̇ = 0

@@ -8,7 +8,10 @@ from agents import pretrained_path  # noqa: E402
 from train.evaluate import evaluate_controller  # noqa: E402
 
 HELD_OUT = 31_337  # no training or evaluation run of the study uses this seed
-CASES = [  # env id, episodes, least success rate
+# env id, episodes, least success rate: regression thresholds, margins below the success
+# rate of the agents this code trained (1.0 in every env over the study's evaluation
+# episodes, docs/results.md, commit 859248c)
+CASES = [
     ("rmp_gym/GoalReaching2D-v0", 24, 0.9),
     ("rmp_gym/MultiRobotGoalReaching-v0", 6, 0.8),
     ("rmp_gym/FormationPreservation-v0", 6, 0.8),

@@ -33,7 +33,7 @@ from rmp_gym.rmp import (
 )
 
 # ---------------------------------------------------------------------------------------------
-# the 2D example (docs/theory.md §3.1)
+# the 2D example (its tree and start: docs/theory.md §3.1)
 
 START_Q, START_QD = np.array([[2.5, -3.2]]), np.array([[-1.0, 1.0]])
 
@@ -52,6 +52,8 @@ def tree_2d(clf: bool = False, goal=(-3.0, 3.0), center=(0.0, 0.0), **clf_kw) ->
 
 
 def test_2d_reference_values_at_the_start():
+    """Independent values: the authors' reference implementation at the 2D start
+    (docs/theory.md §4)."""
     ev = tree_2d().evaluate(START_Q, START_QD)
     np.testing.assert_allclose(ev.f[0], [1.35577219, -1.27674044], atol=1e-8)
     np.testing.assert_allclose(
@@ -80,8 +82,10 @@ def _rk4(tree, q, qd, dt, steps, callback=None):
 
 
 def test_2d_reference_trajectory_and_monotone_lyapunov():
-    """RMPflow-GDS from the 2D start (docs/theory.md §4): positions at t = 1, 5 and V
-    non-increasing."""
+    """RMPflow-GDS from the 2D start: positions at t = 1, 5 and the closest approach against
+    the independent values of the authors' reference implementation (docs/theory.md §4,
+    printed to 5 decimals) at the design's RK4 accuracy 3e-6 (measured here at dt = 0.01 s:
+    2.2e-6), and V non-increasing."""
     tree, dt = tree_2d(), 0.01
     V = [tree.lyapunov(START_Q, START_QD)[0]]
     dist = []
@@ -91,11 +95,11 @@ def test_2d_reference_trajectory_and_monotone_lyapunov():
         dist.append(np.linalg.norm(q[0]))
 
     q, qd = _rk4(tree, START_Q, START_QD, dt, 100, record)
-    np.testing.assert_allclose(q[0], [1.87587, -2.54966], atol=1e-5)
+    np.testing.assert_allclose(q[0], [1.87587, -2.54966], atol=3e-6)
     q, qd = _rk4(tree, q, qd, dt, 400, record)
-    np.testing.assert_allclose(q[0], [0.64612, -1.22357], atol=1e-5)
+    np.testing.assert_allclose(q[0], [0.64612, -1.22357], atol=3e-6)
     q, qd = _rk4(tree, q, qd, dt, 200, record)
-    assert min(dist) == pytest.approx(1.24466, abs=1e-5)
+    assert min(dist) == pytest.approx(1.24466, abs=3e-6)
     assert np.all(np.diff(V) <= 1e-12 * np.abs(V[:-1]))
 
 
