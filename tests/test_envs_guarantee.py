@@ -175,3 +175,30 @@ def test_unfiltered_baseline_is_not_subdivided_to_the_depth_limit():
     for _ in range(40):
         _, _, _, _, info = env.step(pump_policy(None, info["velocity"], 2).astype(np.float32))
         assert info["substeps"] == 1
+
+
+@pytest.mark.parametrize(
+    ("env_id", "kwargs"),
+    [("rmp_gym/FormationPreservation-v0", {}), ("rmp_gym/MultiRobotGoalReaching-v0", {})],
+    ids=["formation", "multi10"],
+)
+def test_robotarium_profile_virtual_step_is_certified(env_id, kwargs):
+    """Under the Robotarium profile the tree's (virtual) step carries the certificate: its V,
+    ``robotarium_virtual_lyapunov``, falls as certified by ``lyapunov_bound_integral``, and
+    the analytic V̇ matches the finite difference; the executed V is outside the tree."""
+    env = gym.make(env_id, dynamics="robotarium", **kwargs)
+    core = env.unwrapped.core
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    tally = Tally()
+    for k in range(40):
+        action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+        pre = PreStep.capture(core, action)
+        fd = pre.fd()
+        _, _, term, trunc, info = env.step(action)
+        info = {key: np.atleast_1d(value) for key, value in info.items()}
+        info["lyapunov"] = info["robotarium_virtual_lyapunov"]
+        tally.add(k, pre, info, fd)
+        if term or trunc:
+            env.reset()
+    assert_certified(tally)

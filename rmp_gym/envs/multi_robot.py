@@ -136,7 +136,9 @@ class MultiRobotGoalReachingEnv(RMPEnv):
     ``lyapunov_bound_integral`` is ``∫ lyapunov_rate_bound dt`` over the step's RK4 stages
     (≤ 0; 0.0 at reset). The check that can fail is ``info["lyapunov"] − V_before ≤
     info["lyapunov_bound_integral"] + ε`` (V falls at least as fast as certified, not only
-    does not rise; ``rmp_gym.sim.rate_excess`` computes it with ε from RK4's error).
+    does not rise; ``rmp_gym.sim.rate_excess`` computes it with ε from RK4's error). Under
+    ``dynamics="robotarium"`` the integral is the virtual step's: check it against
+    ``info["robotarium_virtual_lyapunov"]`` (the executed state's V may rise).
 
     ## Action Space
 

@@ -8,10 +8,11 @@ evaluation, training-time safety counts and the experiments' metrics all use thi
 
 **Checks that can fail.** In continuous time a certified closed loop has ``V̇ ≤ bound``
 (``−Σ α_k`` over CLF leaves, ``−Σ żᵀBż`` over GDS leaves), so over a control period
-``ΔV ≤ ∫ bound dt``.  The simulator integrates the bound with the RK4 stages it evaluates anyway (``StepResult.bound_integral``,
-``info["lyapunov_bound_integral"]``); for a correct closed loop ``ΔV − ∫ bound dt`` is then at
-most RK4's error, and a wrong projection shows as a larger excess (so may a wrong pullback,
-curvature term or resolve, where it makes V fall slower than certified).  Two checks:
+``ΔV ≤ ∫ bound dt``.  The simulator integrates the bound with the RK4 stages it evaluates
+anyway (``StepResult.bound_integral``, ``info["lyapunov_bound_integral"]``); for a correct
+closed loop ``ΔV − ∫ bound dt`` is then at most RK4's error, and a wrong projection shows as a
+larger excess (so may a wrong pullback, curvature term or resolve, where it makes V fall
+slower than certified).  Two checks:
 
 * the **rate check** of a step: ``V_after − V_before ≤ ∫ bound dt + ε`` with
   ``ε = BOUND_RTOL·|∫ bound dt| + BOUND_ATOL·max(1, |V_before|)`` (``rate_excess``).  The
