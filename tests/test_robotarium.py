@@ -37,6 +37,14 @@ from rmp_gym.sim import lyapunov_rose
 from rmp_gym.tasks.base import all_pairs
 from rmp_gym.tasks.multi_robot import robotarium_params
 
+
+def needs_train_extra(*modules):
+    """Skip unless the ``train`` extra's ``modules`` are installed (``[test]`` alone lacks
+    them)."""
+    for module in modules:
+        pytest.importorskip(module)
+
+
 ROOT = Path(__file__).resolve().parents[1]
 P = RobotariumParams()
 D = P.look_ahead
@@ -290,6 +298,7 @@ def test_constructed_violations_reach_info():
 
 
 def test_barrier_rows_and_filter():
+    needs_train_extra("qpsolvers", "daqp")
     cert = UniBarrierCertificate()
     poses = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, np.pi]])  # facing each other, 0.3 m apart
     points = look_ahead_point(poses, 0.03)
@@ -317,6 +326,7 @@ def test_barrier_rows_and_filter():
 
 
 def test_barrier_stops_the_team_when_its_qp_fails():
+    needs_train_extra("qpsolvers", "daqp")
     cert = UniBarrierCertificate()
     # three robots already much closer than the barrier's radius: no velocity satisfies all
     poses = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.005, 0.01, 0.0]])
@@ -330,6 +340,7 @@ def test_barrier_stops_the_team_when_its_qp_fails():
 
 
 def test_uni_barrier_in_the_evaluation():
+    needs_train_extra("stable_baselines3", "qpsolvers", "daqp")
     from train.evaluate import ROBOTARIUM_COLUMNS, evaluate_controller, markdown_table
 
     extra = {"dynamics": "robotarium", "max_episode_steps": 40}
@@ -349,6 +360,7 @@ def test_uni_barrier_in_the_evaluation():
 
 @pytest.mark.parametrize("env_id", [FORMATION_ID, MULTI_ROBOT_ID])
 def test_exported_numpy_policy_equals_the_torch_policy(env_id, tmp_path):
+    needs_train_extra("stable_baselines3")
     from agents import load_agent, pretrained_path
     from agents.export import to_numpy
     from rmp_gym.robotarium import MlpPolicy
@@ -390,6 +402,7 @@ def test_controller_on_the_testbed_is_the_env_bit_for_bit(env_id, kwargs):
 
 
 def test_controller_with_a_policy_is_the_env_with_that_policy(tmp_path):
+    needs_train_extra("stable_baselines3")
     from agents import load_agent, pretrained_path
     from agents.export import to_numpy
 
@@ -458,6 +471,7 @@ print(c(x).shape, sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED))
 def test_example_script_runs_end_to_end(tmp_path):
     """The Robotarium-style script, numpy only, against the stand-in testbed: once with the
     spiral nominal, once with the shipped PPO leader exported to numpy."""
+    needs_train_extra("stable_baselines3")
     from agents import load_agent, pretrained_path
     from agents.export import to_numpy
 
