@@ -2,7 +2,10 @@
 audit planted in copies of the core, and assert that the env-level checks of
 ``certificate_checks`` (the integrated rate check and the finite-difference rate identity,
 the same functions ``test_envs_guarantee`` runs on the correct core) fail within a short
-rollout, in every env, single and vector.
+rollout (``WITHIN`` steps), in every env, single and vector.  Two bugs beyond the audit's
+table: ξ dropped from the CLF constraint but not from the reported V̇ (caught only where the
+projection acts and ``żᵀξ > 0``, 2 to 27 steps into these rollouts), and a resolve with the
+metric's diagonal only.
 
 The old checks (V did not rise, ``lyapunov_rate ≤ lyapunov_rate_bound``) missed most of these
 bugs: the dissipation margin hides a wrong constraint, and the reported rate is close to
@@ -25,12 +28,13 @@ import rmp_gym.rmp.maps as maps
 import rmp_gym.rmp.tree as tree
 
 #: A planted bug must fail a certificate check within this many steps.
-WITHIN = 25
+WITHIN = 40
 CHECKS = ("integrated", "fd")
 ENVS = {
     "2d": ("rmp_gym/GoalReaching2D-v0", {}),
     "multi4": ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 4}),
     "formation": ("rmp_gym/FormationPreservation-v0", {}),
+    "crowd4": ("rmp_gym/MultiRobotCrowd-v0", {"num_robots": 4}),
 }
 
 

@@ -89,7 +89,7 @@ def test_json_files_parse_and_hold_metrics(experiments):
 def test_guarantee_holds_along_every_run(experiments):
     """V never rises beyond 1e-9·max(1,|V|) in a step, nothing collides, step control stays
     cheap and never reaches its depth limit.  (Regression thresholds: with this code at commit
-    abfc6a2 every run needs one substep per step; 4 and 1 % are margins.)"""
+    3a94ba5 every run needs one substep per step; 4 and 1 % are margins.)"""
     _, results = experiments
     n = 0
     for name, result in results.items():
@@ -112,11 +112,11 @@ def test_2d_every_controller_reaches_the_goal(experiments):
     _, results = experiments
     runs = results["goal_reaching_2d"]["runs"]
     for run, m in runs.items():
-        # regression threshold: the slowest run takes 25.3 s with this code at commit abfc6a2
+        # regression threshold: the slowest run takes 25.3 s with this code at commit 3a94ba5
         assert m["time_to_goal"] is not None and m["time_to_goal"] < 30.0, run
         assert m["final_goal_distance"] < 0.1, run  # the task's success radius
     # from the reference start: regression pin, GDS's time to goal with this code at commit
-    # abfc6a2 (23.45 s; a time to goal is a multiple of dt = 0.05 s, ±0.2 s is four steps);
+    # 3a94ba5 (23.45 s; a time to goal is a multiple of dt = 0.05 s, ±0.2 s is four steps);
     # the potential nominal is faster
     assert runs["gds/start0"]["time_to_goal"] == pytest.approx(23.45, abs=0.2)
     assert runs["clf_potential/start0"]["time_to_goal"] < runs["gds/start0"]["time_to_goal"]
@@ -132,7 +132,7 @@ def test_multi_robot_spiral_beats_gds_deadlock(experiments):
     are still stuck near the centre when the quick run ends (45 s; they need ≈ 110–125 s).
 
     The paper's claim is qualitative; the thresholds are regression thresholds, margins
-    around this code's values at commit abfc6a2: spiral 35.65 s, closest to the centre
+    around this code's values at commit 3a94ba5: spiral 35.65 s, closest to the centre
     4.73, never within the centre radius; GDS closest 1.01, 30.5 s within the centre radius
     at mean speed 0.068, stalled 23.75 s, jerk 24× the spiral's."""
     _, results = experiments
@@ -153,7 +153,7 @@ def test_multi_robot_spiral_beats_gds_deadlock(experiments):
 
 def test_formation_leader_arrives_and_pentagon_holds(experiments):
     """Both leaders arrive; edge-length error stays below 1 mm.  Regression thresholds:
-    margins around this code's values at commit abfc6a2 (arrival 15.2 s and 15.8 s, edge
+    margins around this code's values at commit 3a94ba5 (arrival 15.2 s and 15.8 s, edge
     error 0.26 mm and 0.24 mm, leader peak speed 0.15)."""
     _, results = experiments
     for run, m in results["formation"]["runs"].items():

@@ -8,7 +8,7 @@ that a refactor changed no behaviour.  Re-record only for an intended behaviour 
 
 The trajectories were recorded at commit 4e7a705, before the simulator recorded
 ``info["lyapunov_bound_integral"]`` (issue 15), and are unchanged by it; that key of the same
-rollouts is pinned separately (regression pin: values from this code at commit c7fb173).
+rollouts is pinned separately (regression pin: values from this code at commit be276e5).
 """
 
 from __future__ import annotations

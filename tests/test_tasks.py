@@ -275,7 +275,7 @@ def test_formation_error_measures_largest_edge_error():
 def test_formation_leader_reaches_goal_and_keeps_pentagon():
     """Spiral leader, one leg from the reference start: arrives, formation error < 1 mm, no
     collision, V never rises.  Regression thresholds: margins around this code's values at
-    commit abfc6a2 (arrival 15.18 s, largest edge error 0.26 mm)."""
+    commit 3a94ba5 (arrival 15.18 s, largest edge error 0.26 mm)."""
     task = FormationPreservation(nominal="spiral")
     q, qd = task.reference_start()
     q, qd = q[None], qd[None]
