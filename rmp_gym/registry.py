@@ -152,5 +152,15 @@ for _record in (
         agent="formation",
         demo=("pretrained", "gds", "spiral", "ppo-unfiltered"),
     ),
+    EnvRecord(
+        id="rmp_gym/ClutteredGoalReaching2D-v0",
+        env="rmp_gym.envs.cluttered:ClutteredGoalReaching2DEnv",
+        vector_env="rmp_gym.envs.cluttered:ClutteredGoalReaching2DVectorEnv",
+        max_episode_steps=1200,  # 60 s at dt = 0.05 (docs/cluttered.md: failures are traps)
+        # no config or agent yet: PPO does not beat the nominals here so far (docs/cluttered.md;
+        # train it with python -m train.ppo --config train/configs/cluttered.toml)
+        demo=("gds", "potential", "spiral", "random"),
+        test_kwargs={"num_obstacles": 3},
+    ),
 ):
     ENVS[_record.id] = _record

@@ -19,8 +19,9 @@ ENVS = [
     ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 4}),
     ("rmp_gym/FormationPreservation-v0", {}),
     ("rmp_gym/MultiRobotCrowd-v0", {"num_robots": 4}),
+    ("rmp_gym/ClutteredGoalReaching2D-v0", {}),
 ]
-IDS = ["2d", "multi4", "formation", "crowd4"]
+IDS = ["2d", "multi4", "formation", "crowd4", "cluttered"]
 
 
 def random_policy(rng, velocity, dim):
@@ -83,7 +84,14 @@ def run_single(env_id, kwargs, policy, steps, seed=0) -> Tally:
     return tally
 
 
-TALLIED = ("lyapunov", "lyapunov_rate", "lyapunov_rate_bound", "collision", "cost")
+TALLIED = (
+    "lyapunov",
+    "lyapunov_rate",
+    "lyapunov_rate_bound",
+    "collision",
+    "cost",
+    "min_clearance",
+)
 
 
 def step_info(info, done):

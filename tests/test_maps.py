@@ -6,7 +6,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rmp_gym.rmp import CircleDistance, Compose, Offset, PairwiseDistance, Select, TaskMap
+from rmp_gym.rmp import (
+    BoxDistance,
+    CircleDistance,
+    CirclesDistance,
+    Compose,
+    Offset,
+    PairwiseDistance,
+    Select,
+    TaskMap,
+)
 from rmp_gym.rmp.maps import MapCache, blocks_to_dense
 
 B = 3
@@ -70,6 +79,27 @@ def make_circle_per_instance(rng, K=3):
     c = rng.normal(size=(B, 2))
     x = (c[:, None] + rng.uniform(1.5, 4, (B, K, 1)) * _unit(rng, (B, K, 2))).reshape(B, 2 * K)
     return CircleDistance(c, 0.7, num_points=K), x, rng.normal(size=(B, 2 * K))
+
+
+def make_circles_per_instance(rng, K=4):
+    """One point and K circles with per-instance centres and radii, the point outside all."""
+    radii = rng.uniform(0.3, 1.5, (B, K))
+    x = rng.normal(size=(B, 2))
+    away = radii + rng.uniform(0.3, 3.0, (B, K))
+    centers = x[:, None] + away[..., None] * _unit(rng, (B, K, 2))
+    return CirclesDistance(centers, radii), x, rng.normal(size=(B, 2))
+
+
+def make_circles_shared_dim3(rng, K=2):
+    radii = rng.uniform(0.3, 1.5, K)
+    x = rng.normal(size=(B, 3))
+    centers = x[0] + (radii + 2.0)[:, None] * _unit(rng, (K, 3))
+    return CirclesDistance(centers, radii), x, rng.normal(size=(B, 3))
+
+
+def make_box(rng):
+    low = rng.uniform(-5, -3, 2)
+    return BoxDistance(low, -low, scale=0.7), rng.uniform(-2, 2, (B, 2)), rng.normal(size=(B, 2))
 
 
 def _unit(rng, shape):
@@ -148,6 +178,9 @@ FACTORIES = {
     "circle_K4": lambda rng: make_circle(rng, K=4),
     "circle_K2_dim3": lambda rng: make_circle(rng, K=2, dim=3),
     "circle_per_instance": make_circle_per_instance,
+    "circles_per_instance": make_circles_per_instance,
+    "circles_shared_dim3": make_circles_shared_dim3,
+    "box": make_box,
     "pairwise_all": make_pairwise_all,
     "pairwise_all_dim3": lambda rng: make_pairwise_all(rng, N=4, dim=3),
     "pairwise_collision_scale": make_pairwise_collision_scale,
@@ -262,6 +295,24 @@ def test_take_restricts_per_instance_parameters():
     np.testing.assert_allclose(m.take(idx).value(x[idx]), m.value(x)[idx])
     shared = Offset(goals[0])
     assert shared.take(idx) is shared
+    circles, x, _ = make_circles_per_instance(rng)
+    idx = np.array([2, 0])
+    np.testing.assert_allclose(circles.take(idx).value(x[idx]), circles.value(x)[idx])
+    box = BoxDistance([-1.0, -2.0], [1.0, 2.0])
+    assert box.take(idx) is box
+
+
+def test_circles_and_box_known_values_and_in_place_layouts():
+    centers = np.array([[[3.0, 0.0], [0.0, -2.0]]])
+    radii = np.array([[1.0, 0.5]])
+    m = CirclesDistance(centers, radii)
+    s, sd, _ = m.forward(np.zeros((1, 2)), np.array([[1.0, 0.0]]))
+    np.testing.assert_allclose(s, [[2.0, 3.0]])  # (3 − 1)/1, (2 − 0.5)/0.5
+    np.testing.assert_allclose(sd, [[-1.0, 0.0]])
+    centers[0, 0] = [0.0, 2.0]  # the task moves an obstacle: the map reads it in place
+    np.testing.assert_allclose(m.value(np.zeros((1, 2))), [[1.0, 3.0]])
+    box = BoxDistance([-1.0, -2.0], [1.0, 2.0], scale=0.5)
+    np.testing.assert_allclose(box.value(np.array([[0.5, 1.0]])), [[3.0, 1.0, 6.0, 2.0]])
 
 
 def test_invalid_maps_raise():
@@ -283,5 +334,13 @@ def test_invalid_maps_raise():
         PairwiseDistance(3, [(0, 3)])
     with pytest.raises(ValueError, match="scale"):
         PairwiseDistance(3, [(0, 1)], scale=0.0)
+    with pytest.raises(ValueError, match="radii must be positive"):
+        CirclesDistance(np.zeros((2, 2)), [1.0, 0.0])
+    with pytest.raises(ValueError, match="centers must be"):
+        CirclesDistance(np.zeros((2, 2)), np.ones(3))
+    with pytest.raises(ValueError, match="high > low"):
+        BoxDistance([0.0, 0.0], [1.0, 0.0])
+    with pytest.raises(ValueError, match="scale"):
+        BoxDistance([0.0], [1.0], scale=0.0)
     with pytest.raises(ValueError, match="Compose"):
         Compose(Select(4, [0, 1, 2]), Offset(np.zeros(2)))

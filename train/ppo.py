@@ -2,7 +2,9 @@
 
     python -m train.ppo --config train/configs/goal_reaching_2d.toml --seed 0 --out runs/gr2d
 
-One TOML file holds every hyperparameter (``train/configs/``).  The run trains on the native
+One TOML file holds every hyperparameter (``train/configs/``); an optional top-level
+``max_episode_steps`` shortens the training (and training-evaluation) episodes, not the
+time limit of the environment the saved agent is evaluated in.  The run trains on the native
 vector environment through the SB3 adapter, normalizes observations and rewards
 (``VecNormalize``), evaluates the deterministic policy every ``eval.freq`` steps with the
 safety metrics (success, collisions, V violations) through ``EvalCallback``, checkpoints every
@@ -55,9 +57,10 @@ def variant_kwargs(cfg: dict, variant: str) -> dict:
     return {**cfg.get("env_kwargs", {}), **VARIANTS[variant][0]}
 
 
-def make_vec(env_id: str, num_envs: int, env_kwargs: dict, seed: int):
+def make_vec(env_id: str, num_envs: int, env_kwargs: dict, seed: int, max_episode_steps=None):
     """The native vector env behind the SB3 adapter, with the safety counts (SafetyMonitor)
-    and episode statistics (VecMonitor)."""
+    and episode statistics (VecMonitor); ``max_episode_steps``: a training horizon other than
+    the registered time limit."""
     import gymnasium as gym
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -65,6 +68,8 @@ def make_vec(env_id: str, num_envs: int, env_kwargs: dict, seed: int):
     from rmp_gym.wrappers.sb3 import SB3VecEnv
     from train.safety import SafetyMonitor
 
+    if max_episode_steps is not None:
+        env_kwargs = {**env_kwargs, "max_episode_steps": int(max_episode_steps)}
     venv = gym.make_vec(
         env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs
     )
@@ -200,7 +205,8 @@ def build_callbacks(
 
     ev = cfg.get("eval", {})
     episodes = int(ev.get("episodes", 32))
-    eval_env = make_vec(env_id, min(episodes, 16), env_kwargs, seed + EVAL_SEED_OFFSET)
+    horizon = cfg.get("max_episode_steps")
+    eval_env = make_vec(env_id, min(episodes, 16), env_kwargs, seed + EVAL_SEED_OFFSET, horizon)
     eval_monitor = find_wrapper(eval_env, SafetyMonitor)
     if lagrangian:  # the same wrapper chain as training (SB3 syncs VecNormalize along it),
         eval_env = LagrangianReward(eval_env, cost_limit=0.0)  # λ = 0: the true reward
@@ -276,7 +282,7 @@ def train(
     torch.set_num_threads(1)
 
     spec = env_spec(env_id, env_kwargs)
-    venv = make_vec(env_id, n_envs, env_kwargs, seed)
+    venv = make_vec(env_id, n_envs, env_kwargs, seed, cfg.get("max_episode_steps"))
     if VARIANTS[variant][1]:
         venv = lagrangian_env(venv, cfg.get("lagrangian", {}), out)
     ckpt, ckpt_norm = latest_checkpoint(out / "checkpoints")

@@ -6,6 +6,7 @@ kinds run the same batched ``TaskCore`` (``core.py``): a single env is a batch o
 """
 
 from .base import RMPEnv, RMPVectorEnv
+from .cluttered import ClutteredGoalReaching2DEnv, ClutteredGoalReaching2DVectorEnv
 from .core import INFO_KEYS, TaskCore
 from .formation import FormationPreservationEnv, FormationPreservationVectorEnv
 from .goal_reaching_2d import GoalReaching2DEnv, GoalReaching2DVectorEnv
@@ -14,6 +15,8 @@ from .reward import FormationRewardParams, RewardParams
 from .scene import Scene
 
 __all__ = [
+    "ClutteredGoalReaching2DEnv",
+    "ClutteredGoalReaching2DVectorEnv",
     "INFO_KEYS",
     "FormationPreservationEnv",
     "FormationPreservationVectorEnv",

@@ -207,7 +207,7 @@ class RMPVectorEnv(VectorEnv):
                 arr.ndim >= 1
                 and arr.shape[0] == self.num_envs
                 and len(index) != self.num_envs
-                and arr.shape[1:] in (self.core.position_shape, self.core.goal_shape)
+                and arr.shape[1:] == self.core.option_shape(key)
             ):
                 options[key] = arr[index]
         if seeds is None:

@@ -51,8 +51,8 @@ INFO_KEYS = (
 #: simulation of an uncertified (``projection=False``) controller has diverged.
 ESCAPE = 1e6
 
-#: Keys accepted in ``reset(options=...)`` (``reset_mask`` only by the vector envs; the
-#: Robotarium profile adds ``"heading"``).
+#: Keys every core accepts in ``reset(options=...)`` (``reset_mask`` only by the vector envs;
+#: the Robotarium profile adds ``"heading"``, a core may add more: its ``reset_options``).
 RESET_OPTIONS = ("start", "start_velocity", "goal")
 
 #: The ``dynamics`` keyword: the ideal double integrators (the default) or the Robotarium
@@ -101,6 +101,8 @@ class TaskCore(ABC):
     cost_margin: float = 0.1
     #: Whether the task runs under ``dynamics="robotarium"`` (metre-scale teams of robots).
     robotarium_profile: bool = False
+    #: The reset options of this core (the profile's ``"heading"`` is added per instance).
+    reset_options: tuple[str, ...] = RESET_OPTIONS
 
     def __init__(
         self,
@@ -159,7 +161,7 @@ class TaskCore(ABC):
         self.dynamics = RobotariumDynamics(self.task) if dynamics == "robotarium" else None
         profile = self.dynamics is not None
         self.info_keys = INFO_KEYS + (ROBOTARIUM_INFO_KEYS if profile else ())
-        self.reset_options = RESET_OPTIONS + (("heading",) if profile else ())
+        self.reset_options = type(self).reset_options + (("heading",) if profile else ())
         dim = self.task.dim
         self.q, self.qd = np.zeros((self.batch, dim)), np.zeros((self.batch, dim))
         self.t, self.V = np.zeros(self.batch), np.zeros(self.batch)
@@ -238,6 +240,13 @@ class TaskCore(ABC):
         """Shape of one instance's goals and goal-leaf forces: ``(2,)`` or ``(G, 2)``."""
         return (2,) if self.num_goals == 1 else (self.num_goals, 2)
 
+    def option_shape(self, key: str) -> tuple[int, ...] | None:
+        """Shape of one instance's value of reset option ``key`` (``None``: not an option)."""
+        shapes = {"start": self.position_shape, "start_velocity": self.position_shape}
+        if self.dynamics is not None:
+            shapes["heading"] = (self.num_robots,)
+        return {**shapes, "goal": self.goal_shape}.get(key)
+
     def _one_per_instance(self, name, value, shape, n) -> np.ndarray:
         """``value`` of shape ``shape`` (broadcast) or ``(n, *shape)`` as float ``(n, *shape)``."""
         try:
@@ -287,16 +296,37 @@ class TaskCore(ABC):
         with that generator draws the same episode).  Everything is validated before anything
         changes: a bad option raises ``ValueError`` and leaves every instance as it was.
         """
+        options = self.check_option_names(options)
+        n = len(index)
+        if n == 0:
+            return
+        q, qd, goal = self.apply_options(options, n, *self._draw(rng, self.task.sample, n))
+        heading = None
+        if self.dynamics is not None:
+            if "heading" in options:
+                heading = self._one_per_instance(
+                    "heading", options["heading"], (self.num_robots,), n
+                )
+            else:
+                heading = self._draw(rng, self.dynamics.sample_heading, n)
+        self.task.check_start(q, qd)
+        self.task.check_goal(goal)
+        self.commit(index, q, qd, goal, heading)
+
+    def check_option_names(self, options: dict | None) -> dict:
+        """``options`` as a dict; ``ValueError`` for a key not in ``reset_options``."""
         options = dict(options or {})
         unknown = set(options) - set(self.reset_options)
         if unknown:
             raise ValueError(
                 f"unknown reset options {sorted(unknown)}; accepted: {list(self.reset_options)}"
             )
-        n = len(index)
-        if n == 0:
-            return
-        q, qd, goal = self._draw(rng, self.task.sample, n)
+        return options
+
+    def apply_options(self, options: dict, n: int, q, qd, goal):
+        """Sampled ``q, qd (n, 2N)`` and ``goal (n, G, 2)`` with the ``start``,
+        ``start_velocity`` and ``goal`` options (and a fixed goal) applied; shapes and
+        finiteness checked, nothing changed."""
         if "start" in options:
             start = self._one_per_instance("start", options["start"], self.position_shape, n)
             q = start.reshape(n, -1)
@@ -310,17 +340,12 @@ class TaskCore(ABC):
             goal = self._one_per_instance("goal", options["goal"], self.goal_shape, n)
         elif self.fixed_goal is not None:
             goal = np.broadcast_to(self.fixed_goal, (n, *self.goal_shape))
-        goal = np.asarray(goal, dtype=float).reshape(n, self.num_goals, 2)
-        if self.dynamics is not None:
-            if "heading" in options:
-                heading = self._one_per_instance(
-                    "heading", options["heading"], (self.num_robots,), n
-                )
-            else:
-                heading = self._draw(rng, self.dynamics.sample_heading, n)
-        self.task.check_start(q, qd)
-        self.task.check_goal(goal)
-        self.task.set_goals(goal, index)
+        return q, qd, np.asarray(goal, dtype=float).reshape(n, self.num_goals, 2)
+
+    def commit(self, index: np.ndarray, q, qd, goal, heading=None):
+        """Start the checked episodes ``q, qd (n, 2N)``, ``goal (n, G, 2)`` (and, under the
+        Robotarium profile, ``heading (n, N)``) in instances ``index``."""
+        self.task.goal[index] = goal
         if self.dynamics is not None:  # the tree sees the look-ahead points of the poses
             q = self.dynamics.reset(index, q, heading)
         self.q[index], self.qd[index] = q, qd
@@ -350,7 +375,7 @@ class TaskCore(ABC):
         q, qd = self.q[index], self.qd[index]
         zero = {"goal": np.zeros((n, self.num_goals, 2))}
         ev = self._subtree(index).evaluate(q, qd, self.t[index], zero)
-        clear = self.task.clearance(q)
+        clear = self.task.clearance(self.q)[index]
         collision = clear <= 0.0
         info = self._state_info(q, qd, self.t[index], self.V[index])
         info.update(self._certificate(ev))

@@ -1,8 +1,9 @@
 """Frames drawn with matplotlib's Agg canvas, returned (``rgb_array``) or shown (``human``).
 
-A frame shows the arena, the obstacles, every robot (a disc of its safety radius) with its
-trail, the goals (crosses in the colour of their robot), the formation's edges, and below the
-arena a strip of the root Lyapunov function V over the episode, which the certificate keeps
+A frame shows the arena (walls drawn solid where the task has them), the obstacles of the
+drawn instance (its ``Scene``), every robot (a disc of its safety radius) with its trail, the
+goals (crosses in the colour of their robot), the formation's edges, and below the arena a
+strip of the root Lyapunov function V over the episode, which the certificate keeps
 non-increasing.  ``rgb_array`` needs no display and no pyplot state; ``human`` shows the same
 frame in a pyplot window, which needs an interactive matplotlib backend.  Nothing here is
 imported or allocated unless an env has a render mode.
@@ -92,9 +93,9 @@ class Renderer:
                     bx1 - bx0,
                     by1 - by0,
                     fill=False,
-                    ls="--",
-                    lw=0.8,
-                    color="0.6",
+                    ls="-" if scene.walls else "--",
+                    lw=2.0 if scene.walls else 0.8,
+                    color="0.3" if scene.walls else "0.6",
                     zorder=0,
                 )
             )

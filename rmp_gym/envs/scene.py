@@ -14,7 +14,8 @@ class Scene:
     limits: axis limits ``((x0, x1), (y0, y1))``; robot_radius: drawn radius of each robot;
     goal_robots: for each goal block, the robot that owns it (its goal marker takes that
     robot's colour); title: frame title; box: a dashed rectangle ``((x0, x1), (y0, y1))``
-    (the sampling box or the arena), or ``None``; obstacles: ``((centre, radius), ...)``
+    (the sampling box or the arena), or ``None``; walls: draw ``box`` solid (the arena's walls
+    are barriers); obstacles: ``((centre, radius), ...)``
     circles; obstacle_margin: a dotted ring this far outside each obstacle (its safety
     margin), 0 for none; edges: robot pairs ``(i, j)`` joined by a line (a formation graph).
     """
@@ -24,6 +25,7 @@ class Scene:
     goal_robots: tuple[int, ...]
     title: str
     box: tuple[Interval, Interval] | None = None
+    walls: bool = False
     obstacles: tuple[tuple[tuple[float, float], float], ...] = ()
     obstacle_margin: float = 0.0
     edges: tuple[tuple[int, int], ...] = ()

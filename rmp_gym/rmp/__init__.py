@@ -14,12 +14,23 @@ from .leaves import (
     Leaf,
     LeafEval,
 )
-from .maps import CircleDistance, Compose, Offset, PairwiseDistance, Select, TaskMap
+from .maps import (
+    BoxDistance,
+    CircleDistance,
+    CirclesDistance,
+    Compose,
+    Offset,
+    PairwiseDistance,
+    Select,
+    TaskMap,
+)
 from .nominal import NOMINALS, check_nominal
 from .tree import Node, RMPTree, SingularMetricError, TreeEval, resolve
 
 __all__ = [
+    "BoxDistance",
     "CircleDistance",
+    "CirclesDistance",
     "ClfDiagnostics",
     "ClfLeaf",
     "CollisionAvoidance",

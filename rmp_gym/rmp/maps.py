@@ -225,6 +225,118 @@ class CircleDistance(TaskMap):
         return f_x, blocks_to_dense(blocks)
 
 
+class CirclesDistance(TaskMap):
+    """Normalised distances of one point to K circles: ``s_k = ‖x − c_k‖ / R_k − 1``.
+
+    ``x`` is one point of dimension ``dim`` (shape ``(B, dim)``); ``s`` has shape ``(B, K)``.
+    ``centers`` ``(B, K, dim)`` or ``(K, dim)`` (shared) and ``radii`` ``(B, K)`` or ``(K,)``,
+    all positive, are read in place at every evaluation, so a task that owns them changes the
+    obstacle layout of a running batch by writing into them (``take`` copies the rows it keeps).
+    All K obstacles of a robot are one map and one leaf of K blocks.
+    """
+
+    def __init__(self, centers, radii):
+        self.centers = np.asarray(centers, dtype=float)
+        self.radii = np.asarray(radii, dtype=float)
+        if self.centers.ndim not in (2, 3) or self.radii.shape != self.centers.shape[:-1]:
+            raise ValueError(
+                "CirclesDistance: centers must be (K, dim) or (B, K, dim) and radii (K,) or "
+                f"(B, K); got {self.centers.shape} and {self.radii.shape}"
+            )
+        if not np.all(self.radii > 0):
+            raise ValueError("CirclesDistance: radii must be positive")
+        self.K, self.dim = self.centers.shape[-2:]
+        self.in_dim, self.out_dim = self.dim, self.K
+
+    def take(self, index):
+        if self.centers.ndim == 2:
+            return self
+        return CirclesDistance(self.centers[index], self.radii[index])
+
+    def _geometry(self, x):
+        """``x − c_k`` ``(B, K, dim)`` and ``‖x − c_k‖`` ``(B, K)``."""
+        delta = x[:, None, :] - self.centers
+        return delta, np.sqrt(_dot(delta, delta))
+
+    def value(self, x):
+        _, r = self._geometry(x)
+        return r / self.radii - 1.0
+
+    def jacobian(self, x):
+        delta, r = self._geometry(x)
+        return delta / (r * self.radii)[..., None]
+
+    def jdot_xd(self, x, xd):
+        return self.forward(x, xd)[2].jdot_xd
+
+    def forward(self, x, xd):
+        delta, r = self._geometry(x)
+        n = delta / r[..., None]
+        vn = _dot(xd[:, None, :], n)
+        jd = (_dot(xd, xd)[:, None] - vn * vn) / (r * self.radii)
+        return r / self.radii - 1.0, vn / self.radii, MapCache(x, xd, jd, {"n": n})
+
+    def pullback(self, cache, f, M):
+        if M.shape[-1] != 1:
+            return super().pullback(cache, f, M)
+        n, R = cache.data["n"], self.radii
+        m = M[..., 0, 0]  # (B, K)
+        h = (f - m * cache.jdot_xd) / R
+        f_x = np.einsum("bk,bki->bi", h, n)
+        nm = (m / (R * R))[..., None] * n
+        return f_x, np.einsum("bki,bkj->bij", nm, n)
+
+
+class BoxDistance(TaskMap):
+    """Distances of one point to the walls of the box ``[low, high]``, divided by ``scale``:
+    ``s = ((x₀ − low₀), (high₀ − x₀), (x₁ − low₁), (high₁ − x₁), …) / scale``.
+
+    ``x`` ``(B, dim)``, ``s`` ``(B, 2·dim)``.  The map is affine (``J`` constant, ``J̇ = 0``),
+    shared by every instance; its pullback of a diagonal metric is diagonal.
+    """
+
+    def __init__(self, low, high, scale: float = 1.0):
+        self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        if self.low.ndim != 1 or self.low.shape != self.high.shape:
+            raise ValueError("BoxDistance: low and high must be 1-D arrays of the same length")
+        if not np.all(self.high > self.low):
+            raise ValueError("BoxDistance: need high > low on every axis")
+        if not scale > 0:
+            raise ValueError(f"BoxDistance: scale must be positive, got {scale}")
+        self.scale, self.dim = float(scale), len(self.low)
+        self.in_dim, self.out_dim = self.dim, 2 * self.dim
+        self._sign = np.tile([1.0, -1.0], self.dim)  # +1 for the low wall, −1 for the high
+        self._axis = np.repeat(np.arange(self.dim), 2)
+        self._offset = np.stack([-self.low, self.high], axis=1).reshape(-1)
+
+    def value(self, x):
+        return (self._sign * x[:, self._axis] + self._offset) / self.scale
+
+    def jacobian(self, x):
+        J = np.zeros((self.out_dim, self.in_dim))
+        J[np.arange(self.out_dim), self._axis] = self._sign / self.scale
+        return np.broadcast_to(J, (x.shape[0], self.out_dim, self.in_dim))
+
+    def jdot_xd(self, x, xd):
+        return np.zeros((x.shape[0], self.out_dim))
+
+    def forward(self, x, xd):
+        s = (self._sign * x[:, self._axis] + self._offset) / self.scale
+        sd = (self._sign / self.scale) * xd[:, self._axis]
+        return s, sd, MapCache(x, xd, np.zeros_like(s))
+
+    def pullback(self, cache, f, M):
+        if M.shape[-1] != 1:
+            return super().pullback(cache, f, M)
+        B, c = f.shape[0], self.scale
+        pair = (self._sign * f).reshape(B, self.dim, 2).sum(axis=2) / c
+        diag = M[..., 0, 0].reshape(B, self.dim, 2).sum(axis=2) / (c * c)
+        M_x = np.zeros((B, self.dim, self.dim))
+        k = np.arange(self.dim)
+        M_x[:, k, k] = diag
+        return pair, M_x
+
+
 class PairwiseDistance(TaskMap):
     """Distances of P point pairs as one vectorized map: ``s_p = (‖y_i − y_j‖ − d_p) / R``.
 

@@ -60,7 +60,9 @@ class Simulator:
     """RK4 with Lyapunov step control for an ``RMPTree`` (batched over B).
 
     tree: the closed loop's RMP-tree; dt: control period (s, > 0); clearance: a function of
-    ``q (B, n)`` returning the smallest distance minus safety distance ``(B,)``, or ``None``;
+    ``q (B, n)`` returning the smallest distance minus safety distance ``(B,)``, or ``None``
+    (one with per-instance geometry has ``take(index)``, restricted like the tree, and accepts
+    ``(m·B, n)``: m configurations of each of its B instances, stacked);
     max_depth: the most halvings of one control period; tol: relative V tolerance; chunk:
     the most instances integrated at once (larger batches are integrated in consecutive
     chunks, whose arrays stay in cache; ``None``: ``max(64, 2¹⁷ // n²)``, about 330 for a
@@ -112,13 +114,14 @@ class Simulator:
             else np.broadcast_to(np.asarray(lyapunov, dtype=float), (B,)).copy()
         )
         if B <= self.chunk:
-            return self._step(self.tree, q, qd, t, acts, V0)
+            return self._step(self.tree, self.clearance, q, qd, t, acts, V0)
         parts = []
         for lo in range(0, B, self.chunk):
             part = slice(lo, min(lo + self.chunk, B))
             parts.append(
                 self._step(
                     self.tree.take(part),
+                    _take(self.clearance, part),
                     q[part],
                     qd[part],
                     t[part],
@@ -128,23 +131,19 @@ class Simulator:
             )
         return _concat(parts)
 
-    def _step(self, tree, q, qd, t, acts, V0) -> StepResult:
+    def _step(self, tree, clearance, q, qd, t, acts, V0) -> StepResult:
         start = tree.evaluate(q, qd, t, acts, strict=False)
         if V0 is None:
             V0 = tree.lyapunov(q, qd)
         budget = self.tol * np.maximum(1.0, np.abs(V0))
         q1, qd1, V1, clear, substeps, hit = self._integrate(
-            tree, q, qd, V0, t, self.dt, 0, acts, budget, start.a
+            tree, clearance, q, qd, V0, t, self.dt, 0, acts, budget, start.a
         )
-        clear = np.minimum(clear, self._clearance(q))
+        if clearance is not None:
+            clear = np.minimum(clear, clearance(q))
         return StepResult(q1, qd1, t + self.dt, V0, V1, start, substeps, hit, clear)
 
-    def _clearance(self, q):
-        if self.clearance is None:
-            return np.full(q.shape[0], np.inf)
-        return self.clearance(q)
-
-    def _integrate(self, tree, q, qd, V, t, h, depth, acts, budget, a0=None):
+    def _integrate(self, tree, clearance, q, qd, V, t, h, depth, acts, budget, a0=None):
         """Advance every instance of this (sub)batch by ``h`` seconds, halving where needed.
 
         Returns ``(q, qd, V, min_clearance, substeps, depth_limit_hit)`` after ``h``.
@@ -157,7 +156,7 @@ class Simulator:
         if lost.any():
             q1[lost], qd1[lost] = q[lost], qd[lost]
         V1 = tree.lyapunov(q1, qd1)
-        clear = self._path_clearance(q, qd, q1, qd1, h)
+        clear = _path_clearance(clearance, q, qd, q1, qd1, h)
         clear[lost] = 0.0
         ok = (clear > 0.0) & np.isfinite(V1)
         if self.lyapunov_control:
@@ -167,11 +166,14 @@ class Simulator:
             return q1, qd1, V1, clear, substeps, ~ok
         hit = np.zeros(len(q), dtype=bool)
         bad = np.flatnonzero(~ok)
-        sub, sub_acts = tree.take(bad), {k: v[bad] for k, v in acts.items()}
+        sub, sub_acts = (
+            (tree.take(bad), _take(clearance, bad)),
+            {k: v[bad] for k, v in acts.items()},
+        )
         state = (q[bad], qd[bad], V[bad])
-        first = self._integrate(sub, *state, t[bad], h / 2, depth + 1, sub_acts, budget[bad])
+        first = self._integrate(*sub, *state, t[bad], h / 2, depth + 1, sub_acts, budget[bad])
         second = self._integrate(
-            sub, *first[:3], t[bad] + h / 2, h / 2, depth + 1, sub_acts, budget[bad]
+            *sub, *first[:3], t[bad] + h / 2, h / 2, depth + 1, sub_acts, budget[bad]
         )
         q1[bad], qd1[bad], V1[bad] = second[:3]
         clear[bad] = np.minimum(first[3], second[3])
@@ -198,19 +200,26 @@ class Simulator:
         qd1 = qd + h / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
         return q1, qd1
 
-    def _path_clearance(self, q0, qd0, q1, qd1, h):
-        """Smallest clearance at the substep's end and on its cubic Hermite interpolant."""
-        if self.clearance is None:
-            return np.full(q0.shape[0], np.inf)
-        # The end point and the interior points in one call: (1 + S) B configurations.
-        points = (
-            _HERMITE[:, 0, None, None] * q0
-            + _HERMITE[:, 1, None, None] * (h * qd0)
-            + _HERMITE[:, 2, None, None] * q1
-            + _HERMITE[:, 3, None, None] * (h * qd1)
-        )
-        B = q0.shape[0]
-        return self.clearance(points.reshape(-1, q0.shape[1])).reshape(-1, B).min(axis=0)
+
+def _path_clearance(clearance, q0, qd0, q1, qd1, h):
+    """Smallest clearance at the substep's end and on its cubic Hermite interpolant."""
+    if clearance is None:
+        return np.full(q0.shape[0], np.inf)
+    # The end point and the interior points in one call: (1 + S) B configurations.
+    points = (
+        _HERMITE[:, 0, None, None] * q0
+        + _HERMITE[:, 1, None, None] * (h * qd0)
+        + _HERMITE[:, 2, None, None] * q1
+        + _HERMITE[:, 3, None, None] * (h * qd1)
+    )
+    B = q0.shape[0]
+    return clearance(points.reshape(-1, q0.shape[1])).reshape(-1, B).min(axis=0)
+
+
+def _take(clearance, index):
+    """``clearance`` restricted to the instances ``index`` (shared geometry: itself)."""
+    take = getattr(clearance, "take", None)
+    return clearance if take is None else take(index)
 
 
 def _certified(tree) -> bool:

@@ -1,0 +1,247 @@
+"""``rmp_gym/ClutteredGoalReaching2D-v0``: one planar robot crosses a field of K obstacles."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..tasks import ClutteredGoalReaching2D, ClutteredParams
+from .base import RMPEnv, RMPVectorEnv
+from .core import RESET_OPTIONS, TaskCore
+from .scene import Scene
+
+#: The robot is a point; frames draw it with this radius (m).
+DRAWN_ROBOT_RADIUS = 0.12
+
+
+def _count(name: str, value, low: int) -> int:
+    """``value`` as an int ≥ ``low``, else ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+        raise ValueError(f"{name} must be an integer ≥ {low}, got {value!r}")
+    return int(value)
+
+
+class ClutteredCore(TaskCore):
+    """Observation, scene and the ``obstacles`` reset option of the cluttered task."""
+
+    task_class = ClutteredGoalReaching2D
+    params_class = ClutteredParams
+    reset_options = RESET_OPTIONS + ("obstacles",)
+
+    def __init__(
+        self,
+        batch,
+        *,
+        num_obstacles: int | None = None,
+        num_nearest: int | None = None,
+        params=None,
+        **kwargs,
+    ):
+        params = self.make_params(params)
+        if num_obstacles is not None:
+            params = replace(params, num_obstacles=_count("num_obstacles", num_obstacles, 1))
+        K = params.num_obstacles
+        if num_nearest is None:
+            num_nearest = min(4, K)
+        self.num_nearest = _count("num_nearest", num_nearest, 0)
+        if self.num_nearest > K:
+            raise ValueError(f"num_nearest must be at most num_obstacles = {K}, got {num_nearest}")
+        goal = np.asarray(kwargs.get("goal"), dtype=float)
+        if goal.shape == (2,) and np.isfinite(goal).all():  # the first layout keeps clear of it
+            params = replace(params, goal=tuple(goal.tolist()))
+        super().__init__(batch, params=params, **kwargs)
+
+    # -- observation ----------------------------------------------------------------------
+    def observation_bounds(self):
+        k, r = self.num_nearest, self.params.radius_range[1]
+        inf = np.full(6, np.inf)
+        near = np.tile([np.inf, np.inf, r], k)  # relative centre, surface distance ≥ −radius
+        low = np.concatenate([-inf, -near, np.full(4, -np.inf), [-1.0, -1.0]])
+        high = np.concatenate([inf, np.full(3 * k, np.inf), np.full(4, np.inf), [1.0, 1.0]])
+        return low, high
+
+    def observe(self, index=None):
+        index = slice(None) if index is None else index
+        q, qd, t = self.q[index], self.qd[index], self.t[index]
+        layout = self.task.obstacles[index]
+        to_goal = self.task.goal[index][:, 0] - q
+        to_center = layout[..., :2] - q[:, None]
+        surface = np.linalg.norm(to_center, axis=2) - layout[..., 2]
+        order = np.argsort(surface, axis=1, kind="stable")[:, : self.num_nearest]
+        rows = np.arange(len(q))[:, None]
+        near = np.concatenate([to_center[rows, order], surface[rows, order, None]], axis=2)
+        a = self.params.arena
+        walls = np.concatenate([q + a, a - q], axis=1)  # to the walls at −a (x, y), +a (x, y)
+        parts = [q, to_goal, qd, near.reshape(len(q), -1), walls, self.time_features(t)]
+        return np.concatenate(parts, axis=1).astype(np.float32)
+
+    def scene(self, i):
+        a = self.params.arena
+        return Scene(
+            limits=((-a - 0.5, a + 0.5), (-a - 0.5, a + 0.5)),
+            box=((-a, a), (-a, a)),
+            walls=True,
+            obstacles=tuple(((x, y), r) for x, y, r in self.task.obstacles[i].tolist()),
+            robot_radius=DRAWN_ROBOT_RADIUS,
+            goal_robots=(0,),
+            title="ClutteredGoalReaching2D",
+        )
+
+    # -- reset ----------------------------------------------------------------------------
+    def _episodes(self, rng, n: int, given: dict, layout):
+        """``(layout, q, qd, goal)`` of ``n`` episodes from one generator: the layout given or
+        sampled clear of the given start and goal (checked against it), then the starts and
+        goals not given, sampled in it with their segment blocked."""
+        if layout is None:
+            points = np.stack(list(given.values()), axis=1) if given else None
+            layout = self.task.sample_layouts(rng, n, points)
+        zero = np.zeros((n, 2))
+        if "start" in given:
+            self.task.check_start(given["start"], zero, layout)
+        if "goal" in given:
+            self.task.check_goal(given["goal"], layout)
+        episode = self.task.sample_episodes(rng, layout, given.get("start"), given.get("goal"))
+        return (layout, *episode)
+
+    def option_shape(self, key):
+        if key == "obstacles":
+            return (self.task.num_obstacles, 3)
+        return super().option_shape(key)
+
+    def reset(self, rng, index, options):
+        """As ``TaskCore.reset``, with a new obstacle layout per reset instance: sampled to
+        keep clear of a given start and goal, or ``options["obstacles"]`` (``(K, 3)`` rows
+        ``(x, y, radius)``, or one such array per reset instance).  Starts and goals not
+        given are sampled in the new layout with their segment blocked.  Everything is
+        checked before anything changes."""
+        options = self.check_option_names(options)
+        n = len(index)
+        if n == 0:
+            return
+        given = {
+            key: self._one_per_instance(key, options[key], (2,), n)
+            for key in ("start", "goal")
+            if key in options
+        }
+        if "goal" not in given and self.fixed_goal is not None:
+            given["goal"] = np.broadcast_to(self.fixed_goal, (n, 2))
+        layout = None
+        if "obstacles" in options:
+            shape = self.option_shape("obstacles")
+            layout = self._one_per_instance("obstacles", options["obstacles"], shape, n)
+            layout = self.task.check_layout(layout)
+        if isinstance(rng, np.random.Generator):
+            layout, q, qd, goal = self._episodes(rng, n, given, layout)
+        else:  # one generator per instance: each draws its episode as a batch of one
+            parts = [
+                self._episodes(
+                    g,
+                    1,
+                    {k: v[i : i + 1] for k, v in given.items()},
+                    None if layout is None else layout[i : i + 1],
+                )
+                for i, g in enumerate(rng)
+            ]
+            layout, q, qd, goal = (np.concatenate(x) for x in zip(*parts))
+        q, qd, goal = self.apply_options(options, n, q, qd, goal)
+        self.task.check_start(q, qd, layout)
+        self.task.check_goal(goal, layout)
+        self.task.set_layout(layout, index)
+        self.commit(index, q, qd, goal)
+
+
+class ClutteredGoalReaching2DEnv(RMPEnv):
+    """The cluttered goal-reaching environment.
+
+    ## Description
+
+    One planar double-integrator robot must cross a field of K circular obstacles (keyword
+    ``num_obstacles``, default 10, radii uniform in ``[0.6, 1.3]``) to a goal, inside an arena
+    ``[-5, 5]²`` whose walls are barrier leaves too, so that it can neither leave nor go
+    around the whole field. Every episode has a new random layout, and the straight segment
+    from start to goal is always blocked by an obstacle. The tree: a goal leaf, one
+    collision-avoidance leaf of K blocks over one batched map of per-instance centres and
+    radii, and one wall leaf. The policy's action shapes the goal leaf's *nominal
+    controller*, which RMPflow-CLF projects onto its CLF half-space: whatever the policy does,
+    ``V`` never increases and the robot never touches an obstacle or a wall. Since ``V``
+    cannot rise, a robot that comes to rest in a local minimum of the root potential (a
+    pocket between obstacles, or between an obstacle and a wall) stays there, with any
+    policy (the action is gated by the speed): a good nominal must not enter such traps.
+    docs/cluttered.md measures how often the paper's nominals do.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: the action ``a`` of the goal leaf, held over the control
+    period ``dt``; ``f_d = f_base(z, ż, t) + γ(‖ż‖) · M · (action_scale · a)`` with
+    ``γ(s) = min(s / v_ref, 1)``; out-of-range actions are clipped, NaN raises ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(float32, (12 + 3k,))`` with k = ``num_nearest`` (default ``min(4, K)``), task units
+    (m, m/s):
+
+    | index | observation | min | max |
+    |---|---|---|---|
+    | 0–1 | position | -inf | inf |
+    | 2–3 | goal − position | -inf | inf |
+    | 4–5 | velocity | -inf | inf |
+    | 6 + 3j, 7 + 3j | centre − position of the j-th nearest obstacle (by surface) | -inf | inf |
+    | 8 + 3j | distance to its surface | −max radius | inf |
+    | 6+3k … 9+3k | distance to the walls at x = −5, y = −5, x = 5, y = 5 | -inf | inf |
+    | 10+3k, 11+3k | sin(t/4), cos(t/4) (the phase of the sinusoidal nominal) | -1 | 1 |
+
+    ## Rewards
+
+    ``progress · (d_prev − d) − time_cost + success_bonus · success``, ``d`` the distance to
+    the goal (defaults 1, 0.01, 5; keyword ``reward``: a ``rmp_gym.envs.RewardParams``).
+    ``info["cost"]`` is 1.0 on a collision (with an obstacle or a wall; never with
+    ``projection=True``).
+
+    ## Starting State
+
+    With ``self.np_random``: a layout (obstacles at least 0.3 apart and from the walls, so
+    the free space is connected), then start and goal uniform in the arena, at least 0.4
+    from every obstacle and wall, at least 4 apart, the segment between them crossing an
+    obstacle; start velocity uniform in ``[-0.5, 0.5]²``. ``reset(options=...)`` may set
+    ``"obstacles"`` ``(K, 3)`` (rows ``x, y, radius``: a fixed layout), ``"start"`` ``(2,)``
+    (zero velocity unless ``"start_velocity"`` ``(2,)`` is given) and ``"goal"`` ``(2,)``; a
+    sampled layout keeps clear of a given start and goal. A layout that overlaps the start or
+    goal, a non-positive radius, a wrong shape or a non-finite value raises ``ValueError`` and
+    changes nothing.
+
+    ## Episode End
+
+    Terminates when the robot is within 0.1 of the goal and slower than 0.5
+    (``info["is_success"]``), or on a collision or a coordinate or speed past 10⁶ (both only
+    possible with ``projection=False``). Truncates after 1200 steps (60 s at ``dt = 0.05``).
+
+    ## Arguments
+
+    - ``num_obstacles``: K ≥ 1 (default 10); ``num_nearest``: k ≤ K obstacles observed.
+    - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
+    - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
+    - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5).
+    - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
+    - ``dt``: control period in seconds (default 0.05).
+    - ``goal``: a fixed goal ``(2,)`` for every episode (layouts keep clear of it).
+    - ``params``: a ``rmp_gym.tasks.ClutteredParams`` for everything else (radius range,
+      arena, gaps, leaves, sampling).
+    - ``render_mode``: ``None`` or ``"rgb_array"``.
+    """
+
+    core_class = ClutteredCore
+
+
+class ClutteredGoalReaching2DVectorEnv(RMPVectorEnv):
+    """``num_envs`` instances of ``ClutteredGoalReaching2DEnv`` in one batched simulation,
+    each with its own obstacle layout.
+
+    Made by ``gymnasium.make_vec("rmp_gym/ClutteredGoalReaching2D-v0", num_envs=B)``; same
+    arguments, spaces, rewards and ``info`` keys as the single env (batched, Gymnasium's
+    vector ``info`` format), same-step autoreset (a reset instance gets a new layout), and it
+    truncates after ``max_episode_steps`` (default 1200) itself. ``reset(options=...)`` takes
+    ``"obstacles"`` of shape ``(K, 3)`` (every reset instance) or ``(num_envs, K, 3)``.
+    """
+
+    core_class = ClutteredCore
