@@ -97,7 +97,7 @@ class Tally:
         # once a failure is confirmed, later steps past ε count unrefined (a broken
         # certificate fails most steps, and each refinement costs 84 periods)
         if len(bad) and refine and not self.rate_check_failures:
-            sim = pre.simulator.like(tree=pre.tree.take(bad))
+            sim = pre.simulator.take(bad)
             excess[bad], _ = refine_rate_check(
                 sim, pre.q[bad], pre.qd[bad], pre.t[bad], {"goal": pre.action[bad]}
             )
@@ -126,8 +126,8 @@ class Tally:
 @dataclass
 class PreStep:
     """What a step starts from: state ``q, qd (B, n)``, time ``t (B,)``, ``V (B,)``, the
-    clipped action ``(B, G, 2)`` and the tree and simulator of that step (the tree a
-    snapshot: an autoreset within the step changes the env's goals)."""
+    clipped action ``(B, G, 2)`` and the tree and simulator of that step (snapshots: an
+    autoreset within the step changes the env's goals and layouts)."""
 
     q: np.ndarray
     qd: np.ndarray
@@ -139,15 +139,15 @@ class PreStep:
 
     @classmethod
     def capture(cls, core, action, n=None):
-        task = core.task
+        simulator = core.task.simulator.take(np.arange(core.batch))
         return cls(
             core.q.copy(),
             core.qd.copy(),
             core.t.copy(),
             core.V.copy(),
             core.check_action(action, n),
-            task.tree.take(np.arange(core.batch)),
-            task.simulator,
+            simulator.tree,
+            simulator,
         )
 
     def fd(self):
@@ -162,7 +162,7 @@ class PreStep:
             self.V[index],
             self.action[index],
             self.tree.take(index),
-            self.simulator,
+            self.simulator.take(index),
         )
 
 
@@ -274,6 +274,7 @@ STEP_KEYS = (
     "lyapunov_bound_integral",
     "collision",
     "cost",
+    "min_clearance",
 )
 
 

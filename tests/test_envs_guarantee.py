@@ -33,8 +33,9 @@ ENVS = [
     ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 4}),
     ("rmp_gym/FormationPreservation-v0", {}),
     ("rmp_gym/MultiRobotCrowd-v0", {"num_robots": 4}),
+    ("rmp_gym/ClutteredGoalReaching2D-v0", {}),
 ]
-IDS = ["2d", "multi4", "formation", "crowd4"]
+IDS = ["2d", "multi4", "formation", "crowd4", "cluttered"]
 
 
 @pytest.mark.parametrize("policy", list(POLICIES))

@@ -96,7 +96,7 @@ def refined_excess(simulator: Simulator, q, qd, t, actions=None, substeps: int =
     substep to the depth limit).
 
     ``simulator.tree`` must hold the goals of that period for exactly these B instances (for
-    an env: ``sim.like(tree=sim.tree.take(index))`` taken before the step).  ``tol``:
+    an env: ``sim.take(index)`` taken before the step).  ``tol``:
     ``rtol``, ``atol`` of ``rate_excess``.  Returns ``(B,)``.
     """
     q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
@@ -122,7 +122,7 @@ def refine_rate_check(simulator: Simulator, q, qd, t, actions=None, levels=REFIN
     excess, used = np.full(B, np.inf), np.zeros(B, dtype=int)
     todo = np.arange(B)
     for m in levels:
-        sim = simulator.like(tree=simulator.tree.take(todo)) if len(todo) < B else simulator
+        sim = simulator.take(todo) if len(todo) < B else simulator
         sub = {k: v[todo] for k, v in actions.items()}
         excess[todo] = refined_excess(sim, q[todo], qd[todo], t[todo], sub, m, **tol)
         used[todo] = m
