@@ -219,6 +219,7 @@ def test_render_shows_the_pillars(tmp_path):
 def test_shared_robot_policy_is_the_same_controller_for_every_robot():
     """Permuting the robots' observation blocks permutes their actions; the value is
     invariant."""
+    pytest.importorskip("stable_baselines3")  # the train extra
     import torch
     from stable_baselines3 import PPO
 
@@ -250,6 +251,7 @@ def test_shared_robot_policy_is_the_same_controller_for_every_robot():
 def test_crowd_config_trains_a_loadable_shared_policy_agent(tmp_path):
     """train/configs/crowd.toml, shrunk: train.ppo builds the shared policy from the env's
     layout, and the saved agent loads and acts for every robot."""
+    pytest.importorskip("stable_baselines3")  # the train extra
     from agents import load_agent
     from agents.policies import SharedRobotPolicy
     from train import ppo
