@@ -35,6 +35,7 @@ ENVS = {
     "multi4": ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 4}),
     "formation": ("rmp_gym/FormationPreservation-v0", {}),
     "crowd4": ("rmp_gym/MultiRobotCrowd-v0", {"num_robots": 4}),
+    "cluttered": ("rmp_gym/ClutteredGoalReaching2D-v0", {}),
 }
 
 
