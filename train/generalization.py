@@ -43,6 +43,20 @@ def best_hand(rows: list[dict]) -> dict:
     return max(hand, key=lambda r: (r["success_rate"], -(r["mean_time_to_goal"] or 1e9)))
 
 
+def verdict(agent: dict, other: dict) -> str:
+    """``"beats"``, ``"loses to"`` or ``"ties with"``: success first, then time to goal, a
+    difference counting only where the two 95 % intervals do not overlap."""
+    for key, better in (("success_rate", 1), ("mean_time_to_goal", -1)):
+        a, b = agent.get(key + "_ci"), other.get(key + "_ci")
+        if a is None or b is None:
+            continue
+        if a[0] > b[1]:
+            return "beats" if better > 0 else "loses to"
+        if a[1] < b[0]:
+            return "loses to" if better > 0 else "beats"
+    return "ties with"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--doc", default="docs/generalization.md")
@@ -50,8 +64,10 @@ def main(argv=None):
     ap.add_argument("--sizes", default="4,10,20,40")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--seed", type=int, default=424_242)
+    ap.add_argument("--rows", default=None, help="rebuild the doc from a --json file instead")
     args = ap.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
+    saved = None if args.rows is None else json.loads(Path(args.rows).read_text())["results"]
     lines = [
         "# One decentralized policy at every team size",
         "",
@@ -69,24 +85,25 @@ def main(argv=None):
     ]
     rows = []
     for n in sizes:
-        size_rows = evaluate_size(n, args.episodes, args.seed)
+        if saved is None:
+            size_rows = evaluate_size(n, args.episodes, args.seed)
+        else:
+            size_rows = [r for r in saved if r["num_robots"] == n]
         rows += size_rows
         dec = next(r for r in size_rows if r["controller"] == "decentralized")
         hand = best_hand(size_rows)
-        verdict = (
-            "beats"
-            if (dec["success_rate"], -(dec["mean_time_to_goal"] or 1e9))
-            > (hand["success_rate"], -(hand["mean_time_to_goal"] or 1e9))
-            else "does not beat"
-        )
         lines += [
             f"## N = {n}",
             "",
             markdown_table(size_rows),
-            f"The decentralized agent {verdict} the best hand-designed controller here "
-            f"({hand['controller']}) on success first, then mean time to goal.",
+            f"The decentralized agent {verdict(dec, hand)} the best hand-designed controller "
+            f"here ({hand['controller']}): success first, then mean time to goal, a "
+            "difference counting only where the 95 % intervals do not overlap.",
             "",
         ]
+        central = next((r for r in size_rows if r["controller"] == "pretrained"), None)
+        if central is not None:
+            lines += [f"Against the centralized agent it {verdict(dec, central)} it.", ""]
     Path(args.doc).write_text("\n".join(lines) + "\n")
     if args.json:
         Path(args.json).write_text(json.dumps({"results": rows}, indent=2))
