@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import fused
 from .leaves import Leaf, LeafEval
 from .maps import TaskMap
 
@@ -93,6 +94,13 @@ def resolve(f: np.ndarray, M: np.ndarray, strict: bool = True) -> np.ndarray:
     instance; with ``strict=False`` those instances get NaN accelerations instead (the
     simulator treats them as failed substeps).
     """
+    if fused.ENABLED:
+        return _compiled_resolve(f, M, strict)
+    return _numpy_resolve(f, M, strict)
+
+
+def _numpy_resolve(f: np.ndarray, M: np.ndarray, strict: bool = True) -> np.ndarray:
+    """``resolve`` in numpy (the reference of the compiled path, and its fallback)."""
     B, n = f.shape
     if n == 2 and B == 1 and strict:  # LDLᵀ in Python floats: a single instance is overhead
         (m00, _), (m10, m11) = M[0].tolist()
@@ -105,6 +113,68 @@ def resolve(f: np.ndarray, M: np.ndarray, strict: bool = True) -> np.ndarray:
                 return np.array([[a0, a1]])
         return _lenient_resolve(f, M, strict)
     return _lenient_resolve(f, M, strict)
+
+
+def _compiled_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
+    """``resolve`` by the compiled kernels: the same tests and results as the numpy code (a
+    kernel's Cholesky factorisation up to ``_SUBSTITUTION_MAX_DIM``, LAPACK's beyond)."""
+    f, M = np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(M, dtype=float)
+    if f.shape[1] <= _SUBSTITUTION_MAX_DIM:
+        a, ok = fused.K.resolve(f, M, _PIVOT_TOL)
+    else:
+        a, ok = _large_resolve(f, M)
+    if ok.all():
+        return a
+    return _undefined(f, M, a, ok, strict)
+
+
+def _large_resolve(f: np.ndarray, M: np.ndarray):
+    """``(a, ok)`` for metrics beyond ``_SUBSTITUTION_MAX_DIM``: LAPACK's batched Cholesky
+    factorisation, then substitution with its factor (one factorisation, no LU solve)."""
+    B, n = f.shape
+    with np.errstate(all="ignore"):
+        ok = np.isfinite(M).reshape(B, -1).all(axis=1)
+        eye = np.eye(n)
+        Mc = M if ok.all() else np.where(ok[:, None, None], M, eye)
+        try:
+            L = np.linalg.cholesky(Mc)
+        except np.linalg.LinAlgError:  # rare: find the instances that fail, one by one
+            for i in range(B):
+                try:
+                    np.linalg.cholesky(Mc[i])
+                except np.linalg.LinAlgError:
+                    ok[i] = False
+            Mc = np.where(ok[:, None, None], Mc, eye)
+            L = np.linalg.cholesky(Mc)
+        pivots = np.diagonal(L, axis1=1, axis2=2) ** 2
+        ok &= (pivots > _PIVOT_TOL * np.diagonal(Mc, axis1=1, axis2=2)).all(axis=1)
+        a = _triangular_solve(L, f)
+        ok &= np.isfinite(a).all(axis=1)
+    return a, ok
+
+
+def _triangular_solve(L: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """``a`` with ``L Lᵀ a = f`` for Cholesky factors ``L (B, n, n)``: the compiled
+    substitution, or SciPy's triangular solves without numba."""
+    if fused.ENABLED:
+        return fused.K.cholesky_solve(np.ascontiguousarray(L), np.ascontiguousarray(f))
+    from scipy.linalg import solve_triangular
+
+    a = np.empty_like(f)
+    for i in range(f.shape[0]):
+        y = solve_triangular(L[i], f[i], lower=True, check_finite=False)
+        a[i] = solve_triangular(L[i], y, lower=True, trans="T", check_finite=False)
+    return a
+
+
+def _undefined(f, M, a, ok, strict) -> np.ndarray:
+    """``a`` with NaN where resolve is undefined (``~ok``), or the error for the first such
+    instance if ``strict``."""
+    bad = int(np.flatnonzero(~ok)[0])
+    if strict:
+        raise _explain(f, M, bad)
+    a[~ok] = np.nan
+    return a
 
 
 def _lenient_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
@@ -122,6 +192,8 @@ def _lenient_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
             a = np.empty_like(f)
             a[:, 1] = (f[:, 1] - l10 * f[:, 0]) / (m11 - l10 * m10)
             a[:, 0] = f[:, 0] / m00 - l10 * a[:, 1]
+        elif n > _SUBSTITUTION_MAX_DIM:
+            a, ok = _large_resolve(f, M)
         else:
             ok = np.isfinite(M).reshape(B, -1).all(axis=1)
             eye = np.eye(n)
@@ -138,18 +210,14 @@ def _lenient_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
                 L = np.linalg.cholesky(Mc)
             pivots = np.diagonal(L, axis1=1, axis2=2) ** 2
             ok &= (pivots > _PIVOT_TOL * np.diagonal(Mc, axis1=1, axis2=2)).all(axis=1)
-            if B >= _SUBSTITUTION_MIN_BATCH and n <= _SUBSTITUTION_MAX_DIM:
+            if B >= _SUBSTITUTION_MIN_BATCH:
                 a = _cholesky_solve(L, f)
             else:
                 a = np.linalg.solve(Mc, f[..., None])[..., 0]
         ok &= np.isfinite(a).all(axis=1)
     if ok.all():
         return a
-    bad = int(np.flatnonzero(~ok)[0])
-    if strict:
-        raise _explain(f, M, bad)
-    a[~ok] = np.nan
-    return a
+    return _undefined(f, M, a, ok, strict)
 
 
 def _explain(f: np.ndarray, M: np.ndarray, bad: int) -> SingularMetricError:
@@ -169,6 +237,8 @@ class RMPTree:
         self.root, self.dim = root, int(dim)
         self.leaves: dict[str, Leaf] = {}
         self._collect(root, dim)
+        # the compiled edges (rmp_gym.rmp.fused), or None: the numpy code evaluates the tree
+        self._fused = fused.plan(root)
 
     def take(self, index: np.ndarray) -> RMPTree:
         """The tree restricted to the batch instances ``index`` (for per-instance goals)."""
@@ -218,7 +288,10 @@ class RMPTree:
         if unknown:
             raise ValueError(f"actions name unknown leaves {sorted(unknown)}")
         out: dict[str, LeafEval] = {}
-        f, M = self._pull(self.root, q, qd, t, actions, out)
+        if self._fused is None:
+            f, M = self._pull(self.root, q, qd, t, actions, out)
+        else:
+            f, M = self._pull_fused(q, qd, t, actions, out)
         evals = iter(out.values())
         first = next(evals)
         vdot, bound = first.vdot, first.bound
@@ -250,6 +323,17 @@ class RMPTree:
                 f, M, owned = f + fp, M + Mp, True
         return f, M
 
+    def _pull_fused(self, q, qd, t, actions, out):
+        """``_pull`` of the root by the compiled edges: the root ``f (B, n)``, ``M (B, n, n)``;
+        each leaf's ``LeafEval`` goes into ``out``."""
+        B, n = q.shape
+        q, qd = np.ascontiguousarray(q), np.ascontiguousarray(qd)
+        tt = np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=float), (B,)))
+        f, M = np.zeros((B, n)), np.zeros((B, n, n))
+        for (_, child), edge in zip(self.root.edges, self._fused):
+            out[child.name] = edge.evaluate(q, qd, tt, actions.get(child.name), f, M)
+        return f, M
+
     def leaf_states(self, q, qd, strict: bool = True) -> dict[str, tuple]:
         """Every leaf's pushed-forward ``(z, ż)``, each of shape ``(B, K, d)`` (``strict=False``
         accepts non-finite states)."""
@@ -272,6 +356,14 @@ class RMPTree:
 
         With ``per_leaf=True`` returns a dict of each leaf's ``V_k`` instead.
         """
+        if self._fused is not None:
+            q, qd = self._check(q, qd)
+            q, qd = np.ascontiguousarray(q), np.ascontiguousarray(qd)
+            terms = {
+                child.name: edge.lyapunov(q, qd)
+                for (_, child), edge in zip(self.root.edges, self._fused)
+            }
+            return terms if per_leaf else sum(terms.values())
         terms = {
             name: self.leaves[name].lyapunov(z, zd)
             for name, (z, zd) in self.leaf_states(q, qd).items()

@@ -1,0 +1,440 @@
+"""Compiled kernels (numba) of the tree's hot path: fused edges, potentials and resolve.
+
+Each kernel loops over the batch and, per instance, does what the numpy classes do for one
+edge of the root (``maps`` → ``leaves`` / ``clf`` → pullback), writing the same intermediate
+results.  The formulas are those of the numpy code, term for term, so results agree with it
+to round-off (tests/test_compiled.py checks 1e-12 on random inputs); the numpy code stays the
+reference and the fallback without numba (``rmp_gym.rmp.fused``).
+
+Two edge families cover the shipped tasks:
+
+* ``block_edge``: a coordinate map (``Offset``, ``Select`` then ``Offset``: ``z = x[idx] − g``,
+  J a selection) into a leaf of K blocks of dimension d: the goal attractor (GDS, or under a
+  ``ClfLeaf``: nominal, learnable action, CLF projection) or the damper;
+* ``distance_edge``: a distance map (``CircleDistance``: point to centre, ``PairwiseDistance``:
+  point to point) into a scalar leaf: collision avoidance or distance preservation.
+
+Both accumulate the pullback into the root's ``F (B, n)`` and ``MM (B, n, n)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# leaf kinds of block_edge
+GOAL, DAMPER = 0, 1
+# nominal codes (ClfLeaf.nominal)
+POTENTIAL, SPIRAL, SINUSOIDAL, GDS = 0, 1, 2, 3
+# leaf kinds of distance_edge
+COLLISION_QUADRATIC, COLLISION_EXPONENTIAL, PRESERVATION = 0, 1, 2
+
+
+@njit(cache=True, error_model="numpy")
+def _goal_scalars(z, zd, p):
+    """The scalars of GoalAttractor.geometry for one block ``z, ż (d,)``: ``(w, c, g, ż·ż,
+    ∇w·ż)`` with ``∇Φ = c z``, ``∇w = g z``; ``p = (w_u, w_l, σ, α, η, gain)``."""
+    w_u, w_l, sigma, alpha, gain = p[0], p[1], p[2], p[3], p[5]
+    r2 = 0.0
+    for i in range(z.shape[0]):
+        r2 += z[i] * z[i]
+    e = (w_u - w_l) * math.exp((-0.5 / sigma**2) * r2)
+    w = e + w_l
+    r = max(math.sqrt(r2), 1e-150)
+    ratio = math.tanh(alpha * r) / r
+    coef = w * ratio if gain == 1.0 else gain * w * ratio
+    gw = (-1.0 / sigma**2) * e
+    speed2, gwzd = 0.0, 0.0
+    for i in range(z.shape[0]):
+        speed2 += zd[i] * zd[i]
+        gwzd += gw * z[i] * zd[i]
+    return w, coef, gw, speed2, gwzd
+
+
+@njit(cache=True, error_model="numpy")
+def block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot):
+    """A coordinate map ``z_k = x[idx_k] − g_k`` into a block leaf, for every instance.
+
+    x, xd (B, n); idx (K·d,) coordinates, goal (1 or B, K·d); t (B,) s; act (B, K·d) or
+    (0, 0) for none; kind: ``GOAL`` or ``DAMPER``; p: the leaf's parameters (goal:
+    ``w_u, w_l, σ, α, η, gain, c, action_scale, v_ref``; damper: ``w, η``); flags (goal):
+    ``clf, nominal, plain rate, inverse-metric weight, projection``.
+
+    Adds the pullback ``Jᵀ f``, ``Jᵀ M J`` into the root's ``F (B, n)``, ``MM (B, n, n)`` and
+    writes the leaf's ``f, ξ, ∇Φ, Bż, f_d`` into ``vec (5, B, K, d)``, its inertia into
+    ``M (B, K, d, d)``, ``żᵀGż, λ, slack, α`` into ``blk (4, B, K)`` and ``V̇, bound`` into
+    ``tot (2, B)``.
+    """
+    B = x.shape[0]
+    d = M.shape[2]
+    K = idx.shape[0] // d
+    f, xi, gphi, damping, nominal = vec[0], vec[1], vec[2], vec[3], vec[4]
+    energy, lam, slack, alpha = blk[0], blk[1], blk[2], blk[3]
+    vdot, bound = tot[0], tot[1]
+    z = np.empty(d)
+    zd = np.empty(d)
+    acc = np.empty(d)
+    clf, nom, plain, inverse, projection = flags[0], flags[1], flags[2], flags[3], flags[4]
+    has_act = act.shape[0] > 0
+    gb_rows = goal.shape[0]
+    for b in range(B):
+        gb = b if gb_rows > 1 else 0
+        swirl_w = 1.0
+        if clf and nom == SINUSOIDAL:
+            swirl_w = math.sin(t[b] / 4.0)
+        vdot[b], bound[b] = 0.0, 0.0
+        for k in range(K):
+            for i in range(d):
+                c = idx[k * d + i]
+                z[i] = x[b, c] - goal[gb, k * d + i]
+                zd[i] = xd[b, c]
+            if kind == DAMPER:
+                w, eta = p[0], p[1]
+                spd2 = 0.0
+                for i in range(d):
+                    spd2 += zd[i] * zd[i]
+                    xi[b, k, i] = 0.0
+                    gphi[b, k, i] = 0.0
+                    damping[b, k, i] = (eta * w) * zd[i]
+                    for j in range(d):
+                        M[b, k, i, j] = w if i == j else 0.0
+                energy[b, k] = w * spd2
+            else:
+                w, coef, gw, spd2, gwzd = _goal_scalars(z, zd, p)
+                for i in range(d):
+                    gphi[b, k, i] = coef * z[i]
+                    xi[b, k, i] = zd[i] * gwzd - (0.5 * spd2) * (gw * z[i])
+                    damping[b, k, i] = (p[4] * w) * zd[i]
+                    for j in range(d):
+                        M[b, k, i, j] = w if i == j else 0.0
+                energy[b, k] = w * spd2
+            lam[b, k], slack[b, k], alpha[b, k] = 0.0, 0.0, 0.0
+            if not clf:
+                diss = 0.0
+                for i in range(d):
+                    f[b, k, i] = -gphi[b, k, i] - damping[b, k, i] - xi[b, k, i]
+                    nominal[b, k, i] = f[b, k, i]
+                    diss += zd[i] * damping[b, k, i]
+                vdot[b] -= diss
+                bound[b] -= diss
+            else:
+                wgt = M[b, k, 0, 0]
+                speed = math.sqrt(spd2)
+                gate = min(speed / p[8], 1.0)
+                for i in range(d):
+                    acc[i] = (p[7] * gate) * act[b, k * d + i] if has_act else 0.0
+                for i in range(d):
+                    if nom == GDS:
+                        base = -gphi[b, k, i] - damping[b, k, i] - xi[b, k, i]
+                    else:
+                        base = -gphi[b, k, i]
+                        if nom != POTENTIAL:
+                            v = gphi[b, k, 1] if i == 0 else -gphi[b, k, 0]
+                            sw = speed * v
+                            base = base + (swirl_w * sw if nom == SINUSOIDAL else sw)
+                    if has_act:
+                        base = base + wgt * acc[i]
+                    nominal[b, k, i] = base
+                a_k = p[6] * (spd2 if plain else energy[b, k])
+                cz, denom, zfd = 0.0, 0.0, 0.0
+                for i in range(d):
+                    cz += zd[i] * (gphi[b, k, i] + xi[b, k, i])
+                    dirn = wgt * zd[i] if inverse else zd[i]
+                    denom += zd[i] * dirn
+                    zfd += zd[i] * nominal[b, k, i]
+                bk = -cz - a_k
+                excess = zfd - bk
+                lk = max(excess, 0.0) / denom if denom > 0.0 else 0.0
+                zf = 0.0
+                for i in range(d):
+                    dirn = wgt * zd[i] if inverse else zd[i]
+                    fi = nominal[b, k, i] - lk * dirn if projection else nominal[b, k, i]
+                    f[b, k, i] = fi
+                    zf += zd[i] * fi
+                lam[b, k], slack[b, k], alpha[b, k] = lk, bk - zf, a_k
+                vdot[b] += zf + cz
+                bound[b] -= a_k
+            for i in range(d):
+                ci = idx[k * d + i]
+                F[b, ci] += f[b, k, i]
+                for j in range(d):
+                    MM[b, ci, idx[k * d + j]] += M[b, k, i, j]
+
+
+@njit(cache=True, error_model="numpy")
+def _collision(s, sd, kind, p):
+    """CollisionAvoidance.geometry at ``(s, ṡ)``: ``(M, ξ, ∇Φ, energy, damping)``;
+    ``p = (ε, α_b, η, σ_gate)``."""
+    eps, alpha_b, eta, gs = p[0], p[1], p[2], p[3]
+    s2 = s * s
+    w = 1.0 / (s2 * s2)
+    dw = (-4.0 * w) / s
+    approach = min(sd, 0.0)
+    if kind == COLLISION_QUADRATIC:
+        u, du = eps + approach * sd, 2.0 * approach
+    else:
+        e = math.exp(-0.5 * approach**2 / gs**2)
+        u, du = eps + 1.0 - e, approach / gs**2 * e
+    g = w * u
+    sd2 = sd * sd
+    damping = eta * g * sd if eta != 0.0 else 0.0
+    return w * (u + 0.5 * sd * du), (0.5 * sd2) * u * dw, (alpha_b * w) * dw, g * sd2, damping
+
+
+@njit(cache=True, error_model="numpy")
+def distance_edge(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p, F, MM, out, vdot):
+    """A distance map into a scalar leaf, for every instance; adds the pullback into ``F``,
+    ``MM`` (as ``block_edge``).
+
+    Distance p joins point ``pi[p]`` of ``x (B, N·dim)`` to point ``pj[p]``, or to the centre
+    ``center (1 or B, dim)`` where ``pj[p] < 0``: ``s = ‖Δ‖/R − 1`` if ``circle`` (with
+    ``R = scale``), else ``(‖Δ‖ − offset[p]) / scale``.  kind: ``COLLISION_QUADRATIC``,
+    ``COLLISION_EXPONENTIAL`` (``p = ε, α_b, η, σ_gate``) or ``PRESERVATION``
+    (``p = gain, η, w``).
+
+    Writes the leaf's ``f, M, ξ, ∇Φ, energy, Bṡ`` into ``out (6, B, P)`` and ``V̇`` into
+    ``vdot (B,)``.
+    """
+    B = x.shape[0]
+    P = pi.shape[0]
+    R = scale
+    f, M, xi, gphi, energy, damping = out[0], out[1], out[2], out[3], out[4], out[5]
+    delta = np.empty(dim)
+    v = np.empty(dim)
+    nrm = np.empty(dim)
+    cb_rows = center.shape[0]
+    for b in range(B):
+        cb = b if cb_rows > 1 else 0
+        vdot[b] = 0.0
+        for q in range(P):
+            i, j = pi[q], pj[q]
+            r2 = 0.0
+            for c in range(dim):
+                if j < 0:
+                    delta[c] = x[b, dim * i + c] - center[cb, c]
+                    v[c] = xd[b, dim * i + c]
+                else:
+                    delta[c] = x[b, dim * i + c] - x[b, dim * j + c]
+                    v[c] = xd[b, dim * i + c] - xd[b, dim * j + c]
+                r2 += delta[c] * delta[c]
+            r = math.sqrt(r2)
+            vn, vv = 0.0, 0.0
+            for c in range(dim):
+                nrm[c] = delta[c] / r
+                vn += v[c] * nrm[c]
+                vv += v[c] * v[c]
+            jd = (vv - vn * vn) / (r * R)
+            s = r / R - 1.0 if circle else (r - offset[q]) / R
+            sd = vn / R
+            if kind == PRESERVATION:
+                gain, eta, w = p[0], p[1], p[2]
+                m, xq, gq, en, dq = w, 0.0, gain * w * s, w * sd**2, eta * w * sd
+            else:
+                m, xq, gq, en, dq = _collision(s, sd, kind, p)
+            fq = -gq - dq - xq
+            f[b, q], M[b, q] = fq, m
+            xi[b, q], gphi[b, q], energy[b, q], damping[b, q] = xq, gq, en, dq
+            vdot[b] -= sd * dq
+            h = fq - m * jd
+            if R != 1.0:
+                h, m = h / R, m / R**2
+            for c in range(dim):
+                ri = dim * i + c
+                F[b, ri] += h * nrm[c]
+                if j >= 0:
+                    F[b, dim * j + c] -= h * nrm[c]
+                mc = m * nrm[c]
+                for e in range(dim):
+                    wce = mc * nrm[e]
+                    MM[b, ri, dim * i + e] += wce
+                    if j >= 0:
+                        rj = dim * j + c
+                        MM[b, rj, dim * j + e] += wce
+                        MM[b, ri, dim * j + e] -= wce
+                        MM[b, rj, dim * i + e] -= wce
+
+
+@njit(cache=True, error_model="numpy")
+def _goal_potential(z, p, gl_x, gl_w):
+    """GoalAttractor.potential of one block (two Gauss–Legendre panels, as the numpy code)."""
+    w_u, w_l, sigma, alpha, gain = p[0], p[1], p[2], p[3], p[5]
+    r2 = 0.0
+    for i in range(z.shape[0]):
+        r2 += z[i] * z[i]
+    r = math.sqrt(r2)
+    ar = alpha * r
+    if ar < 20.0:
+        small = math.sinh(0.5 * min(ar, 20.0))
+        logcosh = math.log1p(2.0 * small * small)
+    else:
+        logcosh = ar + math.log1p(math.exp(-2.0 * ar)) - math.log(2.0)
+    upper = min(r, 10.0 * sigma)
+    gauss = 0.0
+    if 18.0 >= 10.0 * sigma * alpha:
+        gauss = _panel(0.0 * upper, upper, sigma, alpha, gl_x, gl_w)
+    else:
+        split = min(upper, 18.0 / alpha)
+        gauss = _panel(0.0 * split, split, sigma, alpha, gl_x, gl_w)
+        gauss = gauss + _panel(split, upper - split, sigma, alpha, gl_x, gl_w)
+    return gain * (w_l / alpha * logcosh + (w_u - w_l) * gauss)
+
+
+@njit(cache=True, error_model="numpy")
+def _panel(lo, width, sigma, alpha, gl_x, gl_w):
+    """``width · Σ_k W_k exp(−ρ_k²/2σ²) tanh(αρ_k)`` on ``ρ = lo + width · X``."""
+    acc = 0.0
+    for k in range(gl_x.shape[0]):
+        rho = lo + width * gl_x[k]
+        acc += math.exp(-0.5 * rho**2 / sigma**2) * math.tanh(alpha * rho) * gl_w[k]
+    return width * acc
+
+
+@njit(cache=True, error_model="numpy")
+def block_potential(x, xd, idx, goal, d, kind, p, gl_x, gl_w):
+    """``V = Σ_k ½ ż_kᵀ G ż_k + Φ_k`` of a block edge (as ``block_edge``), shape ``(B,)``."""
+    B = x.shape[0]
+    K = idx.shape[0] // d
+    V = np.zeros(B)
+    z = np.empty(d)
+    zd = np.empty(d)
+    gb_rows = goal.shape[0]
+    for b in range(B):
+        gb = b if gb_rows > 1 else 0
+        for k in range(K):
+            r2, kin = 0.0, 0.0
+            for i in range(d):
+                c = idx[k * d + i]
+                z[i] = x[b, c] - goal[gb, k * d + i]
+                zd[i] = xd[b, c]
+                r2 += z[i] * z[i]
+            if kind == DAMPER:
+                w, phi = p[0], 0.0
+            else:
+                w = (p[0] - p[1]) * math.exp((-0.5 / p[2] ** 2) * r2) + p[1]
+                phi = _goal_potential(z, p, gl_x, gl_w)
+            for i in range(d):
+                kin += zd[i] * (w * zd[i])
+            V[b] += 0.5 * kin + phi
+    return V
+
+
+@njit(cache=True, error_model="numpy")
+def distance_potential(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p):
+    """``V = Σ_p ½ g ṡ² + Φ`` of a distance edge (as ``distance_edge``), shape ``(B,)``."""
+    B = x.shape[0]
+    P = pi.shape[0]
+    R = scale
+    V = np.zeros(B)
+    cb_rows = center.shape[0]
+    for b in range(B):
+        cb = b if cb_rows > 1 else 0
+        for q in range(P):
+            i, j = pi[q], pj[q]
+            r2, vn = 0.0, 0.0
+            for c in range(dim):
+                other = center[cb, c] if j < 0 else x[b, dim * j + c]
+                dc = x[b, dim * i + c] - other
+                r2 += dc * dc
+            r = math.sqrt(r2)
+            for c in range(dim):
+                other = center[cb, c] if j < 0 else x[b, dim * j + c]
+                vo = 0.0 if j < 0 else xd[b, dim * j + c]
+                vn += (xd[b, dim * i + c] - vo) * ((x[b, dim * i + c] - other) / r)
+            s = r / R - 1.0 if circle else (r - offset[q]) / R
+            sd = vn / R
+            if kind == PRESERVATION:
+                gain, w = p[0], p[2]
+                V[b] += 0.5 * (sd * (w * sd)) + 0.5 * gain * w * s**2
+            else:
+                approach = min(sd, 0.0)
+                if kind == COLLISION_QUADRATIC:
+                    u = p[0] + approach * sd
+                else:
+                    u = p[0] + 1.0 - math.exp(-0.5 * approach**2 / p[3] ** 2)
+                s2 = s * s
+                s4 = s2 * s2
+                V[b] += 0.5 * (sd * ((u / (s2 * s2)) * sd)) + (0.5 * p[1]) / (s4 * s4)
+    return V
+
+
+@njit(cache=True, error_model="numpy")
+def resolve(F, MM, tol):
+    """``a = M⁻¹ f`` per instance and whether it is defined: ``F (B, n)``, ``MM (B, n, n)``.
+
+    n = 2: the closed-form LDLᵀ of ``tree._lenient_resolve``; otherwise a Cholesky
+    factorisation of the lower triangle with its tests (finite entries, pivots above ``tol``
+    of their diagonal entries, a finite solution), then substitution.
+    """
+    B, n = F.shape
+    a = np.empty((B, n))
+    ok = np.ones(B, dtype=np.bool_)
+    L = np.empty((n, n))
+    for b in range(B):
+        if n == 2:
+            m00, m10, m11 = MM[b, 0, 0], MM[b, 1, 0], MM[b, 1, 1]
+            good = (m00 > 0) and (m00 * m11 - m10 * m10 > (tol * m11) * m00)
+            l10 = m10 / m00
+            a1 = (F[b, 1] - l10 * F[b, 0]) / (m11 - l10 * m10)
+            a[b, 1] = a1
+            a[b, 0] = F[b, 0] / m00 - l10 * a1
+        else:
+            good = _cholesky(MM[b], L, tol)
+            if good:
+                _substitute(L, F[b], a[b])
+        for i in range(n):
+            good = good and math.isfinite(a[b, i])
+        ok[b] = good
+    return a, ok
+
+
+@njit(cache=True, error_model="numpy")
+def _cholesky(M, L, tol):
+    """Lower Cholesky factor of ``M (n, n)`` into ``L``; False where M is not finite or a
+    pivot is not above ``tol`` of its diagonal entry (or not positive)."""
+    n = M.shape[0]
+    for j in range(n):
+        for k in range(n):
+            if not math.isfinite(M[j, k]):
+                return False
+    for j in range(n):
+        s = M[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not (s > 0.0 and s > tol * M[j, j]):
+            return False
+        ljj = math.sqrt(s)
+        L[j, j] = ljj
+        for i in range(j + 1, n):
+            t = M[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / ljj
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _substitute(L, f, a):
+    """``a`` with ``L Lᵀ a = f`` (forward, then back substitution)."""
+    n = f.shape[0]
+    for i in range(n):
+        t = f[i]
+        for j in range(i):
+            t -= L[i, j] * a[j]
+        a[i] = t / L[i, i]
+    for i in range(n - 1, -1, -1):
+        t = a[i]
+        for j in range(i + 1, n):
+            t -= L[j, i] * a[j]
+        a[i] = t / L[i, i]
+
+
+@njit(cache=True, error_model="numpy")
+def cholesky_solve(L, F):
+    """``a`` with ``L Lᵀ a = f`` per instance: ``L (B, n, n)`` lower, ``F (B, n)``."""
+    B, n = F.shape
+    a = np.empty((B, n))
+    for b in range(B):
+        _substitute(L[b], F[b], a[b])
+    return a

@@ -1,0 +1,220 @@
+"""The compiled path of ``RMPTree``: a tree's root edges evaluated by fused kernels.
+
+A tree whose root edges are all of the kinds below is evaluated edge by edge by the kernels of
+``rmp_gym.rmp._kernels`` (numba): each kernel does one edge's pushforward, leaf RMP, CLF
+projection, certificate terms and pullback in one pass per instance, for B = 1 as for a batch
+of thousands (one code path).  Supported edges (the shipped tasks' trees):
+
+* ``Offset`` or ``Compose(Select, Offset)`` into ``GoalAttractor``, ``ClfLeaf`` over a
+  ``GoalAttractor``, or ``Damper``;
+* ``CircleDistance`` or ``PairwiseDistance`` into ``CollisionAvoidance`` or
+  ``DistancePreservation``.
+
+Any other tree (inner nodes, other maps or leaves, subclasses) runs the numpy code, which is
+the reference: the compiled path agrees with it to round-off (tests/test_compiled.py).
+Without numba, or with the environment variable ``RMP_GYM_NUMPY=1``, every tree runs numpy.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .clf import ClfDiagnostics, ClfLeaf
+from .leaves import (
+    _GL_W,
+    _GL_X,
+    CollisionAvoidance,
+    Damper,
+    DistancePreservation,
+    Geometry,
+    GoalAttractor,
+    LeafEval,
+)
+from .maps import CircleDistance, Compose, Offset, PairwiseDistance, Select
+
+try:
+    from . import _kernels as K
+except ImportError:  # numba is optional: the numpy path runs everything
+    K = None
+
+#: Whether the compiled kernels are in use (numba importable, ``RMP_GYM_NUMPY`` unset).
+ENABLED = K is not None and os.environ.get("RMP_GYM_NUMPY", "") in ("", "0")
+
+_NOMINAL_CODES = {"potential": 0, "spiral": 1, "sinusoidal": 2, "gds": 3}
+_NO_ACTION = np.zeros((0, 0))
+
+
+def _rows(a: np.ndarray) -> np.ndarray:
+    """A map parameter (``(m,)`` shared or ``(B, m)`` per instance) as a C-contiguous
+    ``(1 or B, m)`` float array."""
+    a = np.asarray(a, dtype=float)
+    return np.ascontiguousarray(a if a.ndim == 2 else a.reshape(1, -1))
+
+
+class BlockEdge:
+    """A coordinate map (``z = x[idx] − goal``) into a goal attractor, CLF or damper leaf."""
+
+    def __init__(self, idx: np.ndarray, offset: Offset, leaf):
+        self.idx, self.offset, self.leaf = np.ascontiguousarray(idx), offset, leaf
+        self.clf = isinstance(leaf, ClfLeaf)
+        self.kind = K.DAMPER if isinstance(leaf, Damper) else K.GOAL
+        self.params, self.flags = self._params()
+
+    def _params(self):
+        """The leaf's parameters and options as the kernel's ``p`` and ``flags`` (read when
+        the tree is built: leaf parameters are frozen dataclasses)."""
+        leaf = self.leaf
+        if self.kind == K.DAMPER:
+            return np.array([leaf.params.w, leaf.params.eta]), np.zeros(5, dtype=np.int64)
+        geo = leaf.geometry_leaf if self.clf else leaf
+        g = geo.params
+        p = [g.w_u, g.w_l, g.sigma, g.alpha, g.eta, g.gain, 0.0, 1.0, 1.0]
+        flags = [0, 0, 0, 0, 0]
+        if self.clf:
+            p[6:] = leaf.rate_coef, leaf.action_scale, leaf.v_ref
+            flags = [
+                1,
+                _NOMINAL_CODES[leaf.nominal],
+                leaf.rate == "plain",
+                leaf.weight == "inverse_metric",
+                leaf.projection,
+            ]
+        return np.array(p), np.array(flags, dtype=np.int64)
+
+    def evaluate(self, q, qd, t, action, F, MM) -> LeafEval:
+        """The leaf's ``LeafEval``; adds the pullback into ``F (B, n)``, ``MM (B, n, n)``."""
+        B, d = q.shape[0], self.leaf.dim
+        if action is None:
+            act = _NO_ACTION
+        elif not self.clf:
+            raise ValueError(f"leaf '{self.leaf.name}' is a GDS leaf and takes no action")
+        else:
+            act = np.ascontiguousarray(np.asarray(action, dtype=float).reshape(B, -1))
+            if act.shape[1] != len(self.idx):
+                raise ValueError(
+                    f"action of leaf '{self.leaf.name}' has {act.shape[1]} entries per "
+                    f"instance, expected {len(self.idx)}"
+                )
+        goal = _rows(self.offset.goal)
+        Kb = len(self.idx) // d
+        vec, M = np.empty((5, B, Kb, d)), np.empty((B, Kb, d, d))
+        blk, tot = np.empty((4, B, Kb)), np.empty((2, B))
+        K.block_edge(
+            q,
+            qd,
+            self.idx,
+            goal,
+            t,
+            act,
+            self.kind,
+            self.params,
+            self.flags,
+            F,
+            MM,
+            vec,
+            M,
+            blk,
+            tot,
+        )
+        f, xi, gphi, damp, nominal = vec
+        energy, lam, slack, alpha = blk
+        vdot, bound = tot
+        geometry = Geometry(M, xi, gphi, energy, damp)
+        if not self.clf:
+            return LeafEval(f, M, geometry, vdot, bound)
+        diag = ClfDiagnostics(nominal, lam > 0.0, lam, slack, alpha)
+        return LeafEval(f, M, geometry, vdot, bound, diag)
+
+    def lyapunov(self, q, qd) -> np.ndarray:
+        """The leaf's ``V = Σ_k ½ żᵀGż + Φ``, ``(B,)``."""
+        goal = _rows(self.offset.goal)
+        return K.block_potential(
+            q, qd, self.idx, goal, self.leaf.dim, self.kind, self.params, _GL_X, _GL_W
+        )
+
+
+class DistanceEdge:
+    """A circle or pairwise distance map into a collision or distance-preservation leaf."""
+
+    def __init__(self, task_map, leaf):
+        self.map, self.leaf = task_map, leaf
+        if isinstance(task_map, CircleDistance):
+            self.pi = np.arange(task_map.K)
+            self.pj = np.full(task_map.K, -1)
+            self.offset, self.scale, self.circle = np.zeros(task_map.K), task_map.radius, True
+        else:
+            self.pi = np.ascontiguousarray(task_map.pairs[:, 0])
+            self.pj = np.ascontiguousarray(task_map.pairs[:, 1])
+            self.offset, self.scale, self.circle = task_map.offset, task_map.scale, False
+            self._center = np.zeros((1, task_map.dim))
+        self.kind, self.params = self._params()
+
+    def _params(self):
+        """The leaf's kind and parameters for the kernels (read when the tree is built)."""
+        p = self.leaf.params
+        if isinstance(self.leaf, DistancePreservation):
+            return K.PRESERVATION, np.array([p.gain, p.eta, p.w])
+        kind = K.COLLISION_QUADRATIC if p.gate == "quadratic" else K.COLLISION_EXPONENTIAL
+        return kind, np.array([p.epsilon, p.alpha_b, p.eta, p.gate_sigma])
+
+    def _args(self):
+        center = _rows(self.map.center) if self.circle else self._center
+        return (self.pi, self.pj, center, self.map.dim, self.circle, self.offset, self.scale)
+
+    def evaluate(self, q, qd, t, action, F, MM) -> LeafEval:
+        """The leaf's ``LeafEval``; adds the pullback into ``F (B, n)``, ``MM (B, n, n)``."""
+        if action is not None:
+            raise ValueError(f"leaf '{self.leaf.name}' is a GDS leaf and takes no action")
+        B, P = q.shape[0], len(self.pi)
+        out, vdot = np.empty((6, B, P)), np.empty(B)
+        K.distance_edge(q, qd, *self._args(), self.kind, self.params, F, MM, out, vdot)
+        f, M, xi, gphi, energy, damp = out
+        col = (B, P, 1)
+        M = M.reshape(B, P, 1, 1)
+        geometry = Geometry(M, xi.reshape(col), gphi.reshape(col), energy, damp.reshape(col))
+        return LeafEval(f.reshape(col), M, geometry, vdot, vdot)
+
+    def lyapunov(self, q, qd) -> np.ndarray:
+        """The leaf's ``V = Σ_p ½ g ṡ² + Φ``, ``(B,)``."""
+        return K.distance_potential(q, qd, *self._args(), self.kind, self.params)
+
+
+def _edge(task_map, child):
+    """The compiled edge of ``(task_map, child)``, or ``None`` if it has none."""
+    leaf_type = type(child)
+    if leaf_type is ClfLeaf:
+        block_leaf = type(child.geometry_leaf) is GoalAttractor
+    else:
+        block_leaf = leaf_type in (GoalAttractor, Damper)
+    map_type = type(task_map)
+    if block_leaf:
+        if map_type is Offset:
+            return BlockEdge(np.arange(task_map.in_dim), task_map, child)
+        if (
+            map_type is Compose
+            and type(task_map.first) is Select
+            and type(task_map.second) is Offset
+        ):
+            return BlockEdge(task_map.first.indices, task_map.second, child)
+        return None
+    if leaf_type in (CollisionAvoidance, DistancePreservation) and map_type in (
+        CircleDistance,
+        PairwiseDistance,
+    ):
+        return DistanceEdge(task_map, child)
+    return None
+
+
+def plan(root) -> list | None:
+    """The compiled edges of a root ``Node``, or ``None`` if the tree must run numpy."""
+    if not ENABLED:
+        return None
+    edges = []
+    for task_map, child in root.edges:
+        edge = _edge(task_map, child)
+        if edge is None:
+            return None
+        edges.append(edge)
+    return edges

@@ -1,0 +1,300 @@
+"""The compiled path (rmp_gym.rmp.fused, numba kernels) agrees with the numpy reference to
+1e-12 on random trees, states and actions: every field of the evaluation, the Lyapunov
+function and resolve (against the numpy resolve and dense solves), including where resolve
+is undefined."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rmp_gym.rmp import (
+    CircleDistance,
+    ClfLeaf,
+    CollisionAvoidance,
+    CollisionAvoidanceParams,
+    Compose,
+    Damper,
+    DamperParams,
+    DistancePreservation,
+    DistancePreservationParams,
+    GoalAttractor,
+    GoalAttractorParams,
+    Node,
+    Offset,
+    PairwiseDistance,
+    RMPTree,
+    Select,
+    SingularMetricError,
+    fused,
+    resolve,
+)
+from rmp_gym.rmp import tree as tree_module
+
+pytestmark = pytest.mark.skipif(not fused.ENABLED, reason="numba is not installed")
+
+TOL = 1e-12
+NOMINALS = ("potential", "spiral", "sinusoidal", "gds")
+
+
+@contextmanager
+def numpy_path():
+    """Within: new trees and resolve run the numpy code."""
+    fused.ENABLED = False
+    try:
+        yield
+    finally:
+        fused.ENABLED = True
+
+
+def numpy_tree(tree: RMPTree) -> RMPTree:
+    """The same tree on the numpy path (evaluate it within ``numpy_path``)."""
+    with numpy_path():
+        ref = RMPTree(tree.root, tree.dim)
+    assert ref._fused is None
+    return ref
+
+
+def close(a, b, what):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape, f"{what}: shapes {a.shape} and {b.shape}"
+    scale = max(1.0, float(np.nanmax(np.abs(b)))) if b.size else 1.0
+    np.testing.assert_allclose(a, b, rtol=TOL, atol=TOL * scale, err_msg=what)
+
+
+def compare(tree, q, qd, t, actions, strict=True):
+    """Evaluate and take V on both paths; assert every field agrees."""
+    assert tree._fused is not None, "the tree should run the compiled path"
+    got, V, V_leaf = tree.evaluate(q, qd, t, actions, strict), None, None
+    if strict:
+        V, V_leaf = tree.lyapunov(q, qd), tree.lyapunov(q, qd, per_leaf=True)
+    ref = numpy_tree(tree)
+    with numpy_path():
+        want = ref.evaluate(q, qd, t, actions, strict)
+        V_ref, V_ref_leaf = ref.lyapunov(q, qd), ref.lyapunov(q, qd, per_leaf=True)
+    for key in ("a", "f", "M", "vdot", "bound"):
+        close(getattr(got, key), getattr(want, key), key)
+    assert list(got.leaves) == list(want.leaves)
+    for name, w in want.leaves.items():
+        g = got.leaves[name]
+        for key in ("f", "M", "vdot", "bound"):
+            close(getattr(g, key), getattr(w, key), f"{name}.{key}")
+        for key in w.geometry._fields:
+            close(getattr(g.geometry, key), getattr(w.geometry, key), f"{name}.{key}")
+        assert (g.clf is None) == (w.clf is None)
+        if w.clf is not None:
+            for key in ("nominal", "multiplier", "slack", "alpha"):
+                close(getattr(g.clf, key), getattr(w.clf, key), f"{name}.clf.{key}")
+            # the constraint's activity may differ only where λ is round-off
+            differ = g.clf.active != w.clf.active
+            assert np.all(np.abs(w.clf.multiplier[differ]) < 1e-12)
+    if strict:
+        close(V, V_ref, "V")
+        for name, v in V_ref_leaf.items():
+            close(V_leaf[name], v, f"V[{name}]")
+
+
+def tree_2d(rng, B, clf, per_instance, radius, gate):
+    goal = rng.uniform(-4, 4, (B, 2) if per_instance else 2)
+    center = rng.uniform(-0.5, 0.5, (B, 2) if per_instance else 2)
+    attractor = GoalAttractorParams(
+        w_u=rng.uniform(2, 10), sigma=rng.uniform(0.5, 2), alpha=rng.uniform(0.5, 3)
+    )
+    leaf = GoalAttractor(attractor, name="goal")
+    if clf is not None:
+        leaf = ClfLeaf(leaf, **clf)
+    root = Node()
+    root.add(Offset(goal), leaf)
+    obstacle = CollisionAvoidanceParams(epsilon=0.2, eta=rng.choice([0.0, 0.5]), gate=gate)
+    root.add(CircleDistance(center, radius), CollisionAvoidance(obstacle, name="obstacle"))
+    return RMPTree(root, 2)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    B=st.sampled_from([1, 3, 17]),
+    clf=st.booleans(),
+    nominal=st.sampled_from(NOMINALS),
+    rate=st.sampled_from(["metric", "plain"]),
+    weight=st.sampled_from(["identity", "inverse_metric"]),
+    projection=st.booleans(),
+    action=st.booleans(),
+    per_instance=st.booleans(),
+    radius=st.sampled_from([1.0, 0.7]),
+    gate=st.sampled_from(["quadratic", "exponential"]),
+)
+def test_2d_trees_agree_with_numpy(
+    seed,
+    B,
+    clf,
+    nominal,
+    rate,
+    weight,
+    projection,
+    action,
+    per_instance,
+    radius,
+    gate,
+):
+    rng = np.random.default_rng(seed)
+    options = None
+    if clf:
+        options = dict(nominal=nominal, rate=rate, weight=weight, projection=projection)
+    tree = tree_2d(rng, B, options, per_instance, radius, gate)
+    q = rng.uniform(2, 5, (B, 2)) * rng.choice([-1, 1], (B, 2))
+    qd = rng.uniform(-2, 2, (B, 2))
+    t = rng.uniform(0, 20, B) if rng.random() < 0.5 else float(rng.uniform(0, 20))
+    actions = {"goal": rng.uniform(-1, 1, (B, 1, 2))} if clf and action else None
+    compare(tree, q, qd, t, actions)
+
+
+def team_tree(rng, N, clf, gate, R):
+    pairs = np.array([(i, j) for i in range(N) for j in range(i + 1, N)])
+    goals = rng.uniform(-10, 10, 2 * N)
+    leaf = GoalAttractor(name="goal")
+    if clf:
+        leaf = ClfLeaf(leaf, nominal=rng.choice(NOMINALS))
+    root = Node()
+    root.add(Offset(goals), leaf)
+    params = CollisionAvoidanceParams(epsilon=1e-8, gate=gate)
+    root.add(
+        PairwiseDistance(N, pairs, offset=R, scale=R), CollisionAvoidance(params, name="pairs")
+    )
+    return RMPTree(root, 2 * N)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    N=st.sampled_from([2, 5, 10, 40]),
+    B=st.sampled_from([1, 4, 20]),
+    clf=st.booleans(),
+    gate=st.sampled_from(["quadratic", "exponential"]),
+    R=st.sampled_from([1.0, 0.6]),
+)
+def test_team_trees_agree_with_numpy(seed, N, B, clf, gate, R):
+    rng = np.random.default_rng(seed)
+    tree = team_tree(rng, N, clf, gate, R)
+    th = 2 * np.pi * np.arange(N) / N
+    ring = max(10.0, 2.5 / (2 * np.sin(np.pi / N))) * np.stack([np.cos(th), np.sin(th)], 1)
+    q = ring.reshape(-1) + 0.2 * rng.standard_normal((B, 2 * N))
+    qd = rng.standard_normal((B, 2 * N))
+    actions = {"goal": rng.uniform(-1, 1, (B, N, 2))} if clf else None
+    compare(tree, q, qd, rng.uniform(0, 5), actions)
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), B=st.sampled_from([1, 6]))
+def test_formation_style_trees_agree_with_numpy(seed, B):
+    """Select-then-Offset goal, damper, collision and distance preservation edges."""
+    rng = np.random.default_rng(seed)
+    N = 5
+    dim = 2 * N
+    pairs = np.array([(i, j) for i in range(N) for j in range(i + 1, N)])
+    edges = np.array([(0, 1), (1, 2), (2, 3), (3, 4), (4, 0)])
+    root = Node()
+    root.add(
+        Compose(Select(dim, [0, 1]), Offset(rng.uniform(-5, 5, (B, 2)))),
+        ClfLeaf(GoalAttractor(name="goal"), nominal="sinusoidal"),
+    )
+    root.add(Offset(np.zeros(dim)), Damper(DamperParams(w=0.05, eta=1.5), name="damper"))
+    root.add(
+        PairwiseDistance(N, pairs, offset=0.5, scale=0.5),
+        CollisionAvoidance(CollisionAvoidanceParams(epsilon=1e-6), name="collision"),
+    )
+    root.add(
+        PairwiseDistance(N, edges, offset=rng.uniform(1.5, 2.5, len(edges))),
+        DistancePreservation(DistancePreservationParams(gain=2.0), name="formation"),
+    )
+    tree = RMPTree(root, dim)
+    th = 2 * np.pi * np.arange(N) / N
+    q = (2 * np.stack([np.cos(th), np.sin(th)], 1)).reshape(-1)
+    q = q + 0.1 * rng.standard_normal((B, dim))
+    qd = rng.standard_normal((B, dim))
+    actions = {"goal": rng.uniform(-1, 1, (B, 2))}
+    compare(tree, q, qd, rng.uniform(0, 9, B), actions)
+
+
+def test_non_finite_states_give_nan_where_numpy_does():
+    rng = np.random.default_rng(1)
+    tree = tree_2d(rng, 4, dict(nominal="spiral"), False, 1.0, "quadratic")
+    q = rng.uniform(2, 4, (4, 2))
+    q[1, 0] = np.nan
+    q[2] = tree.root.edges[1][0].center  # on the obstacle's centre: s = −1
+    qd = rng.uniform(-1, 1, (4, 2))
+    got = tree.evaluate(q, qd, 0.0, None, strict=False).a
+    with numpy_path(), np.errstate(all="ignore"):
+        ref = numpy_tree(tree).evaluate(q, qd, 0.0, None, strict=False).a
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    close(got[~np.isnan(ref)], ref[~np.isnan(ref)], "a")
+
+
+def random_metrics(rng, B, n, rank=None):
+    A = rng.standard_normal((B, n, rank or n))
+    return A @ A.transpose(0, 2, 1) + (0.0 if rank else 0.1) * np.eye(n)
+
+
+@pytest.mark.parametrize("n", [2, 3, 7, 20, 70, 130])
+@pytest.mark.parametrize("B", [1, 5, 40])
+def test_resolve_agrees_with_numpy_and_dense_solves(n, B):
+    rng = np.random.default_rng(n * 100 + B)
+    M = random_metrics(rng, B, n)
+    f = rng.standard_normal((B, n))
+    a = resolve(f, M)
+    close(a, tree_module._numpy_resolve(f, M), "a vs numpy")
+    if n > 2:  # the numpy path's own large-metric branch (LAPACK factor, SciPy substitution)
+        with numpy_path():
+            close(tree_module._numpy_resolve(f, M), a, "numpy a")
+    dense = np.linalg.solve(M, f[..., None])[..., 0]
+    np.testing.assert_allclose(a, dense, rtol=1e-9, atol=1e-9 * np.abs(dense).max())
+    residual = np.einsum("bij,bj->bi", M, a) - f
+    assert np.abs(residual).max() < 1e-10 * np.abs(M).max() * np.abs(a).max()
+
+
+@pytest.mark.parametrize("n", [2, 6, 80])
+def test_resolve_flags_the_same_instances_as_numpy(n):
+    rng = np.random.default_rng(n)
+    M = random_metrics(rng, 6, n)
+    M[1] = random_metrics(rng, 1, n, rank=n - 1)[0]  # singular
+    M[2] = -M[2]  # indefinite
+    M[3, 0, 0] = np.inf
+    f = rng.standard_normal((6, n))
+    f[4, 0] = np.nan
+    a = resolve(f, M, strict=False)
+    ref = tree_module._numpy_resolve(f, M, strict=False)
+    np.testing.assert_array_equal(np.isnan(a).any(axis=1), np.isnan(ref).any(axis=1))
+    assert np.isnan(a[1:5]).all() and np.isfinite(a[[0, 5]]).all()
+    with pytest.raises(SingularMetricError, match="instance 1"):
+        resolve(f, M)
+
+
+def test_trees_the_kernels_do_not_cover_run_numpy():
+    inner = Node()
+    inner.add(Offset(np.zeros(2)), GoalAttractor(name="goal"))
+    root = Node()
+    root.add(Offset(np.ones(2)), inner)
+    assert RMPTree(root, 2)._fused is None
+
+    class MyAttractor(GoalAttractor):
+        pass
+
+    root = Node()
+    root.add(Offset(np.ones(2)), MyAttractor(name="goal"))
+    assert RMPTree(root, 2)._fused is None
+    root = Node()
+    root.add(Offset(np.ones(2)), GoalAttractor(name="goal"))
+    assert RMPTree(root, 2)._fused is not None
+
+
+def test_a_gds_leaf_given_an_action_raises_on_both_paths():
+    tree = tree_2d(np.random.default_rng(0), 1, None, False, 1.0, "quadratic")
+    q, qd = np.array([[2.5, -3.2]]), np.array([[-1.0, 1.0]])
+    with pytest.raises(ValueError, match="takes no action"):
+        tree.evaluate(q, qd, 0.0, {"goal": np.zeros((1, 1, 2))})
+    with numpy_path(), pytest.raises(ValueError, match="takes no action"):
+        numpy_tree(tree).evaluate(q, qd, 0.0, {"goal": np.zeros((1, 1, 2))})
