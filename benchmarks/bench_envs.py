@@ -1,13 +1,18 @@
-"""Environment throughput: the native batched vector envs against Gymnasium's SyncVectorEnv.
+"""Environment throughput: the native batched vector envs against Gymnasium's SyncVectorEnv,
+the single env against the reference-style solve, and training throughput.
 
 For each environment id and batch size B this measures env-steps per second (B × steps / s)
 of ``gymnasium.make_vec(id, B, vectorization_mode="vector_entry_point")`` (one batched
 simulation) and of ``vectorization_mode="sync"`` (B single envs stepped in a Python loop), on
 uniformly random actions, in the same run, and reports their ratio (each the best of a few
-timed runs). Large sync batches are slow, so they are timed over only a few steps.
+timed runs). Large sync batches are slow, so they are timed over only a few steps. The single
+env (``gymnasium.make``) is timed step by step on the compiled path and on the numpy path,
+interleaved with the reference-style 2D solve of ``benchmarks/reference_style.py``. With
+``--train``, PPO's throughput including learning on every shipped config
+(``benchmarks/bench_train.py``) is appended.
 
-    .venv/bin/python benchmarks/bench_envs.py                 # table on stdout
-    .venv/bin/python benchmarks/bench_envs.py --write docs/benchmarks-envs.md
+    .venv/bin/python benchmarks/bench_envs.py                 # tables on stdout
+    .venv/bin/python benchmarks/bench_envs.py --train --write docs/benchmarks-envs.md
     .venv/bin/python benchmarks/bench_envs.py --quick         # small batches only
 """
 
@@ -16,12 +21,20 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import sys
 import time
 
-import gymnasium as gym
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import rmp_gym  # noqa: F401  (registers the environments)
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import rmp_gym  # noqa: E402, F401  (registers the environments)
+from benchmarks import reference_style  # noqa: E402
+from benchmarks.bench_tree import time_interleaved  # noqa: E402
+from rmp_gym.rmp import fused  # noqa: E402
 
 CASES = [
     ("rmp_gym/GoalReaching2D-v0", {}, "2D goal reaching", (1, 64, 1024, 4096)),
@@ -32,7 +45,62 @@ CASES = [
         (1, 64, 256, 1024, 4096),
     ),
     ("rmp_gym/FormationPreservation-v0", {}, "formation (5 robots)", (1, 64, 1024, 4096)),
+    (
+        "rmp_gym/MultiRobotGoalReaching-v0",
+        {"num_robots": 50},
+        "50-robot goal reaching",
+        (1, 16, 64),
+    ),
+    (
+        "rmp_gym/MultiRobotGoalReaching-v0",
+        {"num_robots": 100},
+        "100-robot goal reaching",
+        (1, 16),
+    ),
 ]
+SINGLE = [CASES[0][:3], CASES[1][:3], CASES[2][:3]]
+#: Targets (issue 14), as ratios measured in one process.
+TARGET_STEP_PER_REFERENCE = 2.0  # the single 2D env's step, in reference-style solves
+TARGET_SINGLE_SPEEDUP = 5.0  # the single envs against today's (the numpy path)
+TARGET_VECTOR_STEP_PER_REFERENCE = 0.01  # one 2D env-step per instance at B = 4096
+TARGET_TEAM_RATIO = 50.0  # 10 robots, native over sync, at B = 256
+
+
+def reference_solve_s(repeats: int = 5, n: int = 200) -> float:
+    """Seconds per reference-style 2D solve (at the RMPflow example's start state)."""
+    tree = reference_style.tree_2d()
+    q, qd = np.array([2.5, -3.2]), np.array([-1.0, 1.0])
+    return time_interleaved({"r": lambda: tree.solve(q, qd)}, 0.05 * repeats, repeats)["r"]
+
+
+def single_env(env_id: str, kwargs: dict, budget: float) -> dict:
+    """µs per step of the single env on the compiled and the numpy path, and of the
+    reference-style 2D solve, interleaved."""
+    rng = np.random.default_rng(0)
+
+    def stepper(env):
+        env.reset(seed=0)
+        actions = iter(rng.uniform(-1, 1, (10**6, *env.action_space.shape)))
+
+        def step():
+            _, _, terminated, truncated, _ = env.step(next(actions))
+            if terminated or truncated:
+                env.reset()
+
+        return step
+
+    compiled = stepper(gym.make(env_id, **kwargs))
+    with fused.numpy_path():
+        plain = stepper(gym.make(env_id, **kwargs))
+
+    def numpy_step():
+        with fused.numpy_path():
+            plain()
+
+    tree = reference_style.tree_2d()
+    q, qd = np.array([2.5, -3.2]), np.array([-1.0, 1.0])
+    fns = {"compiled": compiled, "numpy": numpy_step, "reference": lambda: tree.solve(q, qd)}
+    return {k: v * 1e6 for k, v in time_interleaved(fns, budget).items()}
 
 
 def steps_for(B: int, budget: float, per_env_step: float, lo: int = 3, hi: int = 300) -> int:
@@ -64,78 +132,159 @@ def measure(env_id, kwargs, B, budget):
     sync = gym.make_vec(env_id, num_envs=B, vectorization_mode="sync", **kwargs)
     sync_sps = time_env(sync, steps_for(B, budget, 1.5e-3), repeats=3 if B <= 64 else 2)
     sync.close()
-    return native_sps, sync_sps
+    return native_sps, sync_sps, reference_solve_s()
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--write", help="write the markdown table to this file")
-    ap.add_argument("--quick", action="store_true", help="batch sizes up to 256 only")
-    ap.add_argument("--budget", type=float, default=1.5, help="seconds per measurement")
-    args = ap.parse_args()
+def single_table(budget: float) -> str:
+    lines = [
+        "| environment | single env step, compiled (µs) | numpy path (µs) | speed-up "
+        "| reference-style 2D solve (µs) | step ÷ reference-style solve | targets met |",
+        "|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for env_id, kwargs, label in SINGLE:
+        r = single_env(env_id, kwargs, budget)
+        speedup, per_ref = r["numpy"] / r["compiled"], r["compiled"] / r["reference"]
+        met = []
+        if not label.startswith("formation"):
+            ok = speedup >= TARGET_SINGLE_SPEEDUP
+            met.append(f"speed-up ≥ {TARGET_SINGLE_SPEEDUP:g}×: " + ("yes" if ok else "**no**"))
+        if label.startswith("2D"):
+            ok = per_ref <= TARGET_STEP_PER_REFERENCE
+            met.append(f"≤ {TARGET_STEP_PER_REFERENCE:g} solves: " + ("yes" if ok else "**no**"))
+        lines.append(
+            f"| {label} | {r['compiled']:.0f} | {r['numpy']:.0f} | {speedup:.1f}× "
+            f"| {r['reference']:.0f} | {per_ref:.2f} | {'; '.join(met) or '–'} |"
+        )
+        print(lines[-1], flush=True)
+    return "\n".join(lines)
+
+
+def vector_table(quick: bool, budget: float) -> str:
     rows = []
     for env_id, kwargs, label, sizes in CASES:
         for B in sizes:
-            if args.quick and B > 256:
+            if quick and B > 256:
                 continue
-            native, sync = measure(env_id, kwargs, B, args.budget)
-            rows.append((label, B, native, sync, native / sync))
+            native, sync, ref = measure(env_id, kwargs, B, budget)
+            rows.append((label, B, native, sync, native / sync, 1.0 / native / ref))
             print(
                 f"{label:24s} B={B:5d}  native {native:12,.0f}/s  sync {sync:10,.0f}/s  "
-                f"ratio {native / sync:7.1f}x",
+                f"ratio {native / sync:7.1f}x  env-step/ref {rows[-1][-1]:.4f}",
                 flush=True,
             )
     lines = [
         "| environment | B | native vector env (env-steps/s) | SyncVectorEnv (env-steps/s) "
-        "| ratio |",
-        "|---|---:|---:|---:|---:|",
+        "| ratio | one env-step ÷ reference-style solve |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
-    for label, B, native, sync, ratio in rows:
-        lines.append(f"| {label} | {B} | {native:,.0f} | {sync:,.0f} | {ratio:.1f}× |")
-    table = "\n".join(lines)
+    for label, B, native, sync, ratio, per_ref in rows:
+        lines.append(
+            f"| {label} | {B} | {native:,.0f} | {sync:,.0f} | {ratio:.1f}× | {per_ref:.4f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--write", help="write the markdown tables to this file")
+    ap.add_argument("--quick", action="store_true", help="batch sizes up to 256 only")
+    ap.add_argument("--train", action="store_true", help="append PPO training throughput")
+    ap.add_argument("--budget", type=float, default=1.5, help="seconds per measurement")
+    args = ap.parse_args(argv)
+    single = single_table(args.budget)
+    vector = vector_table(args.quick, args.budget)
+    train = ""
+    if args.train:
+        from benchmarks import bench_train
+
+        train = TRAIN.format(table=bench_train.table(bench_train.run()))
     machine = (
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"Python {platform.python_version()}, numpy {np.__version__}"
+        f"Python {platform.python_version()}, numpy {np.__version__}, "
+        f"compiled path {'on' if fused.ENABLED else 'off'}"
     )
+    text = HEADER.format(machine=machine, single=single) + vector + "\n" + FOOTER + train
     if args.write:
         with open(args.write, "w") as fh:
-            fh.write(HEADER.format(machine=machine) + table + "\n" + FOOTER)
-    print(table)
+            fh.write(text)
+    print(text)
 
 
 HEADER = """# Environment throughput
+
+Regenerate with `.venv/bin/python -m benchmarks --write` (this file and docs/benchmarks.md;
+this file alone: `.venv/bin/python benchmarks/bench_envs.py --train --write
+docs/benchmarks-envs.md`). Machine: {machine}. Absolute figures on a small machine shared
+with other work vary by a factor of 2–4 between runs; the ratios, each measured within one
+process, are what to compare.
+
+## The single env
+
+One `env.step` of the single env (`gymnasium.make`, what `SyncVectorEnv`, SB3's
+`DummyVecEnv` and the RL Zoo step), on the compiled path (numba kernels, the default) and on
+the numpy path (`RMP_GYM_NUMPY=1`: the code before the kernels), interleaved with the
+reference-style 2D RMPflow solve (`benchmarks/reference_style.py`: one Python object per
+node, dense Jacobians, pseudo-inverse), best of several repeats each. Targets (issue 14): a
+2D step at most 2 reference-style solves; the 2D and the 10-robot steps 5× faster than the
+numpy path.
+
+{single}
+
+Both paths run the same simulator and environment code: the compiled path replaces only the
+tree's root edges, resolve and V (`rmp_gym/rmp/fused.py`), and tests/test_compiled.py holds
+it to the numpy path to 1e-12. docs/benchmarks.md splits a step into its parts: the four tree
+evaluations of the RK4 step and V are no longer where the time goes; the simulator's RK4
+arithmetic, step control and path clearance and the environment layer (action check,
+reward, success, observation and the fifteen-key `info`), numpy on arrays of two numbers,
+are. That is the gap to the targets: closing it means a kernel for the control period
+(`Simulator.step`) and a leaner environment layer, both in code shared with the batched
+envs and being reworked for other issues (autoreset modes, a dynamics hook), left for a
+follow-up.
+
+## Native vector envs against SyncVectorEnv
 
 Env-steps per second (batch size × steps / wall time) on uniformly random actions, with the
 default arguments (potential nominal, projection on), for the native batched vector env
 (`gymnasium.make_vec(id, num_envs=B, vectorization_mode="vector_entry_point")`: one batched
 simulation) and for Gymnasium's `SyncVectorEnv` of B single envs
 (`vectorization_mode="sync"`), measured in the same run (best of 2–3 timed runs each; a sync
-batch of 1024 or more is timed over only 3 steps); the ratio is native / sync.
-Regenerate with `.venv/bin/python benchmarks/bench_envs.py --write docs/benchmarks-envs.md`.
-
-Machine: {machine}.
+batch of 1024 or more is timed over only 3 steps); the ratio is native / sync. The last
+column is one env-step per instance (1 / native env-steps/s) in reference-style 2D solves
+timed in the same run. Targets (issue 14): for the 2D env at B = 4096 at most 0.01; for 10
+robots a ratio of at least 50× at B = 256, rising to B = 1024.
 
 """
 
 FOOTER = """
-Timings on a small machine shared with other work slow both columns alike; ratios from
-repeated runs agree to about ±10 %.
-
-## Where the time goes
+## Where the time goes in a batch
 
 A control period is one RK4 step of the closed loop (four tree evaluations, the first shared
-with the certificate reported in `info`) plus one evaluation of V at its end (V at its start is
-the previous step's); step control almost never subdivides with the projection on. For the
-10-robot task the four tree evaluations dominate: the root resolve of the 20 × 20 metric (a
-batched Cholesky factorisation and substitution), the all-pairs distance map's pushforward and
-pullback over 45 pairs (on component arrays, assembled as a graph Laplacian), and the goal
-attractor's potential for V (a 40-node Gauss–Legendre rule per block). The simulator, the task
-and the environment layer (observation, `info`, autoreset) add little. The single env, the
-unit of the sync column, is mostly Python overhead of the same four evaluations at B = 1.
-Batches larger than the simulator's `chunk` (about 330 instances for the 10-robot tree) are
-integrated chunk by chunk, so their per-instance cost stays at the B ≈ 256 level instead of
-growing with cache misses. Profile a configuration with
-`python -m cProfile -s tottime benchmarks/bench_envs.py --quick`.
+with the certificate reported in `info`) plus one evaluation of V at its end, and the path
+clearance on the step's cubic Hermite interpolant. With the kernels, a tree evaluation costs
+a fraction of a µs per instance for the 2D tree and a few µs for 10 robots (the 45 pairs'
+Laplacian blocks and a 20 × 20 Cholesky factorisation, per instance in cache); V costs about
+as much as the four evaluations together, because the goal attractor's potential is a
+40-node Gauss–Legendre rule of `exp` and `tanh` per robot (numpy's SIMD versions of these
+functions are about as fast over a batch as the kernel's scalar calls, so there is no
+cheaper exact V without changing the potential). The rest of a batched step is numpy over
+the batch: the simulator's RK4 combination and step control, the clearance (for robot teams
+the all-pairs distances at the three interior Hermite points and the end), the
+observation (for robot teams the k nearest neighbours by an argsort per robot) and the
+`info` arrays; for 50 and 100 robots the pairs (1 225 and 4 950) and the 100 × 100 and
+200 × 200 factorisations dominate. Batches larger than the simulator's `chunk` (about 330
+instances for the 10-robot tree) are integrated chunk by chunk, with the same results. Profile
+a configuration with `python -m cProfile -s tottime benchmarks/bench_envs.py --quick`.
+"""
+
+TRAIN = """
+## Training throughput including learning
+
+PPO (Stable-Baselines3, CPU, one torch thread) on every shipped config of `train/configs`,
+one update each (`num_envs × n_steps` env-steps on the native vector env behind the SB3
+adapter, robot-steps for the decentralized config, then the config's `n_epochs` of
+learning), timed by the run itself (`benchmarks/bench_train.py`):
+
+{table}
 """
 
 

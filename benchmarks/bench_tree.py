@@ -13,11 +13,12 @@ Trees (the project's experiments, docs/theory.md §3):
   wider for more so that neighbours start 2.5 apart), with a little noise and random
   velocities.
 
-Each is timed at batch sizes B = 1 and B = 1024 (B = 1024 for 100 robots holds a dense
-200×200 root metric per instance: 330 MB, which is timed too). The reported figure is the
-best of several repeats of a timed loop, divided by B. The reference implementation's costs
-(one Python object per node, dense Jacobians, SVD pseudo-inverse; docs/theory.md §6) are
-about 100 µs per evaluation for the 2D tree and 4.6 ms (centralized) for 10 robots.
+Each is timed at batch sizes B = 1 and B = 1024 on the compiled path (the default with
+numba), at B = 1 on the numpy path, and against the reference-style solve of
+``benchmarks/reference_style.py`` (one Python object per node, dense Jacobians, pseudo-inverse)
+on the same state, in the same process, the three interleaved; each figure is the best of
+several repeats of a timed loop, divided by B, and the ratios are what to compare across
+machines.
 
     .venv/bin/python benchmarks/bench_tree.py                        # table on stdout
     .venv/bin/python benchmarks/bench_tree.py --write docs/benchmarks.md
@@ -43,6 +44,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from benchmarks import reference_style  # noqa: E402
 from rmp_gym.rmp import (  # noqa: E402
     CircleDistance,
     ClfLeaf,
@@ -53,11 +55,14 @@ from rmp_gym.rmp import (  # noqa: E402
     Offset,
     PairwiseDistance,
     RMPTree,
+    fused,
 )
 
-REFERENCE_US = {"2D GDS": 100.0, "2D CLF": 100.0, "10 robots": 4600.0}
-TARGET_B1_US = {"2D GDS": 100.0, "2D CLF": 100.0, "10 robots": 230.0}
-TARGET_B1024_US = {"2D GDS": 3.0, "2D CLF": 3.0}
+CASES = ("2D GDS", "2D CLF", "10 robots", "50 robots", "100 robots")
+#: Targets (issue 14): the 2D trees at B = 1 at least this many times faster than the
+#: reference-style solve; the 100-robot tree at B = 1 within this many µs.
+TARGET_SPEEDUP = {"2D GDS": 3.0, "2D CLF": 3.0}
+TARGET_B1_US = {"100 robots": 2000.0}
 
 
 def tree_2d(clf: bool) -> RMPTree:
@@ -104,33 +109,80 @@ def case(name: str, B: int, rng: np.random.Generator):
     return tree, q, qd, 0.0, None
 
 
-def time_us(fn, B: int, budget: float) -> float:
-    """Best-of-repeats µs per instance of ``fn()`` (which evaluates B instances)."""
-    fn()
+def reference_of(name: str, tree: RMPTree):
+    """The reference-style tree of a case (``benchmarks/reference_style.py``)."""
+    if name.startswith("2D"):
+        return reference_style.tree_2d()
+    N = tree.dim // 2
+    return reference_style.tree_robots(tree.root.edges[0][0].goal.reshape(N, 2))
+
+
+def loops(fn, budget: float, repeats: int) -> tuple[int, int]:
+    """``(calls per timed loop, repeats)`` for a budget of seconds."""
     t0 = time.perf_counter()
     fn()
     once = time.perf_counter() - t0
-    n = max(1, int(budget / 7 / max(once, 1e-7)))
-    best = np.inf
-    for _ in range(7):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / n)
-    return best / B * 1e6
+    n = max(1, int(budget / repeats / max(once, 1e-7)))
+    return n, repeats if once * repeats < 4 * budget else 3
+
+
+def time_interleaved(fns: dict, budget: float, repeats: int = 7) -> dict:
+    """Best-of-repeats seconds per call of each ``fns[key]()``, the timed loops of the
+    different functions interleaved (so that a load spike hits them alike)."""
+    plan = {}
+    for key, fn in fns.items():
+        fn()
+        plan[key] = loops(fn, budget / len(fns), repeats)
+    best = dict.fromkeys(fns, np.inf)
+    for r in range(max(rep for _, rep in plan.values())):
+        for key, fn in fns.items():
+            n, rep = plan[key]
+            if r >= rep:
+                continue
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            best[key] = min(best[key], (time.perf_counter() - t0) / n)
+    return best
 
 
 def run(batches=(1, 1024), budget: float = 1.0):
     rng = np.random.default_rng(0)
     rows = []
-    for name in ("2D GDS", "2D CLF", "10 robots", "50 robots", "100 robots"):
-        row = {"case": name}
+    for name in CASES:
+        tree, q, qd, t, actions = case(name, 1, rng)
+        with fused.numpy_path():
+            plain = RMPTree(tree.root, tree.dim)
+        ref = reference_of(name, tree)
+        a_ref = ref.solve(q[0], qd[0])
+        a = tree.evaluate(q, qd, t, actions).a[0]
+        if actions is None and not np.allclose(a, a_ref, rtol=1e-9, atol=1e-9):
+            raise AssertionError(f"{name}: the reference-style solve disagrees: {a} vs {a_ref}")
+
+        def numpy_eval(plain=plain, q=q, qd=qd, t=t, actions=actions):
+            with fused.numpy_path():
+                plain.evaluate(q, qd, t, actions)
+
+        fns = {
+            "compiled": functools.partial(tree.evaluate, q, qd, t, actions),
+            "numpy": numpy_eval,
+            "reference": functools.partial(ref.solve, q[0], qd[0]),
+        }
+        best = time_interleaved(fns, 3 * budget)
+        row = {"case": name, 1: best["compiled"] * 1e6}
+        row["numpy"], row["reference"] = best["numpy"] * 1e6, best["reference"] * 1e6
         for B in batches:
+            if B == 1:
+                continue
             tree, q, qd, t, actions = case(name, B, rng)
-            row[B] = time_us(functools.partial(tree.evaluate, q, qd, t, actions), B, budget)
+            fn = functools.partial(tree.evaluate, q, qd, t, actions)
+            row[B] = time_interleaved({"c": fn}, budget)["c"] / B * 1e6
         rows.append(row)
         print(
-            f"  {name}: " + ", ".join(f"B={B}: {row[B]:.3g} µs" for B in batches), file=sys.stderr
+            f"  {name}: "
+            + ", ".join(f"B={B}: {row[B]:.3g} µs" for B in batches)
+            + f", numpy {row['numpy']:.3g} µs, reference-style {row['reference']:.3g} µs",
+            file=sys.stderr,
         )
     return rows
 
@@ -141,20 +193,97 @@ def fmt(us: float) -> str:
 
 def table(rows, batches) -> str:
     head = "| tree | " + " | ".join(f"B = {B} (µs / instance)" for B in batches)
-    head += " | reference impl. (B = 1) | speed-up vs reference (B = 1) | target met |"
-    lines = [head, "|" + "---|" * (len(batches) + 4)]
+    head += (
+        " | numpy path, B = 1 (µs) | reference-style, B = 1 (µs) | speed-up vs reference-style"
+        " (B = 1) | target | met |"
+    )
+    lines = [head, "|" + "---|" * (len(batches) + 6)]
     for r in rows:
-        ref = REFERENCE_US.get(r["case"])
-        checks = []
-        if r["case"] in TARGET_B1_US and 1 in r:
-            checks.append(r[1] <= TARGET_B1_US[r["case"]])
-        if r["case"] in TARGET_B1024_US and 1024 in r:
-            checks.append(r[1024] <= TARGET_B1024_US[r["case"]])
+        name = r["case"]
+        speedup = r["reference"] / r[1]
+        if name in TARGET_SPEEDUP:
+            target, met = f"≥ {TARGET_SPEEDUP[name]:g}×", speedup >= TARGET_SPEEDUP[name]
+        elif name in TARGET_B1_US:
+            target, met = f"≤ {fmt(TARGET_B1_US[name])} µs at B = 1", r[1] <= TARGET_B1_US[name]
+        else:
+            target, met = "–", None
         cells = [fmt(r[B]) for B in batches]
-        cells.append(fmt(ref) if ref else "–")
-        cells.append(f"{ref / r[1]:.1f}×" if ref and 1 in r else "–")
-        cells.append(("yes" if all(checks) else "**no**") if checks else "–")
-        lines.append(f"| {r['case']} | " + " | ".join(cells) + " |")
+        cells += [fmt(r["numpy"]), fmt(r["reference"]), f"{speedup:.1f}×", target]
+        cells.append("–" if met is None else ("yes" if met else "**no**"))
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def step_profile(budget: float) -> list[tuple[str, float, float]]:
+    """Where one step of the single 2D env goes: ``(part, compiled µs, numpy µs)`` rows, from
+    timing the env step, the simulator's step, one tree evaluation and one V at one state."""
+    import gymnasium as gym
+
+    import rmp_gym  # noqa: F401  (registers the environments)
+
+    def parts():
+        env = gym.make("rmp_gym/GoalReaching2D-v0").unwrapped
+        env.reset(seed=0)
+        core = env.core
+        tree, sim = core.task.tree, core.task.simulator
+        state = core.q.copy(), core.qd.copy(), core.t.copy(), core.V.copy()
+        acts = {"goal": np.full((1, 1, 2), 0.3)}
+        action = np.full(2, 0.3, dtype=np.float32)
+
+        def env_step():
+            core.q, core.qd, core.t, core.V = (x.copy() for x in state)
+            env.step(action)
+
+        q, qd, t, V = state
+        return {
+            "env": env_step,
+            "sim": functools.partial(sim.step, q, qd, t, acts, V),
+            "eval": functools.partial(tree.evaluate, q, qd, t, acts, False),
+            "V": functools.partial(tree.lyapunov, q, qd),
+        }
+
+    compiled = parts()
+    with fused.numpy_path():
+        plain = parts()
+
+    def numpy_wrapped(fn):
+        def call():
+            with fused.numpy_path():
+                fn()
+
+        return call
+
+    fns = {("c", k): f for k, f in compiled.items()}
+    fns.update({("n", k): numpy_wrapped(f) for k, f in plain.items()})
+    best = {k: v * 1e6 for k, v in time_interleaved(fns, 4 * budget).items()}
+
+    def row(label, key_fn):
+        return (label, key_fn("c"), key_fn("n"))
+
+    return [
+        row("env step (`env.step`, the whole)", lambda p: best[p, "env"]),
+        row("one tree evaluation (`RMPTree.evaluate`, B = 1)", lambda p: best[p, "eval"]),
+        row("four tree evaluations (the RK4 stages)", lambda p: 4 * best[p, "eval"]),
+        row("one V (`RMPTree.lyapunov`, the step's end)", lambda p: best[p, "V"]),
+        row(
+            "rest of the simulator (RK4 arithmetic, step control, clearance on the path)",
+            lambda p: best[p, "sim"] - 4 * best[p, "eval"] - best[p, "V"],
+        ),
+        row(
+            "environment layer (action check, reward, success, observation, `info`)",
+            lambda p: best[p, "env"] - best[p, "sim"],
+        ),
+    ]
+
+
+def profile_table(rows) -> str:
+    env_c, env_n = rows[0][1], rows[0][2]
+    lines = [
+        "| part of one step | compiled path (µs) | share | numpy path (µs) | share |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for label, c, n in rows:
+        lines.append(f"| {label} | {c:.0f} | {c / env_c:.0%} | {n:.0f} | {n / env_n:.0%} |")
     return "\n".join(lines)
 
 
@@ -165,59 +294,107 @@ def main(argv=None):
     ap.add_argument("--budget", type=float, default=1.0, help="seconds per timed cell")
     args = ap.parse_args(argv)
     batches = (1,) if args.quick else (1, 1024)
-    rows = run(batches, 0.2 if args.quick else args.budget)
+    budget = 0.2 if args.quick else args.budget
+    rows = run(batches, budget)
     text = table(rows, batches)
+    profile = profile_table(step_profile(budget))
     print(text)
+    print(profile)
     if args.write:
         env = (
             f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python "
             f"{platform.python_version()}, numpy {np.__version__}"
         )
-        env += f", OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}"
-        blas = os.environ.get("OPENBLAS_CORETYPE")
-        if blas:
-            env += f", OPENBLAS_CORETYPE={blas}"
-        doc = f"""# Benchmarks: RMP-tree evaluation
+        env += f", numba {_numba_version()}, OPENBLAS_NUM_THREADS="
+        env += os.environ["OPENBLAS_NUM_THREADS"]
+        with open(args.write, "w") as fh:
+            fh.write(DOC.format(table=text, profile=profile, machine=env))
+        print(f"wrote {args.write}", file=sys.stderr)
+
+
+def _numba_version() -> str:
+    try:
+        import numba
+    except ImportError:
+        return "not installed"
+    return numba.__version__ if fused.ENABLED else f"{numba.__version__} (disabled)"
+
+
+DOC = """# Benchmarks: RMP-tree evaluation
 
 Cost of one `RMPTree.evaluate` (pushforward, leaf RMPs, CLF projection where there is a CLF
 leaf, pullback, resolve, certificate terms), in µs per instance-evaluation (wall time of a
-batched call divided by the batch size B; best of 7 repeats; one BLAS thread, see below).
-Regenerate with
+batched call divided by the batch size B; best of 7 repeats; one BLAS thread, see below), on
+the compiled path (numba kernels, the default), on the numpy path (`RMP_GYM_NUMPY=1`, or no
+numba) and for the reference-style solve of `benchmarks/reference_style.py`, all three timed
+in the same process, interleaved. Regenerate with
 
-    .venv/bin/python benchmarks/bench_tree.py --write docs/benchmarks.md
+    .venv/bin/python -m benchmarks --write      # this file and docs/benchmarks-envs.md
+    .venv/bin/python benchmarks/bench_tree.py --write docs/benchmarks.md     # this file only
 
-{text}
+{table}
 
 Trees: *2D GDS* is RMPflow's 2D example (goal attractor at (−3, 3) through an `Offset`,
 obstacle `CircleDistance` centre 0 radius 1 with `CollisionAvoidance(ε = 0.2)`) at its start
 state; *2D CLF* is the same with the goal leaf a `ClfLeaf` (spiral nominal, an action, the
 CLF projection); *N robots* has one `Offset` on the stacked 2N configuration carrying N goal
 attractor blocks plus all-pairs `PairwiseDistance(offset = 1, scale = 1)` with
-`CollisionAvoidance(ε = 1e-8)` (N(N − 1)/2 pairs). The reference implementation's figures
-(one Python object per node, dense Jacobians, SVD pseudo-inverse) are from
-docs/theory.md §6: about 100 µs per evaluation for the 2D tree, 4.6 ms
-(centralized) to 6.6 ms (decentralized) for 10 robots; the speed-up column divides by the
-centralized figure, and for *2D CLF* by the reference's 2D (GDS) cost, since the reference
-has no CLF layer. Targets: at B = 1 at most 100 µs for the 2D trees and 230 µs for 10 robots;
-at B = 1024 under 3 µs per instance for the 2D trees. Timings on a small shared machine vary
-by ±20 % from run to run.
+`CollisionAvoidance(ε = 1e-8)` (N(N − 1)/2 pairs).
 
-For N robots the root metric is a dense 2N × 2N matrix per instance and resolve is a
-Cholesky factorisation with batched substitution (LAPACK's solve for B < 16 or 2N > 64),
-O(N³): at B = 1024 and N = 100 the root metrics
-alone are 330 MB, so that cell measures memory bandwidth as much as arithmetic.
+The yardstick, `benchmarks/reference_style.py`, is written in the structure of the RMPflow
+authors' implementation: one Python object per node, column vectors, a dense Jacobian and
+J̇ per edge, pullback by dense products and resolve by the SVD pseudo-inverse; the benchmark
+checks that its acceleration agrees with the tree's before timing it (for *2D CLF* it
+solves the GDS tree: the authors' structure has no CLF layer). The reference-style solve
+builds one 1 × 2N Jacobian and one 2N × 2N product per robot pair, so it grows as N⁴.
+Targets (issue 14): the 2D trees at B = 1 at least 3× faster than the reference-style solve;
+the 100-robot tree within 2 ms at B = 1. Absolute timings on a small machine shared with
+other work vary by a factor of 2–4 from run to run; the ratios within one run are what to
+compare.
+
+## Where a single env step goes
+
+One step of the single `GoalReaching2D-v0` env (B = 1, the unit of Gymnasium's
+`SyncVectorEnv` and of SB3's `DummyVecEnv`), split by timing its parts at one state in the
+same process (best of several repeats each, interleaved):
+
+{profile}
+
+A control period is one RK4 step (four tree evaluations, the first shared with the
+certificate reported in `info`) plus one V at its end (V at its start is the previous
+step's); step control almost never subdivides with the projection on. On the numpy path the
+four evaluations dominate: at B = 1 each is some 80 numpy calls on arrays of two or four
+numbers, so per-call overhead, not arithmetic, is the cost. The compiled path does each root
+edge (map, leaf, CLF projection, pullback) in one kernel call and resolve in another, so an
+evaluation is a handful of calls plus building the `TreeEval`; what is left of the step is
+the simulator's RK4 arithmetic, step control and path clearance and the environment layer
+(action check, reward, success test, observation, the `info` dict of fifteen keys), all
+numpy on tiny arrays, each a few µs per call. Those are `rmp_gym/sim/integrator.py` and
+`rmp_gym/envs/core.py`, shared with the batched envs: making them a kernel too is the next
+step, and is where the gap to the single-env target lies (docs/benchmarks-envs.md).
+
+## The N-robot resolve
+
+For N robots the root metric is a dense 2N × 2N matrix per instance: the goal leaves give
+`w_i I₂` blocks on the diagonal and the pairs a graph Laplacian of rank-one 2 × 2 blocks
+`m_p n_p n_pᵀ`. The compiled kernel assembles it in one pass over the pairs (scatter into
+the four blocks of each pair, O(N²) work), never through a dense product per pair. Resolve is
+one Cholesky factorisation and two substitutions: a kernel for 2N ≤ 64, LAPACK's
+factorisation with the kernel's substitution beyond (at 2N = 200 the factorisation is
+2.7 MFLOP). The Laplacian is not sparse: the barrier metric `s⁻⁴ (ε + ṡ²)` of an approaching
+pair has no cutoff distance (at s = 19, ṡ = −1 it is 8 × 10⁻⁶ of a goal metric, far above
+round-off), so dropping far pairs would change the solve, not just its cost; the dense
+factorisation is the exact solve's floor. At B = 1024 and N = 100 the root metrics alone are
+330 MB, so that cell measures memory bandwidth as much as arithmetic.
 
 The script pins OpenBLAS to one thread (`OPENBLAS_NUM_THREADS=1` unless already set): the
 matrices are at most 200 × 200, and on a small machine shared with other work the OpenBLAS
-thread pool made a single 100 × 100 solve 10–100× slower (5–20 ms instead of ~70 µs) and the
-timings erratic. Code that evaluates many-robot trees in a loop (simulators, vector
-environments) should do the same, e.g. with `threadpoolctl` or the environment variable.
+thread pool made a single 100 × 100 solve 10–100× slower and the timings erratic. Code that
+evaluates many-robot trees in a loop (simulators, vector environments) should do the same,
+e.g. with `threadpoolctl` or the environment variable.
 
-Machine: {env}.
+Machine: {machine}.
 """
-        with open(args.write, "w") as fh:
-            fh.write(doc)
-        print(f"wrote {args.write}", file=sys.stderr)
 
 
 if __name__ == "__main__":

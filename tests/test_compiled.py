@@ -5,8 +5,6 @@ is undefined."""
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -34,21 +32,12 @@ from rmp_gym.rmp import (
     resolve,
 )
 from rmp_gym.rmp import tree as tree_module
+from rmp_gym.rmp.fused import numpy_path
 
 pytestmark = pytest.mark.skipif(not fused.ENABLED, reason="numba is not installed")
 
 TOL = 1e-12
 NOMINALS = ("potential", "spiral", "sinusoidal", "gds")
-
-
-@contextmanager
-def numpy_path():
-    """Within: new trees and resolve run the numpy code."""
-    fused.ENABLED = False
-    try:
-        yield
-    finally:
-        fused.ENABLED = True
 
 
 def numpy_tree(tree: RMPTree) -> RMPTree:

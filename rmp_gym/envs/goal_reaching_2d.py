@@ -28,12 +28,15 @@ class GoalReaching2DCore(TaskCore):
     def observe(self, index=None):
         index = slice(None) if index is None else index
         q, qd, t = self.q[index], self.qd[index], self.t[index]
-        to_goal = self.task.goal[index][:, 0] - q
-        to_obstacle = self.task.center - q
-        clearance = np.linalg.norm(to_obstacle, axis=1, keepdims=True) - self.params.obstacle_radius
-        return np.concatenate(
-            [to_goal, qd, to_obstacle, clearance, self.time_features(t)], axis=1
-        ).astype(np.float32)
+        obs = np.empty((q.shape[0], 9))
+        obs[:, 0:2] = self.task.goal[index][:, 0] - q
+        obs[:, 2:4] = qd
+        to_obstacle = obs[:, 4:6]
+        np.subtract(self.task.center, q, out=to_obstacle)
+        obs[:, 6] = np.sqrt(np.einsum("bi,bi->b", to_obstacle, to_obstacle))
+        obs[:, 6] -= self.params.obstacle_radius
+        obs[:, 7:9] = self.time_features(t)
+        return obs.astype(np.float32)
 
     def scene(self, i):
         p = self.params

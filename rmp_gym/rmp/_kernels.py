@@ -40,12 +40,12 @@ def _goal_scalars(z, zd, p):
     r2 = 0.0
     for i in range(z.shape[0]):
         r2 += z[i] * z[i]
-    e = (w_u - w_l) * math.exp((-0.5 / sigma**2) * r2)
+    e = (w_u - w_l) * math.exp((-0.5 / (sigma * sigma)) * r2)
     w = e + w_l
     r = max(math.sqrt(r2), 1e-150)
     ratio = math.tanh(alpha * r) / r
     coef = w * ratio if gain == 1.0 else gain * w * ratio
-    gw = (-1.0 / sigma**2) * e
+    gw = (-1.0 / (sigma * sigma)) * e
     speed2, gwzd = 0.0, 0.0
     for i in range(z.shape[0]):
         speed2 += zd[i] * zd[i]
@@ -57,7 +57,7 @@ def _goal_scalars(z, zd, p):
 def block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot):
     """A coordinate map ``z_k = x[idx_k] − g_k`` into a block leaf, for every instance.
 
-    x, xd (B, n); idx (K·d,) coordinates, goal (1 or B, K·d); t (B,) s; act (B, K·d) or
+    x, xd (B, n); idx (K·d,) coordinates, goal (1 or B, K·d); t (1 or B,) s; act (B, K·d) or
     (0, 0) for none; kind: ``GOAL`` or ``DAMPER``; p: the leaf's parameters (goal:
     ``w_u, w_l, σ, α, η, gain, c, action_scale, v_ref``; damper: ``w, η``); flags (goal):
     ``clf, nominal, plain rate, inverse-metric weight, projection``.
@@ -83,7 +83,7 @@ def block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot
         gb = b if gb_rows > 1 else 0
         swirl_w = 1.0
         if clf and nom == SINUSOIDAL:
-            swirl_w = math.sin(t[b] / 4.0)
+            swirl_w = math.sin(t[b if t.shape[0] > 1 else 0] / 4.0)
         vdot[b], bound[b] = 0.0, 0.0
         for k in range(K):
             for i in range(d):
@@ -175,8 +175,9 @@ def _collision(s, sd, kind, p):
     if kind == COLLISION_QUADRATIC:
         u, du = eps + approach * sd, 2.0 * approach
     else:
-        e = math.exp(-0.5 * approach**2 / gs**2)
-        u, du = eps + 1.0 - e, approach / gs**2 * e
+        gs2 = gs * gs
+        e = math.exp(-0.5 * (approach * approach) / gs2)
+        u, du = eps + 1.0 - e, approach / gs2 * e
     g = w * u
     sd2 = sd * sd
     damping = eta * g * sd if eta != 0.0 else 0.0
@@ -230,7 +231,7 @@ def distance_edge(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p, F,
             sd = vn / R
             if kind == PRESERVATION:
                 gain, eta, w = p[0], p[1], p[2]
-                m, xq, gq, en, dq = w, 0.0, gain * w * s, w * sd**2, eta * w * sd
+                m, xq, gq, en, dq = w, 0.0, gain * w * s, w * (sd * sd), eta * w * sd
             else:
                 m, xq, gq, en, dq = _collision(s, sd, kind, p)
             fq = -gq - dq - xq
@@ -239,7 +240,7 @@ def distance_edge(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p, F,
             vdot[b] -= sd * dq
             h = fq - m * jd
             if R != 1.0:
-                h, m = h / R, m / R**2
+                h, m = h / R, m / (R * R)
             for c in range(dim):
                 ri = dim * i + c
                 F[b, ri] += h * nrm[c]
@@ -285,9 +286,10 @@ def _goal_potential(z, p, gl_x, gl_w):
 def _panel(lo, width, sigma, alpha, gl_x, gl_w):
     """``width · Σ_k W_k exp(−ρ_k²/2σ²) tanh(αρ_k)`` on ``ρ = lo + width · X``."""
     acc = 0.0
+    s2 = sigma * sigma
     for k in range(gl_x.shape[0]):
         rho = lo + width * gl_x[k]
-        acc += math.exp(-0.5 * rho**2 / sigma**2) * math.tanh(alpha * rho) * gl_w[k]
+        acc += math.exp(-0.5 * (rho * rho) / s2) * math.tanh(alpha * rho) * gl_w[k]
     return width * acc
 
 
@@ -312,7 +314,7 @@ def block_potential(x, xd, idx, goal, d, kind, p, gl_x, gl_w):
             if kind == DAMPER:
                 w, phi = p[0], 0.0
             else:
-                w = (p[0] - p[1]) * math.exp((-0.5 / p[2] ** 2) * r2) + p[1]
+                w = (p[0] - p[1]) * math.exp((-0.5 / (p[2] * p[2])) * r2) + p[1]
                 phi = _goal_potential(z, p, gl_x, gl_w)
             for i in range(d):
                 kin += zd[i] * (w * zd[i])
@@ -346,13 +348,13 @@ def distance_potential(x, xd, pi, pj, center, dim, circle, offset, scale, kind, 
             sd = vn / R
             if kind == PRESERVATION:
                 gain, w = p[0], p[2]
-                V[b] += 0.5 * (sd * (w * sd)) + 0.5 * gain * w * s**2
+                V[b] += 0.5 * (sd * (w * sd)) + 0.5 * gain * w * (s * s)
             else:
                 approach = min(sd, 0.0)
                 if kind == COLLISION_QUADRATIC:
                     u = p[0] + approach * sd
                 else:
-                    u = p[0] + 1.0 - math.exp(-0.5 * approach**2 / p[3] ** 2)
+                    u = p[0] + 1.0 - math.exp(-0.5 * (approach * approach) / (p[3] * p[3]))
                 s2 = s * s
                 s4 = s2 * s2
                 V[b] += 0.5 * (sd * ((u / (s2 * s2)) * sd)) + (0.5 * p[1]) / (s4 * s4)
@@ -365,11 +367,13 @@ def resolve(F, MM, tol):
 
     n = 2: the closed-form LDLᵀ of ``tree._lenient_resolve``; otherwise a Cholesky
     factorisation of the lower triangle with its tests (finite entries, pivots above ``tol``
-    of their diagonal entries, a finite solution), then substitution.
+    of their diagonal entries, a finite solution), then substitution.  Returns ``a (B, n)``,
+    ``ok (B,)`` and the number of instances that failed.
     """
     B, n = F.shape
     a = np.empty((B, n))
     ok = np.ones(B, dtype=np.bool_)
+    failed = 0
     L = np.empty((n, n))
     for b in range(B):
         if n == 2:
@@ -386,7 +390,8 @@ def resolve(F, MM, tol):
         for i in range(n):
             good = good and math.isfinite(a[b, i])
         ok[b] = good
-    return a, ok
+        failed += not good
+    return a, ok, failed
 
 
 @njit(cache=True, error_model="numpy")

@@ -18,6 +18,7 @@ Without numba, or with the environment variable ``RMP_GYM_NUMPY=1``, every tree 
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -42,6 +43,19 @@ except ImportError:  # numba is optional: the numpy path runs everything
 #: Whether the compiled kernels are in use (numba importable, ``RMP_GYM_NUMPY`` unset).
 ENABLED = K is not None and os.environ.get("RMP_GYM_NUMPY", "") in ("", "0")
 
+
+@contextmanager
+def numpy_path():
+    """Within this context, trees built and every ``resolve`` run the numpy code (the
+    reference; for comparisons and benchmarks)."""
+    global ENABLED
+    before, ENABLED = ENABLED, False
+    try:
+        yield
+    finally:
+        ENABLED = before
+
+
 _NOMINAL_CODES = {"potential": 0, "spiral": 1, "sinusoidal": 2, "gds": 3}
 _NO_ACTION = np.zeros((0, 0))
 
@@ -53,6 +67,22 @@ def _rows(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a if a.ndim == 2 else a.reshape(1, -1))
 
 
+class _Rows:
+    """``_rows`` of a map parameter, kept while the parameter is the same contiguous array
+    (whose values the kernels then read in place, as the numpy maps do)."""
+
+    def __init__(self):
+        self.source = self.rows = None
+
+    def __call__(self, a) -> np.ndarray:
+        if a is not self.source:
+            rows = _rows(a)
+            shared = isinstance(a, np.ndarray) and np.may_share_memory(rows, a)
+            self.source, self.rows = (a, rows) if shared else (None, None)
+            return rows
+        return self.rows
+
+
 class BlockEdge:
     """A coordinate map (``z = x[idx] − goal``) into a goal attractor, CLF or damper leaf."""
 
@@ -61,6 +91,7 @@ class BlockEdge:
         self.clf = isinstance(leaf, ClfLeaf)
         self.kind = K.DAMPER if isinstance(leaf, Damper) else K.GOAL
         self.params, self.flags = self._params()
+        self._goal = _Rows()
 
     def _params(self):
         """The leaf's parameters and options as the kernel's ``p`` and ``flags`` (read when
@@ -97,7 +128,7 @@ class BlockEdge:
                     f"action of leaf '{self.leaf.name}' has {act.shape[1]} entries per "
                     f"instance, expected {len(self.idx)}"
                 )
-        goal = _rows(self.offset.goal)
+        goal = self._goal(self.offset.goal)
         Kb = len(self.idx) // d
         vec, M = np.empty((5, B, Kb, d)), np.empty((B, Kb, d, d))
         blk, tot = np.empty((4, B, Kb)), np.empty((2, B))
@@ -129,7 +160,7 @@ class BlockEdge:
 
     def lyapunov(self, q, qd) -> np.ndarray:
         """The leaf's ``V = Σ_k ½ żᵀGż + Φ``, ``(B,)``."""
-        goal = _rows(self.offset.goal)
+        goal = self._goal(self.offset.goal)
         return K.block_potential(
             q, qd, self.idx, goal, self.leaf.dim, self.kind, self.params, _GL_X, _GL_W
         )
@@ -150,6 +181,7 @@ class DistanceEdge:
             self.offset, self.scale, self.circle = task_map.offset, task_map.scale, False
             self._center = np.zeros((1, task_map.dim))
         self.kind, self.params = self._params()
+        self._centers = _Rows()
 
     def _params(self):
         """The leaf's kind and parameters for the kernels (read when the tree is built)."""
@@ -160,7 +192,7 @@ class DistanceEdge:
         return kind, np.array([p.epsilon, p.alpha_b, p.eta, p.gate_sigma])
 
     def _args(self):
-        center = _rows(self.map.center) if self.circle else self._center
+        center = self._centers(self.map.center) if self.circle else self._center
         return (self.pi, self.pj, center, self.map.dim, self.circle, self.offset, self.scale)
 
     def evaluate(self, q, qd, t, action, F, MM) -> LeafEval:

@@ -120,11 +120,13 @@ def _compiled_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
     kernel's Cholesky factorisation up to ``_SUBSTITUTION_MAX_DIM``, LAPACK's beyond)."""
     f, M = np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(M, dtype=float)
     if f.shape[1] <= _SUBSTITUTION_MAX_DIM:
-        a, ok = fused.K.resolve(f, M, _PIVOT_TOL)
+        a, ok, failed = fused.K.resolve(f, M, _PIVOT_TOL)
+        if not failed:
+            return a
     else:
         a, ok = _large_resolve(f, M)
-    if ok.all():
-        return a
+        if ok.all():
+            return a
     return _undefined(f, M, a, ok, strict)
 
 
@@ -284,8 +286,8 @@ class RMPTree:
         if not self.leaves:
             raise ValueError("the tree has no leaves")
         actions = actions or {}
-        unknown = set(actions) - set(self.leaves)
-        if unknown:
+        if not actions.keys() <= self.leaves.keys():
+            unknown = set(actions) - set(self.leaves)
             raise ValueError(f"actions name unknown leaves {sorted(unknown)}")
         out: dict[str, LeafEval] = {}
         if self._fused is None:
@@ -328,7 +330,9 @@ class RMPTree:
         each leaf's ``LeafEval`` goes into ``out``."""
         B, n = q.shape
         q, qd = np.ascontiguousarray(q), np.ascontiguousarray(qd)
-        tt = np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=float), (B,)))
+        tt = np.asarray(t, dtype=float).reshape(-1)  # (1,) or (B,): the kernels broadcast
+        if tt.shape[0] not in (1, B):
+            raise ValueError(f"t must be a scalar or have shape ({B},), got {np.shape(t)}")
         f, M = np.zeros((B, n)), np.zeros((B, n, n))
         for (_, child), edge in zip(self.root.edges, self._fused):
             out[child.name] = edge.evaluate(q, qd, tt, actions.get(child.name), f, M)
