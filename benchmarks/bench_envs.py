@@ -66,8 +66,9 @@ TARGET_VECTOR_STEP_PER_REFERENCE = 0.01  # one 2D env-step per instance at B = 4
 TARGET_TEAM_RATIO = 50.0  # 10 robots, native over sync, at B = 256
 
 
-def reference_solve_s(repeats: int = 5, n: int = 200) -> float:
-    """Seconds per reference-style 2D solve (at the RMPflow example's start state)."""
+def reference_solve_s(repeats: int = 5) -> float:
+    """Seconds per reference-style 2D solve (at the RMPflow example's start state), the best
+    of ``repeats`` timed loops of about 0.05 s."""
     tree = reference_style.tree_2d()
     q, qd = np.array([2.5, -3.2]), np.array([-1.0, 1.0])
     return time_interleaved({"r": lambda: tree.solve(q, qd)}, 0.05 * repeats, repeats)["r"]
@@ -108,9 +109,10 @@ def steps_for(B: int, budget: float, per_env_step: float, lo: int = 3, hi: int =
     return int(np.clip(budget / max(per_env_step * B, 1e-9), lo, hi))
 
 
-def time_env(env, n_steps: int, repeats: int, seed: int = 0) -> float:
+def time_env(env, n_steps: int, repeats: int, seed: int = 0, between=None) -> float:
     """Env-steps per second of ``n_steps`` random-action steps (after one warm-up step), the
-    best of ``repeats`` runs (the least disturbed by other processes)."""
+    best of ``repeats`` runs (the least disturbed by other processes); ``between()`` runs
+    after each (to time something else interleaved with them)."""
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     space = env.action_space
@@ -122,17 +124,26 @@ def time_env(env, n_steps: int, repeats: int, seed: int = 0) -> float:
         for a in actions[1:]:
             env.step(a)
         best = min(best, time.perf_counter() - t0)
+        if between is not None:
+            between()
     return env.num_envs * n_steps / best
 
 
 def measure(env_id, kwargs, B, budget):
+    """``(native env-steps/s, sync env-steps/s, s per reference-style 2D solve)``, the
+    reference timed between the native runs."""
+    ref = [np.inf]
+
+    def reference():
+        ref[0] = min(ref[0], reference_solve_s(repeats=1))
+
     native = gym.make_vec(env_id, num_envs=B, vectorization_mode="vector_entry_point", **kwargs)
-    native_sps = time_env(native, steps_for(B, budget, 2e-5), repeats=3)
+    native_sps = time_env(native, steps_for(B, budget, 2e-5), repeats=3, between=reference)
     native.close()
     sync = gym.make_vec(env_id, num_envs=B, vectorization_mode="sync", **kwargs)
     sync_sps = time_env(sync, steps_for(B, budget, 1.5e-3), repeats=3 if B <= 64 else 2)
     sync.close()
-    return native_sps, sync_sps, reference_solve_s()
+    return native_sps, sync_sps, ref[0]
 
 
 def single_table(budget: float) -> str:

@@ -1,4 +1,6 @@
-"""The team environments' observations as functions of a task's state (numpy only).
+"""The team environments' observations as functions of a task's state (numpy; the
+multi-robot observation has a compiled kernel where numba is installed, bit for bit the
+same).
 
 The env cores (``rmp_gym.envs``) observe through these functions, and so does the exported
 Robotarium controller (``rmp_gym.robotarium.controller``), which runs where neither
@@ -10,8 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .rmp import fused
 from .rmp.nominal import sinusoid_phase
 from .tasks.base import pairwise_distances
+
+if fused.K is not None:  # numba is installed
+    from ._observation_kernels import team_observation
 
 
 def time_features(t: np.ndarray) -> np.ndarray:
@@ -41,6 +47,14 @@ def multi_robot_observation(task, q, qd, t, goal, k: int) -> np.ndarray:
     the phase."""
     p, v = task.positions(q), task.positions(qd)
     n, N = p.shape[:2]
+    if fused.ENABLED:
+        obs = np.empty((n, N * (6 + 4 * k) + 2))
+        robots = obs[:, :-2].reshape(n, N, 6 + 4 * k)
+        team_observation(
+            np.ascontiguousarray(p), np.ascontiguousarray(v), np.ascontiguousarray(goal), k, robots
+        )
+        obs[:, -2:] = time_features(t)
+        return obs.astype(np.float32)
     parts = [p, goal - p, v]
     if k:
         rel = p[:, None, :, :] - p[:, :, None, :]  # [b, i, j] = p_j − p_i

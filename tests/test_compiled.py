@@ -287,3 +287,22 @@ def test_a_gds_leaf_given_an_action_raises_on_both_paths():
         tree.evaluate(q, qd, 0.0, {"goal": np.zeros((1, 1, 2))})
     with numpy_path(), pytest.raises(ValueError, match="takes no action"):
         numpy_tree(tree).evaluate(q, qd, 0.0, {"goal": np.zeros((1, 1, 2))})
+
+
+@pytest.mark.parametrize("num_neighbors", [0, 1, 4, 9])
+def test_team_observation_kernel_is_the_numpy_observation_bit_for_bit(num_neighbors):
+    from rmp_gym.envs.multi_robot import MultiRobotCore
+
+    core = MultiRobotCore(7, num_robots=10, num_neighbors=num_neighbors)
+    rng = np.random.default_rng(num_neighbors)
+    core.reset(rng, np.arange(7), None)
+    core.qd[:] = rng.standard_normal(core.qd.shape)
+    core.t[:] = rng.uniform(0, 30, 7)
+    core.q[3, 2:4] = core.q[3, 6:8]  # a tie: two robots at the same distance from the others
+    core.q[4] = np.round(core.q[4])  # more ties
+    index = np.array([5, 0, 3])
+    got, got_some = core.observe(), core.observe(index)
+    with numpy_path():
+        want, want_some = core.observe(), core.observe(index)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got_some, want_some)

@@ -258,8 +258,9 @@ def distance_edge(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p, F,
 
 
 @njit(cache=True, error_model="numpy")
-def _goal_potential(z, p, gl_x, gl_w):
-    """GoalAttractor.potential of one block (two Gauss–Legendre panels, as the numpy code)."""
+def _goal_potential(z, p, gl_x, gl_w, far):
+    """GoalAttractor.potential of one block (two Gauss–Legendre panels, as the numpy code);
+    ``far`` is ``_gaussian_part`` at ``r = 10σ``, the value for every ``r ≥ 10σ``."""
     w_u, w_l, sigma, alpha, gain = p[0], p[1], p[2], p[3], p[5]
     r2 = 0.0
     for i in range(z.shape[0]):
@@ -271,15 +272,20 @@ def _goal_potential(z, p, gl_x, gl_w):
         logcosh = math.log1p(2.0 * small * small)
     else:
         logcosh = ar + math.log1p(math.exp(-2.0 * ar)) - math.log(2.0)
-    upper = min(r, 10.0 * sigma)
-    gauss = 0.0
-    if 18.0 >= 10.0 * sigma * alpha:
-        gauss = _panel(0.0 * upper, upper, sigma, alpha, gl_x, gl_w)
-    else:
-        split = min(upper, 18.0 / alpha)
-        gauss = _panel(0.0 * split, split, sigma, alpha, gl_x, gl_w)
-        gauss = gauss + _panel(split, upper - split, sigma, alpha, gl_x, gl_w)
+    gauss = far if r >= 10.0 * sigma else _gaussian_part(r, sigma, alpha, gl_x, gl_w)
     return gain * (w_l / alpha * logcosh + (w_u - w_l) * gauss)
+
+
+@njit(cache=True, error_model="numpy")
+def _gaussian_part(r, sigma, alpha, gl_x, gl_w):
+    """``∫₀^min(r, 10σ) exp(−ρ²/2σ²) tanh(αρ) dρ`` by the numpy code's panels (beyond 10σ
+    the integrand is below 1e-21, so the integral no longer depends on r)."""
+    upper = min(r, 10.0 * sigma)
+    if 18.0 >= 10.0 * sigma * alpha:
+        return _panel(0.0 * upper, upper, sigma, alpha, gl_x, gl_w)
+    split = min(upper, 18.0 / alpha)
+    gauss = _panel(0.0 * split, split, sigma, alpha, gl_x, gl_w)
+    return gauss + _panel(split, upper - split, sigma, alpha, gl_x, gl_w)
 
 
 @njit(cache=True, error_model="numpy")
@@ -302,6 +308,9 @@ def block_potential(x, xd, idx, goal, d, kind, p, gl_x, gl_w):
     z = np.empty(d)
     zd = np.empty(d)
     gb_rows = goal.shape[0]
+    far = 0.0
+    if kind == GOAL:
+        far = _gaussian_part(10.0 * p[2], p[2], p[3], gl_x, gl_w)
     for b in range(B):
         gb = b if gb_rows > 1 else 0
         for k in range(K):
@@ -315,7 +324,7 @@ def block_potential(x, xd, idx, goal, d, kind, p, gl_x, gl_w):
                 w, phi = p[0], 0.0
             else:
                 w = (p[0] - p[1]) * math.exp((-0.5 / (p[2] * p[2])) * r2) + p[1]
-                phi = _goal_potential(z, p, gl_x, gl_w)
+                phi = _goal_potential(z, p, gl_x, gl_w, far)
             for i in range(d):
                 kin += zd[i] * (w * zd[i])
             V[b] += 0.5 * kin + phi
