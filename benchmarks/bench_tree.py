@@ -28,6 +28,7 @@ machines.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import os
 import platform
@@ -214,64 +215,79 @@ def table(rows, batches) -> str:
     return "\n".join(lines)
 
 
-def step_profile(budget: float) -> list[tuple[str, float, float]]:
-    """Where one step of the single 2D env goes: ``(part, compiled µs, numpy µs)`` rows, from
-    timing the env step, the simulator's step, one tree evaluation and one V at one state."""
+def step_profile(budget: float, steps: int = 100) -> list[tuple[str, float, float]]:
+    """Where one step of the single 2D env goes: ``(part, compiled µs, numpy µs)`` rows.
+
+    The tree's ``evaluate`` and ``lyapunov`` and the simulator's ``step`` are wrapped with
+    timers, so that one run of ``steps`` env steps splits into its parts (consistent shares,
+    whatever the load); the run with the least total time of several, alternating between
+    the two paths, is reported."""
     import gymnasium as gym
 
     import rmp_gym  # noqa: F401  (registers the environments)
 
-    def parts():
-        env = gym.make("rmp_gym/GoalReaching2D-v0").unwrapped
-        env.reset(seed=0)
-        core = env.core
+    def timed(fn, key, acc):
+        def wrapper(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                acc[key] += time.perf_counter() - t0
+
+        return wrapper
+
+    def instrumented():
+        env = gym.make("rmp_gym/GoalReaching2D-v0")
+        core = env.unwrapped.core
         tree, sim = core.task.tree, core.task.simulator
-        state = core.q.copy(), core.qd.copy(), core.t.copy(), core.V.copy()
-        acts = {"goal": np.full((1, 1, 2), 0.3)}
-        action = np.full(2, 0.3, dtype=np.float32)
+        acc = dict.fromkeys(("env", "sim", "eval", "V"), 0.0)
+        tree.evaluate = timed(tree.evaluate, "eval", acc)
+        tree.lyapunov = timed(tree.lyapunov, "V", acc)
+        sim.step = timed(sim.step, "sim", acc)
+        actions = np.random.default_rng(0).uniform(-1, 1, (steps, 2)).astype(np.float32)
 
-        def env_step():
-            core.q, core.qd, core.t, core.V = (x.copy() for x in state)
-            env.step(action)
+        def run():
+            for key in acc:
+                acc[key] = 0.0
+            env.reset(seed=0)
+            for a in actions:
+                t0 = time.perf_counter()
+                _, _, terminated, truncated, _ = env.step(a)
+                acc["env"] += time.perf_counter() - t0
+                if terminated or truncated:
+                    env.reset()
+            return {k: v / steps * 1e6 for k, v in acc.items()}
 
-        q, qd, t, V = state
-        return {
-            "env": env_step,
-            "sim": functools.partial(sim.step, q, qd, t, acts, V),
-            "eval": functools.partial(tree.evaluate, q, qd, t, acts, False),
-            "V": functools.partial(tree.lyapunov, q, qd),
-        }
+        return run
 
-    compiled = parts()
+    compiled = instrumented()
     with fused.numpy_path():
-        plain = parts()
+        plain = instrumented()
+    best = {"c": None, "n": None}
+    t_end = time.perf_counter() + 4 * budget
+    while time.perf_counter() < t_end or best["n"] is None:
+        for key, run in (("c", compiled), ("n", plain)):
+            with contextlib.ExitStack() as stack:
+                if key == "n":
+                    stack.enter_context(fused.numpy_path())
+                parts = run()
+            if best[key] is None or parts["env"] < best[key]["env"]:
+                best[key] = parts
 
-    def numpy_wrapped(fn):
-        def call():
-            with fused.numpy_path():
-                fn()
-
-        return call
-
-    fns = {("c", k): f for k, f in compiled.items()}
-    fns.update({("n", k): numpy_wrapped(f) for k, f in plain.items()})
-    best = {k: v * 1e6 for k, v in time_interleaved(fns, 4 * budget).items()}
-
-    def row(label, key_fn):
-        return (label, key_fn("c"), key_fn("n"))
+    def row(label, fn):
+        return (label, fn(best["c"]), fn(best["n"]))
 
     return [
-        row("env step (`env.step`, the whole)", lambda p: best[p, "env"]),
-        row("one tree evaluation (`RMPTree.evaluate`, B = 1)", lambda p: best[p, "eval"]),
-        row("four tree evaluations (the RK4 stages)", lambda p: 4 * best[p, "eval"]),
-        row("one V (`RMPTree.lyapunov`, the step's end)", lambda p: best[p, "V"]),
+        row("env step (`env.step`, the whole)", lambda p: p["env"]),
+        row("tree evaluations (`RMPTree.evaluate`: the RK4 stages)", lambda p: p["eval"]),
+        row("V at the step's end (`RMPTree.lyapunov`)", lambda p: p["V"]),
         row(
             "rest of the simulator (RK4 arithmetic, step control, clearance on the path)",
-            lambda p: best[p, "sim"] - 4 * best[p, "eval"] - best[p, "V"],
+            lambda p: p["sim"] - p["eval"] - p["V"],
         ),
         row(
             "environment layer (action check, reward, success, observation, `info`)",
-            lambda p: best[p, "env"] - best[p, "sim"],
+            lambda p: p["env"] - p["sim"],
         ),
     ]
 
@@ -355,13 +371,14 @@ compare.
 ## Where a single env step goes
 
 One step of the single `GoalReaching2D-v0` env (B = 1, the unit of Gymnasium's
-`SyncVectorEnv` and of SB3's `DummyVecEnv`), split by timing its parts at one state in the
-same process (best of several repeats each, interleaved):
+`SyncVectorEnv` and of SB3's `DummyVecEnv`), per step, split into its parts:
 
 {profile}
 
-A control period is one RK4 step (four tree evaluations, the first shared with the
-certificate reported in `info`) plus one V at its end (V at its start is the previous
+The parts are timed inside the same steps (the tree's `evaluate` and `lyapunov` and the
+simulator's `step` wrapped with timers; 100 random-action steps, the least disturbed of
+several runs). A control period is one RK4 step (four tree evaluations, the first shared with
+the certificate reported in `info`) plus one V at its end (V at its start is the previous
 step's); step control almost never subdivides with the projection on. On the numpy path the
 four evaluations dominate: at B = 1 each is some 80 numpy calls on arrays of two or four
 numbers, so per-call overhead, not arithmetic, is the cost. The compiled path does each root

@@ -306,3 +306,15 @@ def test_team_observation_kernel_is_the_numpy_observation_bit_for_bit(num_neighb
         want, want_some = core.observe(), core.observe(index)
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(got_some, want_some)
+
+
+def test_goals_that_do_not_broadcast_raise_instead_of_reading_past_them():
+    root = Node()
+    root.add(Offset(np.zeros((3, 2))), GoalAttractor(name="goal"))
+    tree = RMPTree(root, 2)
+    q = np.ones((3, 2))
+    tree.evaluate(q, q)
+    with pytest.raises(ValueError, match="broadcast"):
+        tree.evaluate(np.ones((5, 2)), np.ones((5, 2)))
+    with pytest.raises(ValueError, match="broadcast"):
+        tree.lyapunov(np.ones((5, 2)), np.ones((5, 2)))

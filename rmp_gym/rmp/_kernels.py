@@ -420,11 +420,12 @@ def _cholesky(M, L, tol):
             return False
         ljj = math.sqrt(s)
         L[j, j] = ljj
+        inv = 1.0 / ljj  # one division per column (a product per entry)
         for i in range(j + 1, n):
             t = M[i, j]
             for k in range(j):
                 t -= L[i, k] * L[j, k]
-            L[i, j] = t / ljj
+            L[i, j] = t * inv
     return True
 
 

@@ -11,7 +11,10 @@ of thousands (one code path).  Supported edges (the shipped tasks' trees):
   ``DistancePreservation``.
 
 Any other tree (inner nodes, other maps or leaves, subclasses) runs the numpy code, which is
-the reference: the compiled path agrees with it to round-off (tests/test_compiled.py).
+the reference: the compiled path agrees with it to round-off (tests/test_compiled.py).  The
+leaves' parameters and a ``ClfLeaf``'s options are read when the tree is built (leaf
+parameters are frozen dataclasses); map parameters (goals, centres) are read in place at
+every evaluation, as the numpy maps do.
 Without numba, or with the environment variable ``RMP_GYM_NUMPY=1``, every tree runs numpy.
 """
 
@@ -56,7 +59,7 @@ def numpy_path():
         ENABLED = before
 
 
-_NOMINAL_CODES = {"potential": 0, "spiral": 1, "sinusoidal": 2, "gds": 3}
+_NOMINAL_CODES = {"potential": 0, "spiral": 1, "sinusoidal": 2, "gds": 3}  # K.POTENTIAL, ...
 _NO_ACTION = np.zeros((0, 0))
 
 
@@ -71,16 +74,21 @@ class _Rows:
     """``_rows`` of a map parameter, kept while the parameter is the same contiguous array
     (whose values the kernels then read in place, as the numpy maps do)."""
 
-    def __init__(self):
-        self.source = self.rows = None
+    def __init__(self, what: str):
+        self.what, self.source, self.rows = what, None, None
 
-    def __call__(self, a) -> np.ndarray:
+    def __call__(self, a, B: int, width: int) -> np.ndarray:
+        """The rows for a batch of B; ``ValueError`` unless they broadcast to ``(B, width)``
+        (the kernels index them unchecked)."""
+        rows = self.rows if a is self.source else _rows(a)
+        if rows.shape[0] not in (1, B) or rows.shape[1] != width:
+            raise ValueError(
+                f"{self.what} of shape {np.shape(a)} does not broadcast to ({B}, {width})"
+            )
         if a is not self.source:
-            rows = _rows(a)
             shared = isinstance(a, np.ndarray) and np.may_share_memory(rows, a)
             self.source, self.rows = (a, rows) if shared else (None, None)
-            return rows
-        return self.rows
+        return rows
 
 
 class BlockEdge:
@@ -91,7 +99,7 @@ class BlockEdge:
         self.clf = isinstance(leaf, ClfLeaf)
         self.kind = K.DAMPER if isinstance(leaf, Damper) else K.GOAL
         self.params, self.flags = self._params()
-        self._goal = _Rows()
+        self._goal = _Rows("goal")
 
     def _params(self):
         """The leaf's parameters and options as the kernel's ``p`` and ``flags`` (read when
@@ -128,7 +136,7 @@ class BlockEdge:
                     f"action of leaf '{self.leaf.name}' has {act.shape[1]} entries per "
                     f"instance, expected {len(self.idx)}"
                 )
-        goal = self._goal(self.offset.goal)
+        goal = self._goal(self.offset.goal, B, len(self.idx))
         Kb = len(self.idx) // d
         vec, M = np.empty((5, B, Kb, d)), np.empty((B, Kb, d, d))
         blk, tot = np.empty((4, B, Kb)), np.empty((2, B))
@@ -160,7 +168,7 @@ class BlockEdge:
 
     def lyapunov(self, q, qd) -> np.ndarray:
         """The leaf's ``V = Σ_k ½ żᵀGż + Φ``, ``(B,)``."""
-        goal = self._goal(self.offset.goal)
+        goal = self._goal(self.offset.goal, q.shape[0], len(self.idx))
         return K.block_potential(
             q, qd, self.idx, goal, self.leaf.dim, self.kind, self.params, _GL_X, _GL_W
         )
@@ -181,7 +189,7 @@ class DistanceEdge:
             self.offset, self.scale, self.circle = task_map.offset, task_map.scale, False
             self._center = np.zeros((1, task_map.dim))
         self.kind, self.params = self._params()
-        self._centers = _Rows()
+        self._centers = _Rows("circle centre")
 
     def _params(self):
         """The leaf's kind and parameters for the kernels (read when the tree is built)."""
@@ -191,8 +199,11 @@ class DistanceEdge:
         kind = K.COLLISION_QUADRATIC if p.gate == "quadratic" else K.COLLISION_EXPONENTIAL
         return kind, np.array([p.epsilon, p.alpha_b, p.eta, p.gate_sigma])
 
-    def _args(self):
-        center = self._centers(self.map.center) if self.circle else self._center
+    def _args(self, B: int):
+        if self.circle:
+            center = self._centers(self.map.center, B, self.map.dim)
+        else:
+            center = self._center
         return (self.pi, self.pj, center, self.map.dim, self.circle, self.offset, self.scale)
 
     def evaluate(self, q, qd, t, action, F, MM) -> LeafEval:
@@ -201,7 +212,7 @@ class DistanceEdge:
             raise ValueError(f"leaf '{self.leaf.name}' is a GDS leaf and takes no action")
         B, P = q.shape[0], len(self.pi)
         out, vdot = np.empty((6, B, P)), np.empty(B)
-        K.distance_edge(q, qd, *self._args(), self.kind, self.params, F, MM, out, vdot)
+        K.distance_edge(q, qd, *self._args(B), self.kind, self.params, F, MM, out, vdot)
         f, M, xi, gphi, energy, damp = out
         col = (B, P, 1)
         M = M.reshape(B, P, 1, 1)
@@ -210,7 +221,7 @@ class DistanceEdge:
 
     def lyapunov(self, q, qd) -> np.ndarray:
         """The leaf's ``V = Σ_p ½ g ṡ² + Φ``, ``(B,)``."""
-        return K.distance_potential(q, qd, *self._args(), self.kind, self.params)
+        return K.distance_potential(q, qd, *self._args(q.shape[0]), self.kind, self.params)
 
 
 def _edge(task_map, child):
