@@ -35,6 +35,7 @@ import rmp_gym  # noqa: E402, F401  (registers the environments)
 from benchmarks import reference_style  # noqa: E402
 from benchmarks.bench_tree import time_interleaved  # noqa: E402
 from rmp_gym.rmp import fused  # noqa: E402
+from rmp_gym.tasks import MultiRobotParams  # noqa: E402
 
 CASES = [
     ("rmp_gym/GoalReaching2D-v0", {}, "2D goal reaching", (1, 64, 1024, 4096)),
@@ -51,9 +52,9 @@ CASES = [
         "50-robot goal reaching",
         (1, 16, 64),
     ),
-    (
+    (  # the default ring (radius 30) is too tight to sample 100 starts 1.5 apart
         "rmp_gym/MultiRobotGoalReaching-v0",
-        {"num_robots": 100},
+        {"params": MultiRobotParams(num_robots=100, radius=40.0)},
         "100-robot goal reaching",
         (1, 16),
     ),
@@ -270,21 +271,30 @@ FOOTER = """
 ## Where the time goes in a batch
 
 A control period is one RK4 step of the closed loop (four tree evaluations, the first shared
-with the certificate reported in `info`) plus one evaluation of V at its end, and the path
-clearance on the step's cubic Hermite interpolant. With the kernels, a tree evaluation costs
-a fraction of a µs per instance for the 2D tree and a few µs for 10 robots (the 45 pairs'
-Laplacian blocks and a 20 × 20 Cholesky factorisation, per instance in cache); V costs about
-as much as the four evaluations together, because the goal attractor's potential is a
-40-node Gauss–Legendre rule of `exp` and `tanh` per robot (numpy's SIMD versions of these
-functions are about as fast over a batch as the kernel's scalar calls, so there is no
-cheaper exact V without changing the potential). The rest of a batched step is numpy over
-the batch: the simulator's RK4 combination and step control, the clearance (for robot teams
-the all-pairs distances at the three interior Hermite points and the end), the
-observation (for robot teams the k nearest neighbours by an argsort per robot) and the
-`info` arrays; for 50 and 100 robots the pairs (1 225 and 4 950) and the 100 × 100 and
-200 × 200 factorisations dominate. Batches larger than the simulator's `chunk` (about 330
-instances for the 10-robot tree) are integrated chunk by chunk, with the same results. Profile
-a configuration with `python -m cProfile -s tottime benchmarks/bench_envs.py --quick`.
+with the certificate reported in `info`), one V at its end and the clearance on the step's
+cubic Hermite interpolant. The sync column runs the same single envs as the table above, so
+it got faster with the kernels too (2.5–4×): for the 2D and the 10-robot tasks the native
+env's throughput rose less than that, and its ratio to sync fell although both went up.
+
+For the 2D task a tree evaluation is now a fraction of a µs per instance, and V costs about
+as much as the four evaluations together: the goal attractor's potential is a 40-node
+Gauss–Legendre rule of `exp` and `tanh`, some 80 scalar calls per instance (numpy's SIMD
+versions of these functions were 1.5–2× faster over batches of 256–1024 and no faster at
+4096, so the kernel keeps one code path; an interpolant of the 40-node rule in `r`, exact to
+round-off, would remove most of it and is the next step for this row). The rest is numpy
+over the batch: the RK4 combination and step control, the clearance at four points, the
+reward, the observation and the `info` arrays, about 150 array operations per step whose
+cost per instance stays at a few tens of ns only at the largest batches.
+
+For robot teams each evaluation does N(N − 1)/2 pairs (a few divisions each, which dominate)
+and one 2N × 2N Cholesky factorisation per instance; V is cheap while robots are farther than
+10σ from their goals (the potential's Gaussian part is then one constant). The clearance
+(all-pairs distances at the four Hermite points, numpy) and the simulator's and env layer's
+numpy are the rest; the observation's k nearest neighbours are a kernel. For 50 and 100
+robots the pairs (1 225 and 4 950) and the factorisations dominate. Batches larger than the
+simulator's `chunk` (about 330 instances for the 10-robot tree) are integrated chunk by
+chunk, with the same results. Profile a configuration with
+`python -m cProfile -s tottime benchmarks/bench_envs.py --quick`.
 """
 
 TRAIN = """
