@@ -226,9 +226,11 @@ HEADER = """# Environment throughput
 
 Regenerate with `.venv/bin/python -m benchmarks --write` (this file and docs/benchmarks.md;
 this file alone: `.venv/bin/python benchmarks/bench_envs.py --train --write
-docs/benchmarks-envs.md`). Machine: {machine}. Absolute figures on a small machine shared
-with other work vary by a factor of 2–4 between runs; the ratios, each measured within one
-process, are what to compare.
+docs/benchmarks-envs.md`). Absolute figures on a small machine shared with other work vary by
+a factor of 2–4 between runs; the ratios, each measured within one process, are what to
+compare.
+
+Machine: {machine}.
 
 ## The single env
 

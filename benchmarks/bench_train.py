@@ -48,15 +48,16 @@ def throughput(config: Path, updates: int) -> tuple[int, float]:
     return record["timesteps"], record["steps_per_s"]
 
 
-def run(updates: int = 1) -> list[tuple[str, str, int, float]]:
-    """One row per config: ``(config, env id, env-steps, env-steps/s)``."""
+def run(updates: int = 1) -> list[tuple[str, str, int, float, bool]]:
+    """One row per config: ``(config, env id, env-steps, env-steps/s, robot-steps)``, the
+    last whether the steps are robot-steps (the decentralized config)."""
     from train.ppo import load_config
 
     rows = []
     for config in sorted((ROOT / "train" / "configs").glob("*.toml")):
-        env = load_config(config)["env"]
+        cfg = load_config(config)
         steps, sps = throughput(config, updates)
-        rows.append((config.name, env, steps, sps))
+        rows.append((config.name, cfg["env"], steps, sps, "num_teams" in cfg))
         print(f"  {config.name}: {steps} steps, {sps:,.0f} env-steps/s", file=sys.stderr)
     return rows
 
@@ -66,8 +67,9 @@ def table(rows) -> str:
         "| config | environment | env-steps timed | env-steps/s incl. learning |",
         "|---|---|---:|---:|",
     ]
-    for name, env, steps, sps in rows:
-        lines.append(f"| `{name}` | `{env}` | {steps:,} | {sps:,.0f} |")
+    for name, env, steps, sps, robot_steps in rows:
+        unit = " (robot-steps)" if robot_steps else ""
+        lines.append(f"| `{name}`{unit} | `{env}` | {steps:,} | {sps:,.0f} |")
     return "\n".join(lines)
 
 
