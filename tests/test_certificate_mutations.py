@@ -26,6 +26,7 @@ import rmp_gym.rmp.clf as clf
 import rmp_gym.rmp.leaves as leaves
 import rmp_gym.rmp.maps as maps
 import rmp_gym.rmp.tree as tree
+from rmp_gym.rmp import fused
 
 #: A planted bug must fail a certificate check within this many steps.
 WITHIN = 40
@@ -125,7 +126,10 @@ def rollout(monkeypatch, bug, env, kind):
     env_id, kwargs = ENVS[env]
     run = run_single if kind == "single" else run_vector
     extra = {} if kind == "single" else {"num_envs": 4}
-    with np.errstate(all="ignore"):  # a broken core overflows near contact
+    # The bugs are planted in the numpy code, the reference, so the rollouts run it (the
+    # compiled path is held to it to 1e-12 by tests/test_compiled.py, and the correct
+    # compiled core passes these checks in tests/test_envs_guarantee.py).
+    with np.errstate(all="ignore"), fused.numpy_path():  # a broken core overflows near contact
         return run(env_id, kwargs, random_policy, WITHIN, start="near_goal", stop=CHECKS, **extra)
 
 

@@ -236,9 +236,6 @@ def test_resolve_agrees_with_numpy_and_dense_solves(n, B):
     f = rng.standard_normal((B, n))
     a = resolve(f, M)
     close(a, tree_module._numpy_resolve(f, M), "a vs numpy")
-    if n > 2:  # the numpy path's own large-metric branch (LAPACK factor, SciPy substitution)
-        with numpy_path():
-            close(tree_module._numpy_resolve(f, M), a, "numpy a")
     dense = np.linalg.solve(M, f[..., None])[..., 0]
     np.testing.assert_allclose(a, dense, rtol=1e-9, atol=1e-9 * np.abs(dense).max())
     residual = np.einsum("bij,bj->bi", M, a) - f

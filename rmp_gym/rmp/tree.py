@@ -131,8 +131,9 @@ def _compiled_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
 
 
 def _large_resolve(f: np.ndarray, M: np.ndarray):
-    """``(a, ok)`` for metrics beyond ``_SUBSTITUTION_MAX_DIM``: LAPACK's batched Cholesky
-    factorisation, then substitution with its factor (one factorisation, no LU solve)."""
+    """``(a, ok)`` for metrics beyond ``_SUBSTITUTION_MAX_DIM`` on the compiled path: LAPACK's
+    batched Cholesky factorisation, then the kernel's substitution with its factor (one
+    factorisation, no LU solve)."""
     B, n = f.shape
     with np.errstate(all="ignore"):
         ok = np.isfinite(M).reshape(B, -1).all(axis=1)
@@ -150,23 +151,9 @@ def _large_resolve(f: np.ndarray, M: np.ndarray):
             L = np.linalg.cholesky(Mc)
         pivots = np.diagonal(L, axis1=1, axis2=2) ** 2
         ok &= (pivots > _PIVOT_TOL * np.diagonal(Mc, axis1=1, axis2=2)).all(axis=1)
-        a = _triangular_solve(L, f)
+        a = fused.K.cholesky_solve(np.ascontiguousarray(L), np.ascontiguousarray(f))
         ok &= np.isfinite(a).all(axis=1)
     return a, ok
-
-
-def _triangular_solve(L: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """``a`` with ``L Lᵀ a = f`` for Cholesky factors ``L (B, n, n)``: the compiled
-    substitution, or SciPy's triangular solves without numba."""
-    if fused.ENABLED:
-        return fused.K.cholesky_solve(np.ascontiguousarray(L), np.ascontiguousarray(f))
-    from scipy.linalg import solve_triangular
-
-    a = np.empty_like(f)
-    for i in range(f.shape[0]):
-        y = solve_triangular(L[i], f[i], lower=True, check_finite=False)
-        a[i] = solve_triangular(L[i], y, lower=True, trans="T", check_finite=False)
-    return a
 
 
 def _undefined(f, M, a, ok, strict) -> np.ndarray:
@@ -194,8 +181,6 @@ def _lenient_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
             a = np.empty_like(f)
             a[:, 1] = (f[:, 1] - l10 * f[:, 0]) / (m11 - l10 * m10)
             a[:, 0] = f[:, 0] / m00 - l10 * a[:, 1]
-        elif n > _SUBSTITUTION_MAX_DIM:
-            a, ok = _large_resolve(f, M)
         else:
             ok = np.isfinite(M).reshape(B, -1).all(axis=1)
             eye = np.eye(n)
@@ -212,7 +197,7 @@ def _lenient_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
                 L = np.linalg.cholesky(Mc)
             pivots = np.diagonal(L, axis1=1, axis2=2) ** 2
             ok &= (pivots > _PIVOT_TOL * np.diagonal(Mc, axis1=1, axis2=2)).all(axis=1)
-            if B >= _SUBSTITUTION_MIN_BATCH:
+            if B >= _SUBSTITUTION_MIN_BATCH and n <= _SUBSTITUTION_MAX_DIM:
                 a = _cholesky_solve(L, f)
             else:
                 a = np.linalg.solve(Mc, f[..., None])[..., 0]
