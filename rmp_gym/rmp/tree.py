@@ -134,26 +134,34 @@ def _large_resolve(f: np.ndarray, M: np.ndarray):
     """``(a, ok)`` for metrics beyond ``_SUBSTITUTION_MAX_DIM`` on the compiled path: LAPACK's
     batched Cholesky factorisation, then the kernel's substitution with its factor (one
     factorisation, no LU solve)."""
-    B, n = f.shape
     with np.errstate(all="ignore"):
-        ok = np.isfinite(M).reshape(B, -1).all(axis=1)
-        eye = np.eye(n)
-        Mc = M if ok.all() else np.where(ok[:, None, None], M, eye)
-        try:
-            L = np.linalg.cholesky(Mc)
-        except np.linalg.LinAlgError:  # rare: find the instances that fail, one by one
-            for i in range(B):
-                try:
-                    np.linalg.cholesky(Mc[i])
-                except np.linalg.LinAlgError:
-                    ok[i] = False
-            Mc = np.where(ok[:, None, None], Mc, eye)
-            L = np.linalg.cholesky(Mc)
-        pivots = np.diagonal(L, axis1=1, axis2=2) ** 2
-        ok &= (pivots > _PIVOT_TOL * np.diagonal(Mc, axis1=1, axis2=2)).all(axis=1)
+        L, Mc, ok = _cholesky(M)
         a = fused.K.cholesky_solve(np.ascontiguousarray(L), np.ascontiguousarray(f))
         ok &= np.isfinite(a).all(axis=1)
     return a, ok
+
+
+def _cholesky(M: np.ndarray):
+    """Batched Cholesky factors ``L (B, n, n)`` of the metrics ``M``, the metrics factorised
+    (``Mc``: the identity in place of an undefined one) and ``ok (B,)``: finite, factorisable
+    and with no pivot at round-off of its diagonal."""
+    B, n = M.shape[:2]
+    ok = np.isfinite(M).reshape(B, -1).all(axis=1)
+    eye = np.eye(n)
+    Mc = M if ok.all() else np.where(ok[:, None, None], M, eye)
+    try:
+        L = np.linalg.cholesky(Mc)
+    except np.linalg.LinAlgError:  # rare: find the instances that fail, one by one
+        for i in range(B):
+            try:
+                np.linalg.cholesky(Mc[i])
+            except np.linalg.LinAlgError:
+                ok[i] = False
+        Mc = np.where(ok[:, None, None], Mc, eye)
+        L = np.linalg.cholesky(Mc)
+    pivots = np.diagonal(L, axis1=1, axis2=2) ** 2
+    ok &= (pivots > _PIVOT_TOL * np.diagonal(Mc, axis1=1, axis2=2)).all(axis=1)
+    return L, Mc, ok
 
 
 def _undefined(f, M, a, ok, strict) -> np.ndarray:
@@ -182,21 +190,7 @@ def _lenient_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
             a[:, 1] = (f[:, 1] - l10 * f[:, 0]) / (m11 - l10 * m10)
             a[:, 0] = f[:, 0] / m00 - l10 * a[:, 1]
         else:
-            ok = np.isfinite(M).reshape(B, -1).all(axis=1)
-            eye = np.eye(n)
-            Mc = M if ok.all() else np.where(ok[:, None, None], M, eye)
-            try:
-                L = np.linalg.cholesky(Mc)
-            except np.linalg.LinAlgError:  # rare: find the instances that fail, one by one
-                for i in range(B):
-                    try:
-                        np.linalg.cholesky(Mc[i])
-                    except np.linalg.LinAlgError:
-                        ok[i] = False
-                Mc = np.where(ok[:, None, None], Mc, eye)
-                L = np.linalg.cholesky(Mc)
-            pivots = np.diagonal(L, axis1=1, axis2=2) ** 2
-            ok &= (pivots > _PIVOT_TOL * np.diagonal(Mc, axis1=1, axis2=2)).all(axis=1)
+            L, Mc, ok = _cholesky(M)
             if B >= _SUBSTITUTION_MIN_BATCH and n <= _SUBSTITUTION_MAX_DIM:
                 a = _cholesky_solve(L, f)
             else:
