@@ -12,10 +12,22 @@ import pytest
 from rmp_gym.registry import ENVS
 
 ROOT = Path(__file__).resolve().parents[1]
-OUTSIDE = re.compile(
-    r"\.\./shared|shared/reference|DESIGN\.md|DESIGN §|reference sheet|rmpflow-reference|"
-    r"robotarium\.md|gymnasium-sb3\.md|/work/|/root/|/home/"
+#: What a citation of a document outside the repository looks like (assembled from parts, so
+#: that this file does not itself match what it looks for).
+_OUTSIDE_PARTS = (
+    ".." + "/shared",
+    "shared/" + "reference",
+    "DESIGN" + ".md",
+    "DESIGN" + " §",
+    "reference" + " sheet",
+    "rmpflow-" + "reference",
+    "robotarium" + ".md",
+    "gymnasium-sb3" + ".md",
+    "/" + "work/",
+    "/" + "root/",
+    "/" + "home/",
 )
+OUTSIDE = re.compile("|".join(re.escape(part) for part in _OUTSIDE_PARTS))
 CITATION = re.compile(r"docs/(\w+)\.md`{0,2} §(\d+(?:\.\d+)?)")
 
 
@@ -37,7 +49,6 @@ def test_no_file_refers_to_documents_outside_the_repo():
     hits = [
         f"{path.relative_to(ROOT)}:{n}: {line.strip()}"
         for path in tracked_text_files()
-        if path.name != "test_repo.py"
         for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
         if OUTSIDE.search(line)
     ]
