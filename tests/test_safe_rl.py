@@ -103,7 +103,7 @@ def test_lagrangian_run_moves_the_multiplier_with_the_cost(tmp_path):
     assert lam[-1] < 1.0  # far below the limit: λ falls
     _, log = smoke_run(tmp_path, "lagrangian", "tight", cost_limit=0.0, lr=0.1, multiplier=0.0)
     lam = [e["lagrange_multiplier"] for e in log]
-    assert log[-1]["cost"] == 0 or lam[-1] > 0  # any cost above a zero limit: λ rises
+    assert log[-1]["cost"] > 0 and lam[-1] > 0  # cost above a zero limit: λ rises
 
 
 def test_training_counts_safety_over_every_step(tmp_path):
