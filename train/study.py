@@ -2,7 +2,7 @@
 
     python -m train.study --out runs/study --doc docs/results.md [--seeds 5]
         [--envs GoalReaching2D,...] [--variants projected,residual,...] [--timesteps N]
-        [--address ray://host:10001]
+        [--address ray://host:10001] [--num-cpus 1]
 
 Jobs: for every registered env with a training config, one PPO training per variant
 (``train.ppo.VARIANTS``) and seed; then one evaluation per trained run, per hand-designed
@@ -200,8 +200,11 @@ def plan(envs: list[str], variants: list[str], seeds: int) -> tuple[list[Job], l
     return trains, evals
 
 
-def run_all(jobs: list[Job], out: Path, address: str | None, **options) -> None:
-    """Run the jobs that are not done as Ray tasks; store each result as it arrives."""
+def run_all(
+    jobs: list[Job], out: Path, address: str | None, num_cpus: int | None = None, **options
+) -> None:
+    """Run the jobs that are not done as Ray tasks; store each result as it arrives.
+    ``num_cpus`` caps a local Ray instance (jobs at a time); a cluster has its own."""
     import ray
 
     todo = [j for j in jobs if not done(j, out)]
@@ -210,7 +213,8 @@ def run_all(jobs: list[Job], out: Path, address: str | None, **options) -> None:
     if not todo:
         return
     if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        cpus = None if address else num_cpus
+        ray.init(address=address, num_cpus=cpus, include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(run_job)
     pending = [remote.remote(j, str(out.resolve()), **options) for j in todo]
     start = time.time()
@@ -252,6 +256,7 @@ def main(argv=None):
     ap.add_argument("--eval-seed", type=int, default=777_000)
     ap.add_argument("--address", default=None, help="Ray cluster address (default: local)")
     ap.add_argument("--ship", action="store_true", help="ship the seed-0 runs as pretrained")
+    ap.add_argument("--num-cpus", type=int, default=None, help="local Ray: jobs at a time")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -262,10 +267,10 @@ def main(argv=None):
         ap.error(f"unknown variants {sorted(unknown)}; choose from {sorted(VARIANTS)}")
     trains, evals = plan(envs, variants, args.seeds)
     options = dict(timesteps=args.timesteps, episodes=args.episodes, eval_seed=args.eval_seed)
-    run_all(trains, out, args.address, **options)
+    run_all(trains, out, args.address, args.num_cpus, **options)
     if args.ship:
         ship(out, envs, variants)
-    run_all(evals, out, args.address, **options)
+    run_all(evals, out, args.address, args.num_cpus, **options)
     if args.doc:
         from train.report import write_results
 
