@@ -153,6 +153,39 @@ def test_observation_lists_the_nearest_obstacles_first_and_the_walls():
     assert env.observation_space.contains(obs)
 
 
+def test_goal_frame_observation_rotates_the_relative_vectors_only():
+    """x along goal − position, y to its left: with the goal straight below the robot the
+    velocity and the obstacle offsets turn by +90°; position, goal offset, distances and walls
+    stay as in the world frame."""
+    options = {"obstacles": LAYOUT, "start": [2.0, 0.5], "goal": [2.0, -4.0]}
+    options["start_velocity"] = [0.3, -0.1]
+    world, _ = gym.make(ID, num_obstacles=3, num_nearest=2).reset(seed=0, options=options)
+    env = gym.make(ID, num_obstacles=3, num_nearest=2, observation_frame="goal")
+    goal, _ = env.reset(seed=0, options=options)
+    turn = lambda v: np.array([-v[1], v[0]])  # noqa: E731  (the world's −y is the frame's x)
+    np.testing.assert_allclose(goal[4:6], turn(world[4:6]), atol=1e-6)
+    np.testing.assert_allclose(goal[6:8], turn(world[6:8]), atol=1e-6)
+    np.testing.assert_allclose(goal[9:11], turn(world[9:11]), atol=1e-6)
+    keep = np.r_[0:4, 8, 11:18]
+    np.testing.assert_array_equal(goal[keep], world[keep])
+    assert env.observation_space.contains(goal)
+
+
+def test_velocity_frame_action_is_the_world_action_turned_by_the_heading():
+    """From the same state, ``(along, left)`` in the velocity frame steps exactly as the
+    world-frame action ``along · v̂ + left · v̂⊥``."""
+    v = np.array([0.6, 0.8])
+    options = {"obstacles": LAYOUT, "start": [2.0, 0.5], "goal": [-4.0, -4.0]}
+    options["start_velocity"] = v
+    runs = []
+    for frame, action in (("velocity", [0.2, -0.7]), ("world", 0.2 * v - 0.7 * v[::-1] * [-1, 1])):
+        env = gym.make(ID, num_obstacles=3, action_frame=frame)
+        env.reset(seed=0, options=options)
+        runs.append(env.step(np.array(action, dtype=np.float32))[0])
+    np.testing.assert_allclose(runs[0], runs[1], rtol=1e-6, atol=1e-7)
+    assert not np.allclose(runs[0][:6], options["start"] + [0.0] * 4)
+
+
 # -- the simulator restricts per-instance layouts with the tree -----------------------------------
 def test_chunked_and_halved_integration_uses_each_instances_layout():
     task = ClutteredGoalReaching2D(batch=11)
@@ -226,6 +259,8 @@ def test_a_layout_that_leaves_no_blocked_segment_is_rejected():
         ({"params": "big"}, "params"),
         ({"reward": {"bonus": 1.0}}, "unknown reward fields"),
         ({"reward": 3.0}, "reward must be a RewardParams"),
+        ({"action_frame": "body"}, "action_frame must be one of"),
+        ({"observation_frame": None}, "observation_frame must be one of"),
     ],
 )
 def test_bad_constructor_arguments_raise(kwargs, match):

@@ -13,6 +13,32 @@ from .scene import Scene
 
 #: The robot is a point; frames draw it with this radius (m).
 DRAWN_ROBOT_RADIUS = 0.12
+#: the frames an action may be given in (see ``ClutteredGoalReaching2DEnv``)
+ACTION_FRAMES = ("world", "velocity")
+#: the frames of the observation's relative vectors
+OBSERVATION_FRAMES = ("world", "goal")
+
+
+def _choice(name: str, value, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+    return value
+
+
+def _rotate(v: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Vectors ``v`` ``(B, ..., 2)`` rotated by the angles whose cosine and sine are ``c``,
+    ``s`` ``(B,)``."""
+    c = c.reshape((-1,) + (1,) * (v.ndim - 2))
+    s = s.reshape(c.shape)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
+def _direction(v: np.ndarray, fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cosine and sine ``(B,)`` of the direction of ``v`` ``(B, 2)``; ``fallback``'s where
+    ``v`` is zero."""
+    v = np.where((np.abs(v) > 0).any(axis=1, keepdims=True), v, fallback)
+    n = np.linalg.norm(v, axis=1)
+    return v[:, 0] / n, v[:, 1] / n
 
 
 def _count(name: str, value, low: int) -> int:
@@ -35,9 +61,13 @@ class ClutteredCore(TaskCore):
         *,
         num_obstacles: int | None = None,
         num_nearest: int | None = None,
+        action_frame: str = "world",
+        observation_frame: str = "world",
         params=None,
         **kwargs,
     ):
+        self.action_frame = _choice("action_frame", action_frame, ACTION_FRAMES)
+        self.observation_frame = _choice("observation_frame", observation_frame, OBSERVATION_FRAMES)
         params = self.make_params(params)
         if num_obstacles is not None:
             params = replace(params, num_obstacles=_count("num_obstacles", num_obstacles, 1))
@@ -73,6 +103,10 @@ class ClutteredCore(TaskCore):
         near = np.concatenate([to_center[rows, order], surface[rows, order, None]], axis=2)
         a = self.params.arena
         walls = np.concatenate([q + a, a - q], axis=1)  # to the walls at −a (x, y), +a (x, y)
+        if self.observation_frame == "goal":  # x along goal − position, y to its left
+            c, s = _direction(to_goal, np.array([1.0, 0.0]))
+            qd = _rotate(qd, c, -s)
+            near[..., :2] = _rotate(near[..., :2], c, -s)
         parts = [q, to_goal, qd, near.reshape(len(q), -1), walls, self.time_features(t)]
         return np.concatenate(parts, axis=1).astype(np.float32)
 
@@ -87,6 +121,16 @@ class ClutteredCore(TaskCore):
             goal_robots=(0,),
             title="ClutteredGoalReaching2D",
         )
+
+    # -- actions ----------------------------------------------------------------------------
+    def step(self, action, restart=None):
+        """As ``TaskCore.step``; an action in the velocity frame (``(along, left)`` of the
+        velocity at the start of the period) is turned into the world frame first and held,
+        as a world-frame action is, over the period."""
+        if self.action_frame == "velocity":
+            c, s = _direction(self.qd, np.array([1.0, 0.0]))  # at rest the gate is closed
+            action = _rotate(action, c, s)
+        return super().step(action, restart)
 
     # -- reset ----------------------------------------------------------------------------
     def _episodes(self, rng, n: int, given: dict, layout):
@@ -219,6 +263,12 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     ## Arguments
 
     - ``num_obstacles``: K ≥ 1 (default 10); ``num_nearest``: k ≤ K obstacles observed.
+    - ``action_frame``: ``"world"`` (default) or ``"velocity"``: the action is
+      ``(along, left)`` of the velocity at the start of the control period (at rest, of the
+      x axis), so that steering and braking are separate coordinates.
+    - ``observation_frame``: ``"world"`` (default) or ``"goal"``: the velocity and the
+      obstacles' relative centres are given in the frame whose x axis points at the goal
+      (position, goal offset, distances and walls stay in the world frame).
     - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
     - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5).
