@@ -9,6 +9,8 @@ import numpy as np
 from ..tasks import ClutteredGoalReaching2D, ClutteredParams
 from .base import RMPEnv, RMPVectorEnv
 from .core import RESET_OPTIONS, TaskCore
+from .path_distance import PathDistance
+from .reward import ClutteredRewardParams, progress_and_time
 from .scene import Scene
 
 #: The robot is a point; frames draw it with this radius (m).
@@ -53,6 +55,7 @@ class ClutteredCore(TaskCore):
 
     task_class = ClutteredGoalReaching2D
     params_class = ClutteredParams
+    reward_class = ClutteredRewardParams
     reset_options = RESET_OPTIONS + ("obstacles",)
 
     def __init__(
@@ -81,6 +84,18 @@ class ClutteredCore(TaskCore):
         if goal.shape == (2,) and np.isfinite(goal).all():  # the first layout keeps clear of it
             params = replace(params, goal=tuple(goal.tolist()))
         super().__init__(batch, params=params, **kwargs)
+        clearance = self.reward_params.path_clearance
+        self.path_distance = (
+            PathDistance(self.batch, params.arena, clearance) if clearance > 0 else None
+        )
+
+    # -- reward ---------------------------------------------------------------------------
+    def shaping(self, q_prev, q):
+        """As ``TaskCore.shaping``, with the path distance for ``d`` where the reward asks."""
+        if self.path_distance is None:
+            return super().shaping(q_prev, q)
+        d_prev, d = self.path_distance(q_prev), self.path_distance(q)
+        return progress_and_time(self.reward_params, d_prev, d)
 
     # -- observation ----------------------------------------------------------------------
     def observation_bounds(self):
@@ -193,6 +208,8 @@ class ClutteredCore(TaskCore):
         self.task.check_goal(goal, layout)
         self.task.set_layout(layout, index)
         self.commit(index, q, qd, goal)
+        if self.path_distance is not None:
+            self.path_distance.set(index, layout, self.task.goal[index][:, 0])
 
 
 class ClutteredGoalReaching2DEnv(RMPEnv):
@@ -238,7 +255,10 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     ## Rewards
 
     ``progress · (d_prev − d) − time_cost + success_bonus · success``, ``d`` the distance to
-    the goal (defaults 1, 0.01, 5; keyword ``reward``: a ``rmp_gym.envs.RewardParams``).
+    the goal (defaults 1, 0.01, 5; keyword ``reward``: a ``rmp_gym.envs.ClutteredRewardParams``
+    or a mapping of its fields). With ``path_clearance > 0``, ``d`` is the length of the
+    shortest path to the goal that keeps that clearance from every surface (gaps narrower
+    than twice it count as closed; ``rmp_gym.envs.path_distance``).
     ``info["cost"]`` is 1.0 on a collision (with an obstacle or a wall; never with
     ``projection=True``).
 
@@ -269,7 +289,7 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     - ``observation_frame``: ``"world"`` (default) or ``"goal"``: the velocity and the
       obstacles' relative centres are given in the frame whose x axis points at the goal
       (position, goal offset, distances and walls stay in the world frame).
-    - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
+    - ``reward``: a ``rmp_gym.envs.ClutteredRewardParams`` (the reward's weights).
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
     - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5).
     - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
