@@ -78,8 +78,8 @@ class TaskCore(ABC):
 
     A new environment subclasses it with ``task_class`` and ``params_class`` (its task and
     the task's parameter dataclass) and implements the per-task hooks ``observation_bounds``,
-    ``observe`` and ``scene``; ``reward_class`` and ``shaping`` change the reward, and
-    ``goal_for_start`` the goal given to a user-chosen start (docs/extending.md).
+    ``observe`` and ``scene``; ``reward_class``, ``shaping`` and ``team_shaping`` change the
+    reward, and ``goal_for_start`` the goal given to a user-chosen start (docs/extending.md).
 
     batch: number of instances B; nominal: the goal leaf's base nominal (one of
     ``"potential"``, ``"spiral"``, ``"sinusoidal"``, ``"gds"``); action_scale: acceleration
@@ -224,9 +224,15 @@ class TaskCore(ABC):
         return sampled_goal
 
     def shaping(self, q_prev: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """The dense part of the reward for steps ``q_prev → q``, ``(B,)`` (see ``reward``)."""
+        """The dense part of the reward for steps ``q_prev → q``, ``(B,)`` (see ``reward``):
+        goal progress and time cost, plus ``team_shaping``."""
         d_prev, d = self.task.goal_distance(q_prev), self.task.goal_distance(q)
-        return progress_and_time(self.reward_params, d_prev, d)
+        return progress_and_time(self.reward_params, d_prev, d) + self.team_shaping(q_prev, q)
+
+    def team_shaping(self, q_prev: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The dense reward's terms beyond goal progress and time cost, ``(B,)``: the team's
+        as a whole (also every agent's in ``rmp_gym.marl``); none by default."""
+        return np.zeros(q.shape[0])
 
     def reward(self, q_prev: np.ndarray, q: np.ndarray, success: np.ndarray) -> np.ndarray:
         """Per-step reward ``shaping + success_bonus · success`` (``rmp_gym.envs.reward``)."""

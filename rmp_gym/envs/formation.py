@@ -29,11 +29,9 @@ class FormationCore(TaskCore):
         high = np.concatenate([np.full(free + E, inf), [1.0, 1.0]])
         return low, high
 
-    def shaping(self, q_prev, q):
-        """The goal progress and time cost, less ``formation_cost`` times the largest
-        edge-length error after the step (m)."""
-        cost = self.reward_params.formation_cost * self.task.formation_error(q)
-        return super().shaping(q_prev, q) - cost
+    def team_shaping(self, q_prev, q):
+        """Less ``formation_cost`` times the largest edge-length error after the step (m)."""
+        return -self.reward_params.formation_cost * self.task.formation_error(q)
 
     def observe(self, index=None):
         index = slice(None) if index is None else index
@@ -48,7 +46,7 @@ class FormationCore(TaskCore):
             limits=((-ax - 0.1, ax + 0.1), (-ax - 0.1, ax + 0.1)),
             box=((-ax, ax), (-ay, ay)),
             robot_radius=0.5 * self.params.safety_distance,
-            goal_robots=(self.params.leader,),
+            goal_robots=self.task.goal_robots,
             edges=tuple(map(tuple, self.task.edges.tolist())),
             title="FormationPreservation",
         )

@@ -108,7 +108,7 @@ class MultiRobotCore(TaskCore):
         return Scene(
             limits=((-a, a), (-a, a)),
             robot_radius=0.5 * p.safety_distance,
-            goal_robots=tuple(range(self.num_robots)),
+            goal_robots=self.task.goal_robots,
             obstacles=tuple(
                 ((float(c[0]), float(c[1])), float(r)) for c, r in zip(p.obstacle_centers, radii)
             ),

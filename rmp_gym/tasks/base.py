@@ -192,9 +192,19 @@ class Task(ABC):
     def collision_message(self) -> str:
         return "start state collides"
 
+    @property
+    def goal_robots(self) -> tuple[int, ...]:
+        """For each goal block, the robot whose position it is, ``(G,)`` (default: robot g
+        for block g)."""
+        return tuple(range(self.num_goals))
+
+    def goal_distances(self, q: np.ndarray) -> np.ndarray:
+        """Distance of each goal block to its goal, ``(B, G)`` (task units)."""
+        return np.linalg.norm(self.goal_error(q), axis=2)
+
     def goal_distance(self, q: np.ndarray) -> np.ndarray:
-        """Mean distance of the goal blocks to their goals, ``(B,)``."""
-        return np.linalg.norm(self.goal_error(q), axis=2).mean(axis=1)
+        """Mean of ``goal_distances`` over the goal blocks, ``(B,)``."""
+        return self.goal_distances(q).mean(axis=1)
 
     def step(self, q, qd, t, action=None, lyapunov=None) -> StepResult:
         """One control period of every instance; ``action`` ``(B, G, 2)`` held over it.

@@ -126,6 +126,11 @@ class FormationPreservation(RobotTeamTask):
         )
         return root
 
+    @property
+    def goal_robots(self) -> tuple[int, ...]:
+        """The leader owns the one goal block."""
+        return (self.params.leader,)
+
     def leader_position(self, q):
         return q[:, self.leader_slice]
 

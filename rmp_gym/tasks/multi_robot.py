@@ -207,15 +207,15 @@ class MultiRobotGoalReaching(RobotTeamTask):
             return super().collision_message()
         return f"{super().collision_message()} or a robot touches an obstacle"
 
-    def goal_distance(self, q):
-        """Mean over robots of the distance to the goal, ``(B,)``; with obstacles, the length
-        of the shortest path around the disc that encloses them (``detour_disc``), so that
-        the reward's progress term pays for passing the obstacles, not for running into
-        them (a point inside the disc counts as its radial projection onto the rim)."""
+    def goal_distances(self, q):
+        """Each robot's distance to its goal, ``(B, N)``; with obstacles, the length of the
+        shortest path around the disc that encloses them (``detour_disc``), so that the
+        reward's progress term pays for passing the obstacles, not for running into them (a
+        point inside the disc counts as its radial projection onto the rim)."""
         if not self.params.obstacles:
-            return super().goal_distance(q)
+            return super().goal_distances(q)
         center, radius = self.detour_disc()
-        return around_disc(self.positions(q) - center, self.goal - center, radius).mean(axis=1)
+        return around_disc(self.positions(q) - center, self.goal - center, radius)
 
     def detour_disc(self) -> tuple[np.ndarray, float]:
         """Centre ``(2,)`` (the obstacles' centroid) and radius of the smallest disc about it
