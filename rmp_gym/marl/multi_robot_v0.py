@@ -7,14 +7,15 @@ robot.
     while env.agents:
         actions = {a: env.action_space(a).sample() for a in env.agents}
         observations, rewards, terminations, truncations, infos = env.step(actions)
+
+Each agent observes 26 entries (``rmp_gym.marl.agents``: own goal offset and velocity, the 4
+nearest robots, the sinusoid phase; no obstacle block, the task has no obstacles).
 """
 
 from __future__ import annotations
 
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from ..envs.multi_robot import MultiRobotCore
-from ..registry import ENVS
 from .parallel import RMPParallelEnv
 
 ENV_ID = "rmp_gym/MultiRobotGoalReaching-v0"
@@ -23,10 +24,7 @@ ENV_ID = "rmp_gym/MultiRobotGoalReaching-v0"
 def parallel_env(**kwargs) -> RMPParallelEnv:
     """The ParallelEnv; keywords as the Gymnasium env's (``num_robots``, ``nominal``, ...),
     plus ``num_neighbours`` (k, default 4) and ``max_episode_steps`` (default the id's)."""
-    record = ENVS[ENV_ID]
-    kwargs = {**record.kwargs, **kwargs}
-    steps = kwargs.pop("max_episode_steps", record.max_episode_steps)
-    return RMPParallelEnv(MultiRobotCore, steps, **kwargs)
+    return RMPParallelEnv.registered(ENV_ID, **kwargs)
 
 
 def env(**kwargs):

@@ -1,9 +1,11 @@
-"""A PettingZoo ``ParallelEnv`` over a multi-robot task core: one agent per robot.
+"""A PettingZoo ``ParallelEnv`` over a team task core: one agent per robot with a goal leaf.
 
 The team is one instance of the task's batched ``TaskCore`` (a batch of one), stepped as one
 RMP-tree: every agent's action shapes its own goal leaf's nominal, every nominal is
 projected, and the certificate in each agent's ``infos`` (V, V̇, the bound, clearance,
-collision) is the team's.  Observations, rewards and per-agent infos: ``rmp_gym.marl.agents``.
+collision) is the team's.  Robots without a goal leaf (the formation's followers) are no
+agents: the tree's other leaves drive them.  Observations, rewards and per-agent infos:
+``rmp_gym.marl.agents``.
 """
 
 from __future__ import annotations
@@ -14,44 +16,56 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from ..envs.core import RESET_OPTIONS, single_info
-from .agents import agent_infos, agent_observations, agent_rewards, observation_size
-
-#: Neighbours each agent observes, whatever the team size.
-NUM_NEIGHBOURS = 4
+from .agents import (
+    NUM_NEIGHBOURS,
+    agent_infos,
+    agent_observations,
+    agent_rewards,
+    observation_size,
+    registered_core,
+    view_sizes,
+)
 
 
 class RMPParallelEnv(ParallelEnv):
-    """N robots of a multi-robot task as N agents ``robot_0`` … ``robot_{N−1}``.
+    """The robots with a goal leaf of a team task as agents ``robot_i`` (i the robot's
+    index: ``robot_0`` … ``robot_{N−1}`` in the multi-robot tasks, ``robot_0`` alone, the
+    leader, in the formation).
 
-    core_class: the task's ``TaskCore`` (one goal block per robot); max_episode_steps: the
-    time limit (truncation); num_neighbours: k of the observation; other keywords go to the
-    core (``num_robots``, ``nominal``, ``projection``, ``action_scale``, ...).
+    core_class: the task's ``TaskCore``; max_episode_steps: the time limit (truncation);
+    num_neighbours, num_obstacles: k and m of the observation (``rmp_gym.marl.agents``;
+    ``num_obstacles=None``: 4 where the task has static obstacles, else 0); other keywords
+    go to the core (``num_robots``, ``nominal``, ``projection``, ``action_scale``, ...).
     """
 
     metadata = {"name": "rmp_gym_parallel_v0", "render_modes": []}
 
     def __init__(
-        self, core_class, max_episode_steps: int, num_neighbours: int = NUM_NEIGHBOURS, **kwargs
+        self,
+        core_class,
+        max_episode_steps: int,
+        num_neighbours: int = NUM_NEIGHBOURS,
+        num_obstacles: int | None = None,
+        **kwargs,
     ):
-        if (
-            isinstance(num_neighbours, bool)
-            or not isinstance(num_neighbours, int)
-            or num_neighbours < 0
-        ):
-            raise ValueError(f"num_neighbours must be an integer ≥ 0, got {num_neighbours!r}")
         self.core = core_class(1, max_episode_steps=max_episode_steps, **kwargs)
-        if self.core.num_goals != self.core.num_robots:
-            raise ValueError(f"{core_class.__name__} has no goal leaf per robot")
-        self.k = num_neighbours
+        self.k, self.m = view_sizes(self.core.task, num_neighbours, num_obstacles)
         self.render_mode = None
-        self.possible_agents = [f"robot_{i}" for i in range(self.core.num_robots)]
+        self.possible_agents = [f"robot_{i}" for i in self.core.task.goal_robots]
         self.agents: list[str] = []
-        box = spaces.Box(-np.inf, np.inf, (observation_size(self.k),), np.float32)
+        box = spaces.Box(-np.inf, np.inf, (observation_size(self.k, self.m),), np.float32)
         self.observation_spaces = {a: box for a in self.possible_agents}
         self.action_spaces = {
             a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents
         }
         self._rng, _ = seeding.np_random()
+
+    @classmethod
+    def registered(cls, env_id: str, **kwargs) -> RMPParallelEnv:
+        """The ParallelEnv of a registered id: its core, its registered keywords with
+        ``kwargs`` on top, its time limit unless ``max_episode_steps`` is given."""
+        core_class, steps, kwargs = registered_core(env_id, kwargs)
+        return cls(core_class, steps, **kwargs)
 
     def observation_space(self, agent):
         return self.observation_spaces[agent]
@@ -73,18 +87,21 @@ class RMPParallelEnv(ParallelEnv):
         index = np.zeros(1, dtype=np.int64)
         self.core.reset(self._rng, index, options)
         self.agents = list(self.possible_agents)
-        infos = agent_infos(self.core.reset_info(index), self.core.task.projection)
-        return self._per_agent(agent_observations(self.core, self.k)[0]), self._infos(infos)
+        infos = agent_infos(self.core, self.core.reset_info(index))
+        return self._per_agent(self._observe()), self._infos(infos)
 
     def step(self, actions: dict):
-        """One control period of the team; ``actions`` maps every live agent to ``(2,)``."""
+        """One control period of the team; ``actions`` maps every live agent to ``(2,)``.
+        A missing or unknown agent, another shape or a non-finite entry raises
+        ``ValueError`` and changes nothing."""
         if not self.agents:
             raise RuntimeError("the episode is over (or never began): call reset()")
         missing = [a for a in self.agents if a not in actions]
         unknown = [a for a in actions if a not in self.agents]
         if missing or unknown:
             raise ValueError(
-                f"actions must name every live agent exactly: missing {missing}, unknown {unknown}"
+                f"actions must name every live agent exactly: missing {missing}, unknown "
+                f"{unknown} (the agents: {self.agents})"
             )
         misshapen = [a for a in self.agents if np.shape(actions[a]) != (2,)]
         if misshapen:
@@ -94,8 +111,8 @@ class RMPParallelEnv(ParallelEnv):
         q_prev = self.core.q.copy()
         _, terminated, truncated, info = self.core.step(action)
         rewards = agent_rewards(self.core, q_prev, self.core.q, info["is_success"])[0]
-        obs = self._per_agent(agent_observations(self.core, self.k)[0])
-        infos = self._infos(agent_infos(info, self.core.task.projection))
+        obs = self._per_agent(self._observe())
+        infos = self._infos(agent_infos(self.core, info))
         term, trunc = bool(terminated[0]), bool(truncated[0])
         out = (
             obs,
@@ -108,6 +125,10 @@ class RMPParallelEnv(ParallelEnv):
             self.agents = []
         return out
 
+    def _observe(self) -> np.ndarray:
+        """The agents' observations ``(A, obs_dim)``."""
+        return agent_observations(self.core, self.k, m=self.m)[0]
+
     def _per_agent(self, values, cast=None) -> dict:
         return {
             a: (values[i] if cast is None else cast(values[i]))
@@ -115,7 +136,7 @@ class RMPParallelEnv(ParallelEnv):
         }
 
     def _infos(self, infos: dict[str, np.ndarray]) -> dict[str, dict]:
-        rows = single_info(infos)  # instance 0: arrays (N, ...)
+        rows = single_info(infos)  # instance 0: arrays (A, ...)
         return {a: single_info(rows, i) for i, a in enumerate(self.possible_agents)}
 
     def state(self) -> np.ndarray:

@@ -1,12 +1,14 @@
-"""B teams × N robots as one native batch, presented to Stable-Baselines3 as a ``VecEnv`` of
-B·N agent slots: one parameter-shared, decentralized policy acts for every robot.
+"""B teams × A agents as one native batch, presented to Stable-Baselines3 as a ``VecEnv`` of
+B·A agent slots: one parameter-shared, decentralized policy acts for every agent.
 
-Slot ``b·N + i`` is robot i of team b; its observation, reward and info are those of the
-ParallelEnv's agent ``robot_i`` (``rmp_gym.marl.agents``).  The B teams step as one batched
-simulation (no Python loop over agents or teams); a team that terminates or truncates is
-reset in the same step, and each of its N slots gets SB3's ``terminal_observation`` and
-``TimeLimit.truncated``.  Seeding follows the ParallelEnv's: a team batch of one reset with
-seed s is the ParallelEnv reset with seed s, step for step.
+The agents are those of the ParallelEnv (the robots with a goal leaf: all N robots of the
+multi-robot tasks, the crowd included).  Slot ``b·A + a`` is agent a of team b; its
+observation, reward and info are those of the ParallelEnv's a-th agent
+(``rmp_gym.marl.agents``).  The B teams step as one batched simulation (no Python loop over
+agents or teams); a team that terminates or truncates is reset in the same step, and each
+of its A slots gets SB3's ``terminal_observation`` and ``TimeLimit.truncated``.  Seeding
+follows the ParallelEnv's: a team batch of one reset with seed s is the ParallelEnv reset
+with seed s, step for step.
 """
 
 from __future__ import annotations
@@ -19,15 +21,23 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from ..envs.core import single_info
-from .agents import agent_infos, agent_observations, agent_rewards, observation_size
-from .parallel import NUM_NEIGHBOURS
+from .agents import (
+    NUM_NEIGHBOURS,
+    agent_infos,
+    agent_observations,
+    agent_rewards,
+    observation_size,
+    registered_core,
+    view_sizes,
+)
 
 
 class SharedPolicyVecEnv(VecEnv):
-    """``num_teams`` teams of a multi-robot ``TaskCore`` as ``num_teams · N`` SB3 slots.
+    """``num_teams`` teams of a team ``TaskCore`` as ``num_teams · A`` SB3 slots.
 
-    core_class: the task's ``TaskCore`` (one goal block per robot); max_episode_steps: the
-    time limit; seed: the seed of the first ``reset``; other keywords go to the core.
+    core_class: the task's ``TaskCore``; max_episode_steps: the time limit; num_neighbours,
+    num_obstacles: k and m of the observation (as the ParallelEnv's); seed: the seed of the
+    first ``reset``; other keywords go to the core.
     """
 
     def __init__(
@@ -36,16 +46,25 @@ class SharedPolicyVecEnv(VecEnv):
         num_teams: int,
         max_episode_steps: int,
         num_neighbours: int = NUM_NEIGHBOURS,
+        num_obstacles: int | None = None,
         seed: int | None = None,
         **kwargs,
     ):
         self.core = core_class(num_teams, max_episode_steps=max_episode_steps, **kwargs)
-        self.teams, self.robots, self.k = self.core.batch, self.core.num_robots, num_neighbours
-        box = spaces.Box(-np.inf, np.inf, (observation_size(self.k),), np.float32)
+        self.k, self.m = view_sizes(self.core.task, num_neighbours, num_obstacles)
+        self.teams, self.per_team = self.core.batch, len(self.core.task.goal_robots)
+        box = spaces.Box(-np.inf, np.inf, (observation_size(self.k, self.m),), np.float32)
         self.render_mode = None
-        super().__init__(self.teams * self.robots, box, spaces.Box(-1.0, 1.0, (2,), np.float32))
+        super().__init__(self.teams * self.per_team, box, spaces.Box(-1.0, 1.0, (2,), np.float32))
         self._rng, _ = seeding.np_random(seed)
         self._actions = None
+
+    @classmethod
+    def registered(cls, env_id: str, num_teams: int, **kwargs) -> SharedPolicyVecEnv:
+        """``num_teams`` teams of a registered id: its core, its registered keywords with
+        ``kwargs`` on top, its time limit unless ``max_episode_steps`` is given."""
+        core_class, steps, kwargs = registered_core(env_id, kwargs)
+        return cls(core_class, num_teams, steps, **kwargs)
 
     def seed(self, seed: int | None = None):
         """Seed the next ``reset`` (one seed for the whole batch)."""
@@ -63,7 +82,7 @@ class SharedPolicyVecEnv(VecEnv):
 
     def step_wait(self):
         action = self.core.check_action(
-            np.asarray(self._actions).reshape(self.teams, self.robots, 2), self.teams
+            np.asarray(self._actions).reshape(self.teams, self.per_team, 2), self.teams
         )
         q_prev = self.core.q.copy()
         _, terminated, truncated, info = self.core.step(action)
@@ -77,29 +96,29 @@ class SharedPolicyVecEnv(VecEnv):
             fresh = self._infos(self.core.reset_info(index), index)
             new_obs = self._observe()
             for b in index:
-                for i in range(self.robots):
-                    slot = b * self.robots + i
+                for i in range(self.per_team):
+                    slot = b * self.per_team + i
                     infos[slot]["terminal_observation"] = obs[slot].copy()
                     self.reset_infos[slot] = fresh[slot]
                     obs[slot] = new_obs[slot]
-        slot_done = np.repeat(done, self.robots)
+        slot_done = np.repeat(done, self.per_team)
         for slot, info_s in enumerate(infos):
-            b = slot // self.robots
+            b = slot // self.per_team
             info_s["TimeLimit.truncated"] = bool(truncated[b] and not terminated[b])
         return obs, rewards.reshape(-1).astype(np.float32), slot_done, infos
 
     def _observe(self) -> np.ndarray:
-        return agent_observations(self.core, self.k).reshape(self.num_envs, -1)
+        return agent_observations(self.core, self.k, m=self.m).reshape(self.num_envs, -1)
 
     def _infos(self, info: dict, index: np.ndarray) -> list[dict] | dict[int, dict]:
         """Per-slot info dicts of teams ``index`` (a list over every slot when all teams,
         else a dict slot → info)."""
-        per_agent = agent_infos(info, self.core.task.projection)
+        per_agent = agent_infos(self.core, info)
         out = {}
         for j, b in enumerate(index):
             team = single_info(per_agent, j)
-            for i in range(self.robots):
-                out[b * self.robots + i] = single_info(team, i)
+            for i in range(self.per_team):
+                out[b * self.per_team + i] = single_info(team, i)
         if len(index) == self.teams:
             return [out[s] for s in range(self.num_envs)]
         return out
