@@ -21,12 +21,19 @@ from .sb3 import SB3Agent, load_agent
 class DecentralizedAgent(Agent):
     """Wraps a shared per-robot ``SB3Agent``; ``bind(env)`` gives it the team's state.
 
-    policy: the per-robot SB3 agent (its observation statistics included); num_neighbours:
-    k of the per-robot observation it was trained with.
+    policy: the per-robot SB3 agent (its observation statistics included); num_neighbours,
+    num_obstacles: k and m of the per-robot observation it was trained with.
     """
 
-    def __init__(self, policy: SB3Agent, num_neighbours: int, name: str = "decentralized"):
-        self.policy, self.k, self.name = policy, int(num_neighbours), name
+    def __init__(
+        self,
+        policy: SB3Agent,
+        num_neighbours: int,
+        num_obstacles: int = 0,
+        name: str = "decentralized",
+    ):
+        self.policy, self.name = policy, name
+        self.k, self.m = int(num_neighbours), int(num_obstacles)
         self.env_id, self.env_kwargs = policy.env_id, dict(policy.env_kwargs)
         self.core = None
 
@@ -42,7 +49,7 @@ class DecentralizedAgent(Agent):
         """The team's actions ``(B, 2N)`` from every robot's own observation."""
         if self.core is None:
             raise RuntimeError("bind(env) the decentralized agent to its environment first")
-        per_robot = agent_observations(self.core, self.k)  # (B, N, d)
+        per_robot = agent_observations(self.core, self.k, m=self.m)  # (B, N, d)
         B, N, d = per_robot.shape
         space = type(action_space)(-1.0, 1.0, (1, 2), np.float32)
         actions = self.policy.act(per_robot.reshape(B * N, d), space)
@@ -53,18 +60,23 @@ def load_decentralized(path, name: str = "decentralized") -> DecentralizedAgent:
     """Load a folder written by ``python -m train.marl``.  Runs pickled code: trusted only.
 
     Its observation statistics load onto the shared-policy VecEnv it was trained on (one
-    team of the recorded env)."""
-    from rmp_gym.envs.multi_robot import MultiRobotCore
+    team of the recorded env; a record without ``num_obstacles`` predates the obstacle block:
+    m = 0)."""
     from rmp_gym.marl.sb3 import SharedPolicyVecEnv
 
     record = json.loads((Path(path) / "agent.json").read_text())
     if record.get("kind") != "decentralized":
         raise ValueError(f"{path} holds no decentralized agent (agent.json has no kind)")
-    spec, k = record["env_spec"], record["num_neighbours"]
-    venv = SharedPolicyVecEnv(
-        MultiRobotCore, 1, spec["max_episode_steps"], num_neighbours=k, **spec["kwargs"]
+    spec, k, m = record["env_spec"], record["num_neighbours"], record.get("num_obstacles", 0)
+    venv = SharedPolicyVecEnv.registered(
+        spec["id"],
+        1,
+        max_episode_steps=spec["max_episode_steps"],
+        num_neighbours=k,
+        num_obstacles=m,
+        **spec["kwargs"],
     )
-    return DecentralizedAgent(load_agent(path, name=name, venv=venv), k, name)
+    return DecentralizedAgent(load_agent(path, name=name, venv=venv), k, m, name)
 
 
 def is_decentralized(path) -> bool:

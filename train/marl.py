@@ -1,12 +1,17 @@
 """Train one parameter-shared, decentralized PPO policy for every robot of a team.
 
     python -m train.marl --config train/configs/decentralized.toml --seed 0 --out runs/dec
+    python -m train.marl --config train/configs/crowd_decentralized.toml --seed 0 --out runs/cd
 
-The env is ``rmp_gym.marl.sb3.SharedPolicyVecEnv``: ``num_teams`` teams of the config's
-``num_robots`` as one native batch, one SB3 slot per robot.  The run folder holds
-``model.zip``, ``vecnormalize.pkl`` and ``agent.json`` (``kind = "decentralized"``, the
-per-robot observation's ``num_neighbours``, the algorithm, the command); the agent then
-runs at any team size (``python -m train.evaluate --controllers <folder> --num-robots 40``).
+The env is ``rmp_gym.marl.sb3.SharedPolicyVecEnv`` of the config's ``env`` (a registered
+multi-robot id: ``rmp_gym/MultiRobotGoalReaching-v0`` or ``rmp_gym/MultiRobotCrowd-v0``, its
+registered keywords under ``[env_kwargs]``): ``num_teams`` teams as one native batch, one SB3
+slot per robot; ``num_neighbours`` and the optional ``num_obstacles`` are the per-robot
+observation's k and m (``rmp_gym.marl.agents``; m defaults to 4 where the task has
+obstacles, else 0).  The run folder holds ``model.zip``, ``vecnormalize.pkl`` and
+``agent.json`` (``kind = "decentralized"``, k and m, the algorithm, the command); the agent
+then runs at any team size (``python -m train.evaluate --controllers <folder> --num-robots
+40``).
 """
 
 from __future__ import annotations
@@ -16,7 +21,6 @@ import json
 import time
 from pathlib import Path
 
-from rmp_gym.registry import ENVS
 from train.ppo import env_spec, load_config, new_normalization, new_ppo
 
 
@@ -24,16 +28,14 @@ def make_env(cfg: dict, seed: int):
     """The shared-policy VecEnv of the config, with episode statistics and the safety counts."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from rmp_gym.envs.multi_robot import MultiRobotCore
     from rmp_gym.marl.sb3 import SharedPolicyVecEnv
     from train.safety import SafetyMonitor
 
-    record = ENVS[cfg["env"]]
-    venv = SharedPolicyVecEnv(
-        MultiRobotCore,
+    venv = SharedPolicyVecEnv.registered(
+        cfg["env"],
         int(cfg["num_teams"]),
-        record.max_episode_steps,
         num_neighbours=int(cfg["num_neighbours"]),
+        num_obstacles=cfg.get("num_obstacles"),
         seed=seed,
         **cfg.get("env_kwargs", {}),
     )
@@ -62,6 +64,7 @@ def train(cfg: dict, seed: int, out, config_path: str | None = None) -> Path:
         "algo": "ppo",
         "env_spec": env_spec(cfg["env"], dict(cfg.get("env_kwargs", {}))),
         "num_neighbours": int(cfg["num_neighbours"]),
+        "num_obstacles": venv.get_attr("m")[0],
         "seed": seed,
         "config": cfg,
         "command": None
