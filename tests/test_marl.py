@@ -78,9 +78,9 @@ def test_multi_robot_observation_is_the_shipped_policys():
     """26 entries, no obstacle block: own goal offset and velocity, 4 neighbours, the phase
     (the shipped decentralized agent reads exactly this)."""
     env = multi_robot_v0.parallel_env(num_robots=5)
-    obs, _ = env.reset(seed=3)
-    env.step({a: np.full(2, 0.5, np.float32) for a in env.agents})
-    obs = env._observe()
+    env.reset(seed=3)
+    obs, *_ = env.step({a: np.full(2, 0.5, np.float32) for a in env.agents})
+    obs = np.stack(list(obs.values()))
     core = env.core
     p, v = core.task.positions(core.q)[0], core.task.positions(core.qd)[0]
     np.testing.assert_allclose(obs[:, 0:2], core.task.goal[0] - p, rtol=1e-6)

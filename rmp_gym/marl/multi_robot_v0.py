@@ -23,7 +23,8 @@ ENV_ID = "rmp_gym/MultiRobotGoalReaching-v0"
 
 def parallel_env(**kwargs) -> RMPParallelEnv:
     """The ParallelEnv; keywords as the Gymnasium env's (``num_robots``, ``nominal``, ...),
-    plus ``num_neighbours`` (k, default 4) and ``max_episode_steps`` (default the id's)."""
+    plus ``num_neighbours`` (k, default 4), ``num_obstacles`` (m, default 0 unless ``params``
+    has obstacles) and ``max_episode_steps`` (default the id's)."""
     return RMPParallelEnv.registered(ENV_ID, **kwargs)
 
 
