@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import rmp_gym  # noqa: F401
-from rmp_gym.envs import ClutteredRewardParams
 from rmp_gym.envs.path_distance import PathDistance
 
 ID = "rmp_gym/ClutteredGoalReaching2D-v0"
@@ -70,11 +69,10 @@ def test_a_sealed_goal_leaves_the_field_finite_and_outside_above_inside():
 
 
 def test_the_env_reward_is_progress_along_the_path():
-    kwargs = {"reward": {"path_clearance": 0.3}}
+    kwargs = {"path_clearance": 0.3}
     env = gym.make_vec(ID, num_envs=4, vectorization_mode="vector_entry_point", **kwargs)
     env.reset(seed=1)
     core = env.unwrapped.core
-    assert isinstance(core.reward_params, ClutteredRewardParams)
     d_prev = core.path_distance(core.q)
     _, reward, *_ = env.step(np.zeros((4, 2), dtype=np.float32))
     expected = d_prev - core.path_distance(core.q) - core.reward_params.time_cost
@@ -83,7 +81,28 @@ def test_the_env_reward_is_progress_along_the_path():
     assert (core.path_distance(core.q) >= straight - 1e-9).all()
 
 
-@pytest.mark.parametrize("value", [-0.1, float("nan")])
-def test_bad_path_clearance_raises(value):
-    with pytest.raises(ValueError, match="path_clearance"):
-        gym.make(ID, reward={"path_clearance": value})
+def test_the_path_observation_is_the_field_and_its_descent_in_the_goal_frame():
+    """The appended entries: the path length at the robot and the unit direction in which it
+    falls, turned into the goal frame; in open space that direction is the goal's, (1, 0)."""
+    env = gym.make(ID, path_clearance=0.3, path_observation=True, observation_frame="goal")
+    assert env.observation_space.shape == (12 + 3 * 4 + 3,)
+    options = {"obstacles": np.array([[4.0, 4.0, 0.6]] * 10), "start": [-3.0, -3.5]}
+    obs, _ = env.reset(seed=0, options={**options, "goal": [2.0, -2.0]})
+    core = env.unwrapped.core
+    assert obs[-3] == pytest.approx(core.path_distance(core.q)[0], rel=1e-6)
+    np.testing.assert_allclose(obs[-2:], [1.0, 0.0], atol=0.08)  # the grid: within 3 %
+    assert env.observation_space.contains(obs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"path_clearance": -0.1}, "path_clearance must be"),
+        ({"path_clearance": float("nan")}, "path_clearance must be"),
+        ({"path_clearance": True}, "path_clearance must be"),
+        ({"path_observation": True}, "path_observation needs"),
+    ],
+)
+def test_bad_path_arguments_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(ID, **kwargs)

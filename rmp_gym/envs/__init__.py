@@ -11,13 +11,12 @@ from .core import INFO_KEYS, TaskCore
 from .formation import FormationPreservationEnv, FormationPreservationVectorEnv
 from .goal_reaching_2d import GoalReaching2DEnv, GoalReaching2DVectorEnv
 from .multi_robot import MultiRobotGoalReachingEnv, MultiRobotGoalReachingVectorEnv
-from .reward import ClutteredRewardParams, FormationRewardParams, RewardParams
+from .reward import FormationRewardParams, RewardParams
 from .scene import Scene
 
 __all__ = [
     "ClutteredGoalReaching2DEnv",
     "ClutteredGoalReaching2DVectorEnv",
-    "ClutteredRewardParams",
     "INFO_KEYS",
     "FormationPreservationEnv",
     "FormationPreservationVectorEnv",

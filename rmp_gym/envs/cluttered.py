@@ -10,7 +10,7 @@ from ..tasks import ClutteredGoalReaching2D, ClutteredParams
 from .base import RMPEnv, RMPVectorEnv
 from .core import RESET_OPTIONS, TaskCore
 from .path_distance import PathDistance
-from .reward import ClutteredRewardParams, progress_and_time
+from .reward import progress_and_time
 from .scene import Scene
 
 #: The robot is a point; frames draw it with this radius (m).
@@ -55,7 +55,6 @@ class ClutteredCore(TaskCore):
 
     task_class = ClutteredGoalReaching2D
     params_class = ClutteredParams
-    reward_class = ClutteredRewardParams
     reset_options = RESET_OPTIONS + ("obstacles",)
 
     def __init__(
@@ -66,11 +65,20 @@ class ClutteredCore(TaskCore):
         num_nearest: int | None = None,
         action_frame: str = "world",
         observation_frame: str = "world",
+        path_clearance: float = 0.0,
+        path_observation: bool = False,
         params=None,
         **kwargs,
     ):
         self.action_frame = _choice("action_frame", action_frame, ACTION_FRAMES)
         self.observation_frame = _choice("observation_frame", observation_frame, OBSERVATION_FRAMES)
+        if isinstance(path_clearance, bool) or not (
+            isinstance(path_clearance, int | float) and path_clearance >= 0
+        ):
+            raise ValueError(f"path_clearance must be a number ≥ 0, got {path_clearance!r}")
+        if path_observation and not path_clearance > 0:
+            raise ValueError("path_observation needs a path_clearance > 0 (the path field)")
+        self.path_observation = bool(path_observation)
         params = self.make_params(params)
         if num_obstacles is not None:
             params = replace(params, num_obstacles=_count("num_obstacles", num_obstacles, 1))
@@ -84,9 +92,8 @@ class ClutteredCore(TaskCore):
         if goal.shape == (2,) and np.isfinite(goal).all():  # the first layout keeps clear of it
             params = replace(params, goal=tuple(goal.tolist()))
         super().__init__(batch, params=params, **kwargs)
-        clearance = self.reward_params.path_clearance
         self.path_distance = (
-            PathDistance(self.batch, params.arena, clearance) if clearance > 0 else None
+            PathDistance(self.batch, params.arena, path_clearance) if path_clearance > 0 else None
         )
 
     # -- reward ---------------------------------------------------------------------------
@@ -104,6 +111,8 @@ class ClutteredCore(TaskCore):
         near = np.tile([np.inf, np.inf, r], k)  # relative centre, surface distance ≥ −radius
         low = np.concatenate([-inf, -near, np.full(4, -np.inf), [-1.0, -1.0]])
         high = np.concatenate([inf, np.full(3 * k, np.inf), np.full(4, np.inf), [1.0, 1.0]])
+        if self.path_observation:  # path length ≥ 0, the path's unit direction
+            low, high = np.append(low, [0.0, -1.0, -1.0]), np.append(high, [np.inf, 1.0, 1.0])
         return low, high
 
     def observe(self, index=None):
@@ -118,11 +127,16 @@ class ClutteredCore(TaskCore):
         near = np.concatenate([to_center[rows, order], surface[rows, order, None]], axis=2)
         a = self.params.arena
         walls = np.concatenate([q + a, a - q], axis=1)  # to the walls at −a (x, y), +a (x, y)
+        path = []
+        if self.path_observation:
+            path = [self.path_distance(q, index)[:, None], self.path_distance.descent(q, index)]
         if self.observation_frame == "goal":  # x along goal − position, y to its left
             c, s = _direction(to_goal, np.array([1.0, 0.0]))
             qd = _rotate(qd, c, -s)
             near[..., :2] = _rotate(near[..., :2], c, -s)
-        parts = [q, to_goal, qd, near.reshape(len(q), -1), walls, self.time_features(t)]
+            if path:
+                path[1] = _rotate(path[1], c, -s)
+        parts = [q, to_goal, qd, near.reshape(len(q), -1), walls, self.time_features(t), *path]
         return np.concatenate(parts, axis=1).astype(np.float32)
 
     def scene(self, i):
@@ -239,8 +253,9 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
 
     ## Observation Space
 
-    ``Box(float32, (12 + 3k,))`` with k = ``num_nearest`` (default ``min(4, K)``), task units
-    (m, m/s):
+    ``Box(float32, (12 + 3k,))`` (``15 + 3k`` with ``path_observation``), k = ``num_nearest``
+    (default ``min(4, K)``), task units (m, m/s); with ``observation_frame="goal"`` the
+    velocity, the obstacles' relative centres and the path direction in the goal frame:
 
     | index | observation | min | max |
     |---|---|---|---|
@@ -251,14 +266,16 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     | 8 + 3j | distance to its surface | −max radius | inf |
     | 6+3k … 9+3k | distance to the walls at x = −5, y = −5, x = 5, y = 5 | -inf | inf |
     | 10+3k, 11+3k | sin(t/4), cos(t/4) (the phase of the sinusoidal nominal) | -1 | 1 |
+    | 12+3k | path length to the goal (only with ``path_observation``) | 0 | inf |
+    | 13+3k, 14+3k | unit direction in which it falls (ditto) | -1 | 1 |
 
     ## Rewards
 
     ``progress · (d_prev − d) − time_cost + success_bonus · success``, ``d`` the distance to
-    the goal (defaults 1, 0.01, 5; keyword ``reward``: a ``rmp_gym.envs.ClutteredRewardParams``
-    or a mapping of its fields). With ``path_clearance > 0``, ``d`` is the length of the
-    shortest path to the goal that keeps that clearance from every surface (gaps narrower
-    than twice it count as closed; ``rmp_gym.envs.path_distance``).
+    the goal (defaults 1, 0.01, 5; keyword ``reward``: a ``rmp_gym.envs.RewardParams`` or a
+    mapping of its fields). With ``path_clearance > 0``, ``d`` is the length of the shortest
+    path to the goal that keeps that clearance from every surface (gaps narrower than twice
+    it count as closed; ``rmp_gym.envs.path_distance``).
     ``info["cost"]`` is 1.0 on a collision (with an obstacle or a wall; never with
     ``projection=True``).
 
@@ -289,7 +306,11 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     - ``observation_frame``: ``"world"`` (default) or ``"goal"``: the velocity and the
       obstacles' relative centres are given in the frame whose x axis points at the goal
       (position, goal offset, distances and walls stay in the world frame).
-    - ``reward``: a ``rmp_gym.envs.ClutteredRewardParams`` (the reward's weights).
+    - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
+    - ``path_clearance``: ``0`` (default) or the clearance (m) of the shortest-path field
+      that the reward's progress then reads.
+    - ``path_observation``: append that field's value at the robot and the unit direction in
+      which it falls (3 entries; needs ``path_clearance > 0``).
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
     - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5).
     - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.

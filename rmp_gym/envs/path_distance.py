@@ -8,8 +8,9 @@ is at least ``clearance`` gives each cell its path length to the goal.  Gaps nar
 ``2 · clearance`` are closed.  A blocked cell (too close to a surface) takes the value of its
 nearest open cell plus the straight distance to it, and a cell that no open path joins to the
 goal takes the largest joined value plus its straight distance to the goal, so the field is
-finite everywhere; a position reads it by bilinear interpolation.  The field is a reward
-term only: no controller reads it.
+finite everywhere; a position reads it by bilinear interpolation.  The env's reward may
+measure progress along it, and a policy may observe it (its value and the direction in which
+it falls); the RMP-tree never reads it.
 """
 
 from __future__ import annotations
@@ -92,13 +93,14 @@ class PathDistance:
         for i, layout, goal in zip(index, layouts, goals):
             self.fields[i] = self.field(layout, goal)
 
-    def __call__(self, q: np.ndarray) -> np.ndarray:
-        """Path distance ``(B,)`` of positions ``q`` ``(B, 2)`` (m), bilinear in the grid."""
+    def __call__(self, q: np.ndarray, index=slice(None)) -> np.ndarray:
+        """Path distance ``(m,)`` of positions ``q`` ``(m, 2)`` of instances ``index`` (all
+        by default; m), bilinear in the grid."""
         u = np.clip((q + self.arena) / self.spacing, 0.0, self.n - 1.0)
         lo = np.minimum(np.floor(u).astype(int), self.n - 2)
         w = u - lo
+        f = self.fields[index]
         b = np.arange(len(q))
-        f = self.fields
         r, c = lo[:, 0], lo[:, 1]
         return (
             f[b, r, c] * (1 - w[:, 0]) * (1 - w[:, 1])
@@ -106,3 +108,15 @@ class PathDistance:
             + f[b, r, c + 1] * (1 - w[:, 0]) * w[:, 1]
             + f[b, r + 1, c + 1] * w[:, 0] * w[:, 1]
         )
+
+    def descent(self, q: np.ndarray, index=slice(None)) -> np.ndarray:
+        """The unit direction ``(m, 2)`` in which the path distance falls fastest at ``q``
+        ``(m, 2)`` (central differences over one grid spacing; zero where it is flat)."""
+        h = self.spacing
+        dx, dy = np.array([h, 0.0]), np.array([0.0, h])
+        grad = np.stack(
+            [self(q + dx, index) - self(q - dx, index), self(q + dy, index) - self(q - dy, index)],
+            axis=1,
+        )
+        norm = np.linalg.norm(grad, axis=1, keepdims=True)
+        return -grad / np.where(norm > 0, norm, 1.0)

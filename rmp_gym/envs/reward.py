@@ -40,22 +40,6 @@ class FormationRewardParams(RewardParams):
     formation_cost: float = 10.0
 
 
-@dataclass(frozen=True)
-class ClutteredRewardParams(RewardParams):
-    """The cluttered task's reward: ``RewardParams`` whose ``d`` is, with ``path_clearance >
-    0``, the length of the shortest path to the goal that keeps that clearance from every
-    surface (m; ``rmp_gym.envs.path_distance``), so that the progress pays for a route that
-    stays open and not for heading into a gap too narrow to pass; ``0`` (the default): the
-    straight distance."""
-
-    path_clearance: float = 0.0
-
-    def __post_init__(self):
-        super().__post_init__()
-        if not (np.isfinite(self.path_clearance) and self.path_clearance >= 0):
-            raise ValueError(f"path_clearance must be a number ≥ 0, got {self.path_clearance!r}")
-
-
 def progress_and_time(params: RewardParams, d_prev: np.ndarray, d: np.ndarray) -> np.ndarray:
     """``progress · (d_prev − d) − time_cost``, ``(B,)``."""
     return params.progress * (d_prev - d) - params.time_cost
