@@ -171,6 +171,24 @@ def test_goal_frame_observation_rotates_the_relative_vectors_only():
     assert env.observation_space.contains(goal)
 
 
+def test_velocity_frame_observation_puts_the_velocity_on_the_x_axis():
+    """Along the velocity (0.3, −0.1): the velocity reads (‖v‖, 0) and the first obstacle's
+    offset turns by the same angle; at rest the frame is the goal frame."""
+    options = {"obstacles": LAYOUT, "start": [2.0, 0.5], "goal": [2.0, -4.0]}
+    make = lambda frame: gym.make(ID, num_obstacles=3, num_nearest=2, observation_frame=frame)  # noqa: E731
+    v = np.array([0.3, -0.1])
+    world, _ = make("world").reset(seed=0, options={**options, "start_velocity": v})
+    obs, _ = make("velocity").reset(seed=0, options={**options, "start_velocity": v})
+    np.testing.assert_allclose(obs[4:6], [np.hypot(*v), 0.0], atol=1e-6)
+    c, s = v / np.hypot(*v)
+    np.testing.assert_allclose(
+        obs[6:8], [c * world[6] + s * world[7], c * world[7] - s * world[6]], atol=1e-6
+    )
+    at_rest, _ = make("velocity").reset(seed=0, options=options)
+    in_goal_frame, _ = make("goal").reset(seed=0, options=options)
+    np.testing.assert_array_equal(at_rest, in_goal_frame)
+
+
 def test_velocity_frame_action_is_the_world_action_turned_by_the_heading():
     """From the same state, ``(along, left)`` in the velocity frame steps exactly as the
     world-frame action ``along · v̂ + left · v̂⊥``."""

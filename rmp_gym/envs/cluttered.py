@@ -18,7 +18,7 @@ DRAWN_ROBOT_RADIUS = 0.12
 #: the frames an action may be given in (see ``ClutteredGoalReaching2DEnv``)
 ACTION_FRAMES = ("world", "velocity")
 #: the frames of the observation's relative vectors
-OBSERVATION_FRAMES = ("world", "goal")
+OBSERVATION_FRAMES = ("world", "goal", "velocity")
 
 
 def _choice(name: str, value, choices: tuple[str, ...]) -> str:
@@ -130,8 +130,10 @@ class ClutteredCore(TaskCore):
         path = []
         if self.path_observation:
             path = [self.path_distance(q, index)[:, None], self.path_distance.descent(q, index)]
-        if self.observation_frame == "goal":  # x along goal − position, y to its left
+        if self.observation_frame != "world":  # x along goal − position (or ż), y to its left
             c, s = _direction(to_goal, np.array([1.0, 0.0]))
+            if self.observation_frame == "velocity":  # at rest: the goal frame
+                c, s = _direction(qd, np.stack([c, s], axis=1))
             qd = _rotate(qd, c, -s)
             near[..., :2] = _rotate(near[..., :2], c, -s)
             if path:
@@ -254,8 +256,9 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     ## Observation Space
 
     ``Box(float32, (12 + 3k,))`` (``15 + 3k`` with ``path_observation``), k = ``num_nearest``
-    (default ``min(4, K)``), task units (m, m/s); with ``observation_frame="goal"`` the
-    velocity, the obstacles' relative centres and the path direction in the goal frame:
+    (default ``min(4, K)``), task units (m, m/s); with ``observation_frame="goal"``
+    (``"velocity"``) the velocity, the obstacles' relative centres and the path direction in
+    the goal (velocity) frame:
 
     | index | observation | min | max |
     |---|---|---|---|
@@ -303,9 +306,10 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     - ``action_frame``: ``"world"`` (default) or ``"velocity"``: the action is
       ``(along, left)`` of the velocity at the start of the control period (at rest, of the
       x axis), so that steering and braking are separate coordinates.
-    - ``observation_frame``: ``"world"`` (default) or ``"goal"``: the velocity and the
-      obstacles' relative centres are given in the frame whose x axis points at the goal
-      (position, goal offset, distances and walls stay in the world frame).
+    - ``observation_frame``: ``"world"`` (default), ``"goal"`` or ``"velocity"``: the
+      velocity, the obstacles' relative centres and the path direction are given in the
+      frame whose x axis points at the goal (or along the velocity; at rest, at the goal);
+      position, goal offset, distances and walls stay in the world frame.
     - ``reward``: a ``rmp_gym.envs.RewardParams`` (the reward's weights).
     - ``path_clearance``: ``0`` (default) or the clearance (m) of the shortest-path field
       that the reward's progress then reads.
