@@ -91,6 +91,29 @@ def test_progress_is_measured_around_the_pillars():
     assert plain.goal_distance(q) == pytest.approx(10.0)
 
 
+def test_goal_directions_point_straight_or_along_a_tangent_of_the_disc():
+    """The descent direction of the distance around the pillars: straight at the goal where
+    the segment misses the disc, else along the tangent from the robot to the disc (the
+    line through the robot in that direction passes the centre at exactly the radius), on
+    the side of the shorter way; without obstacles, the goal offset's direction."""
+    task = MultiRobotGoalReaching(batch=1, params=replace(CROWD, num_robots=3))
+    _, radius = task.detour_disc()
+    goals = np.array([[5.0, 0.0], [5.0, 4.0], [5.0, 0.0]])
+    task.set_goals(goals)
+    p = np.array([[-5.0, 0.5], [-5.0, 4.0], [-5.0, -0.5]])
+    d = task.goal_directions(p.reshape(1, 6))[0]
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(d[1], [1.0, 0.0], atol=1e-8)  # misses the disc
+    cross = p[:, 0] * d[:, 1] - p[:, 1] * d[:, 0]
+    np.testing.assert_allclose(np.abs(cross[[0, 2]]), radius, rtol=1e-6)
+    assert d[0, 1] > 0 > d[2, 1]  # above the axis over the top, below it underneath
+    plain = MultiRobotGoalReaching(batch=1, params=MultiRobotParams(num_robots=3))
+    plain.set_goals(goals)
+    offset = goals - p
+    expected = offset / np.linalg.norm(offset, axis=1, keepdims=True)
+    np.testing.assert_allclose(plain.goal_directions(p.reshape(1, 6))[0], expected, atol=1e-8)
+
+
 def test_derangements_have_no_fixed_points():
     perms = derangements(np.random.default_rng(1), 200, 5)
     assert np.all(np.sort(perms, axis=1) == np.arange(5))

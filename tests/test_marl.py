@@ -58,7 +58,7 @@ def test_aec_form_exists(name, agents):
 
 
 @pytest.mark.parametrize(
-    ("name", "sizes", "dim"), [("multi_robot_v0", (4, 10, 40), 26), ("crowd_v0", (4, 8, 12), 42)]
+    ("name", "sizes", "dim"), [("multi_robot_v0", (4, 10, 40), 26), ("crowd_v0", (4, 8, 12), 44)]
 )
 def test_observation_size_does_not_depend_on_the_team_size(name, sizes, dim):
     shapes = set()
@@ -119,7 +119,7 @@ def test_crowd_observation_holds_the_nearest_pillars_nearest_first():
     assert np.all(rows[:, 4:] == 0.0) and np.all(rows[:, :4, 3] == 1.0)
     env = crowd_v0.parallel_env(num_obstacles=2)
     env.reset(seed=1)
-    assert env.observation_space("robot_0").shape == (4 + 20 + 8 + 2,)
+    assert env.observation_space("robot_0").shape == (4 + 20 + 8 + 2 + 2,)
 
 
 def test_obstacle_block_is_on_where_the_task_has_obstacles():

@@ -12,7 +12,8 @@ a fixed size, independent of the team size N (task units):
 | 2–3 | own velocity |
 | 4 + 5j … 8 + 5j | neighbour j (k nearest first): p_j − p_i, v_j − v_i, present |
 | 4 + 5k + 4l … 7 + 5k + 4l | obstacle l (m nearest first): c_l − p_i, surface distance, present |
-| 4 + 5k + 4m … 5 + 5k + 4m | sin(t/4), cos(t/4) (the phase of the sinusoidal nominal) |
+| 4 + 5k + 4m … 5 + 5k + 4m | (m > 0 only) the way around the obstacles (see below) |
+| last two | sin(t/4), cos(t/4) (the phase of the sinusoidal nominal) |
 
 The obstacle block (m = ``num_obstacles``) is there by default only where the task has static
 obstacles (the crowd's pillars: fixed in the world, so a translation-invariant observation
@@ -20,7 +21,10 @@ could not see them otherwise); elsewhere m = 0 and the observation is the 26 ent
 ``multi_robot_v0``.  An obstacle's surface distance is ``‖c − p‖ − (radius + R/2)``, the gap
 between the robot's disc and the obstacle (0 at contact; what its collision leaf keeps
 positive), and "nearest" means smallest surface distance.  Fewer than k other robots or m
-obstacles are padded with zeros and ``present = 0``.
+obstacles are padded with zeros and ``present = 0``.  With obstacles (m > 0) two entries
+give the unit direction in which the agent's own goal distance falls fastest
+(``task.goal_directions``): in the crowd, the way around the pillars' disc; without
+obstacles it would repeat the goal offset's direction and is left out.
 
 The reward of agent i is ``progress · (d_prev,i − d_i) − time_cost + team_shaping +
 success_bonus · team_success``: its own progress (``d_i`` as the single env's reward
@@ -87,7 +91,7 @@ def view_sizes(task, num_neighbours=NUM_NEIGHBOURS, num_obstacles=None) -> tuple
 
 def observation_size(k: int, m: int = 0) -> int:
     """Entries of one agent's observation with ``k`` neighbours and ``m`` obstacles."""
-    return 4 + NEIGHBOUR_SIZE * k + OBSTACLE_SIZE * m + 2
+    return 4 + NEIGHBOUR_SIZE * k + OBSTACLE_SIZE * m + (2 if m else 0) + 2
 
 
 def agent_observations(core, k: int, index=None, m: int = 0) -> np.ndarray:
@@ -101,7 +105,10 @@ def agent_observations(core, k: int, index=None, m: int = 0) -> np.ndarray:
     own_p = p[:, robots]
     own = np.concatenate([task.goal[index] - own_p, v[:, robots]], axis=2)
     time = np.broadcast_to(core.time_features(core.t[index])[:, None, :], (n, A, 2))
-    blocks = [own, neighbour_block(p, v, robots, k), obstacle_block(task, own_p, m), time]
+    blocks = [own, neighbour_block(p, v, robots, k), obstacle_block(task, own_p, m)]
+    if m:  # the way around the obstacles (without any: the goal offset's direction)
+        blocks.append(task.goal_directions(core.q[index]))
+    blocks.append(time)
     return np.concatenate(blocks, axis=2).astype(np.float32)
 
 

@@ -206,6 +206,21 @@ class Task(ABC):
         """Mean of ``goal_distances`` over the goal blocks, ``(B,)``."""
         return self.goal_distances(q).mean(axis=1)
 
+    def goal_directions(self, q: np.ndarray, step: float = 1e-6) -> np.ndarray:
+        """The unit direction ``(B, G, 2)`` in which each goal block's ``goal_distances``
+        falls fastest as its robot moves: the straight way to the goal, or, where the
+        distance goes around obstacles, the way around them.  Central differences of
+        ``goal_distances`` over ``step`` (task units), moving every goal robot at once (a
+        block's distance depends on its own robot only); zero where the distance is flat."""
+        columns = 2 * np.asarray(self.goal_robots)
+        grad = np.empty((len(q), self.num_goals, 2))
+        for axis in (0, 1):
+            dq = np.zeros(q.shape[1])
+            dq[columns + axis] = step
+            grad[..., axis] = self.goal_distances(q + dq) - self.goal_distances(q - dq)
+        norm = np.linalg.norm(grad, axis=2, keepdims=True)
+        return -grad / np.where(norm > 0, norm, 1.0)
+
     def step(self, q, qd, t, action=None, lyapunov=None) -> StepResult:
         """One control period of every instance; ``action`` ``(B, G, 2)`` held over it.
 
