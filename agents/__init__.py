@@ -6,7 +6,7 @@ agent is a built-in nominal with zero action, a trained agent is an SB3 policy w
 ``VecNormalize`` statistics it was trained with.
 """
 
-from .base import Agent, RandomAgent, ScriptedAgent, scripted
+from .base import PATH_STEER, Agent, PathSteerAgent, RandomAgent, ScriptedAgent, scripted
 from .decentralized import DecentralizedAgent, is_decentralized, load_decentralized
 from .sb3 import SB3Agent, load_agent, pretrained_path
 
@@ -15,6 +15,8 @@ __all__ = [
     "is_decentralized",
     "load_decentralized",
     "Agent",
+    "PATH_STEER",
+    "PathSteerAgent",
     "RandomAgent",
     "SB3Agent",
     "ScriptedAgent",

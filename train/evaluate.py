@@ -6,7 +6,9 @@
 
 Controllers: ``pretrained`` (the shipped PPO agent, projected: RMPflow-CLF), ``gds``,
 ``potential``, ``spiral``, ``sinusoidal`` (zero action over that nominal: the paper's
-controllers), ``random`` (uniform actions over the potential nominal, projected), the unsafe
+controllers), ``random`` (uniform actions over the potential nominal, projected),
+``path-steer`` (a planner heuristic that steers along the way around the obstacles, in the
+cluttered and crowd presets; ``agents.PathSteerAgent``), the unsafe
 baselines ``ppo-residual`` (the same learnable form on the damped gds base, unprojected: what
 a practitioner would train), ``ppo-lagrangian`` (that env trained with PPO-Lagrangian on the
 safe-RL cost), ``cbf-filter`` (the residual agent's acceleration through a CBF-QP over every
@@ -54,7 +56,12 @@ FILTERED = ("cbf-filter",)
 BARRIER = ("uni-barrier",)
 #: one shared per-robot policy (``agents.decentralized``), at any ``--num-robots``
 DECENTRALIZED = ("decentralized",)
-CONTROLLERS = tuple(TRAINED) + SCRIPTED + QP_CONTROLLERS + FILTERED + BARRIER + DECENTRALIZED
+#: a hand-designed heuristic that steers along the way around the obstacles (the cluttered
+#: and crowd presets only; ``agents.PathSteerAgent``)
+PLANNER = ("path-steer",)
+CONTROLLERS = (
+    tuple(TRAINED) + SCRIPTED + PLANNER + QP_CONTROLLERS + FILTERED + BARRIER + DECENTRALIZED
+)
 COLUMNS = (
     "controller",
     "projection",
@@ -86,8 +93,8 @@ def resolve_controller(name: str, env_id: str, seed: int):
     """``(agent, env_kwargs, layer)`` for a controller name or a saved agent's path;
     ``layer`` names the QP layer the env runs under (a QP-CLF kind, ``"cbf-filter"``,
     ``"uni-barrier"``) or is ``None``."""
-    if name in SCRIPTED:
-        agent = scripted(name, seed)
+    if name in SCRIPTED + PLANNER:
+        agent = scripted(name, seed, env_id)
         return agent, dict(agent.env_kwargs, projection=True), None
     if name in QP_CONTROLLERS:
         return scripted("potential"), {"nominal": "potential", "projection": False}, name

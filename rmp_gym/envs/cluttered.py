@@ -104,6 +104,13 @@ class ClutteredCore(TaskCore):
         d_prev, d = self.path_distance(q_prev), self.path_distance(q)
         return progress_and_time(self.reward_params, d_prev, d)
 
+    def path_directions(self, index=None):
+        """As ``TaskCore.path_directions``, along the path field where there is one."""
+        if self.path_distance is None:
+            return super().path_directions(index)
+        index = slice(None) if index is None else index
+        return self.path_distance.descent(self.q[index], index)[:, None]
+
     # -- observation ----------------------------------------------------------------------
     def observation_bounds(self):
         k, r = self.num_nearest, self.params.radius_range[1]
@@ -129,7 +136,7 @@ class ClutteredCore(TaskCore):
         walls = np.concatenate([q + a, a - q], axis=1)  # to the walls at −a (x, y), +a (x, y)
         path = []
         if self.path_observation:
-            path = [self.path_distance(q, index)[:, None], self.path_distance.descent(q, index)]
+            path = [self.path_distance(q, index)[:, None], self.path_directions(index)[:, 0]]
         if self.observation_frame != "world":  # x along goal − position (or ż), y to its left
             c, s = _direction(to_goal, np.array([1.0, 0.0]))
             if self.observation_frame == "velocity":  # at rest: the goal frame

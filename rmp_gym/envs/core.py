@@ -238,6 +238,12 @@ class TaskCore(ABC):
         """Per-step reward ``shaping + success_bonus · success`` (``rmp_gym.envs.reward``)."""
         return self.shaping(q_prev, q) + self.reward_params.success_bonus * success
 
+    def path_directions(self, index=None) -> np.ndarray:
+        """The unit direction ``(n, G, 2)`` in which each goal block's distance to its goal
+        falls fastest in instances ``index`` (all by default): ``task.goal_directions``."""
+        index = slice(None) if index is None else index
+        return self.task.goal_directions(self.q[index])
+
     # -- shapes ---------------------------------------------------------------------------
     @property
     def position_shape(self) -> tuple[int, ...]:
