@@ -59,43 +59,29 @@ class RandomAgent(Agent):
 
 
 #: the path-steering heuristic's env settings per env id (the envs with a way around their
-#: obstacles): its base nominal, the path field of the cluttered arena, the action scale
+#: obstacles): its base nominal, the path field of the cluttered arena, the action scale and
+#: the steering gain (``TaskCore``'s ``steer_gain``)
 PATH_STEER = {
     "rmp_gym/ClutteredGoalReaching2D-v0": {
         "nominal": "potential",
         "path_clearance": 0.3,
         "action_scale": 4.0,
+        "steer_gain": 3.0,
     },
-    "rmp_gym/MultiRobotCrowd-v0": {"nominal": "spiral", "action_scale": 2.0},
+    "rmp_gym/MultiRobotCrowd-v0": {"nominal": "spiral", "action_scale": 2.0, "steer_gain": 3.0},
 }
 
 
-class PathSteerAgent(Agent):
-    """A hand-designed planner heuristic, not one of the paper's nominals: each goal robot
-    turns its velocity towards the way around the obstacles, ``a = clip(gain · (u − (u·v̂)
-    v̂))`` with ``u`` the unit direction in which its path distance falls
-    (``TaskCore.path_directions``) and ``v̂`` its unit velocity (world-frame actions; only
-    the part across the velocity: steering, which the CLF leaves free).  It reads the env's
-    state, so ``bind`` must see the env before ``act``."""
+class PathSteerAgent(ScriptedAgent):
+    """A hand-designed planner heuristic, not one of the paper's nominals: zero action in an
+    env whose ``steer_gain`` turns each goal robot's velocity towards the way around the
+    obstacles (``TaskCore.steering``: only the part of the action across the velocity, which
+    the CLF leaves free), over the env's base nominal."""
 
-    def __init__(self, env_id: str, gain: float = 3.0):
+    def __init__(self, env_id: str):
         if env_id not in PATH_STEER:
             raise ValueError(f"path-steer has no settings for {env_id}; it has {list(PATH_STEER)}")
-        self.name, self.env_kwargs, self.gain = "path-steer", dict(PATH_STEER[env_id]), gain
-        self.core = None
-
-    def bind(self, env) -> None:
-        self.core = env.unwrapped.core
-
-    def act(self, obs, action_space):
-        core = self.core
-        u = core.path_directions()  # (B, G, 2)
-        v = core.task.positions(core.qd).reshape(len(u), -1, 2)[:, list(core.task.goal_robots)]
-        speed = np.linalg.norm(v, axis=2, keepdims=True)
-        v_hat = v / np.where(speed > 0, speed, 1.0)
-        across = u - np.sum(u * v_hat, axis=2, keepdims=True) * v_hat
-        action = np.clip(self.gain * across, -1.0, 1.0)
-        return action.reshape((len(u),) + action_space.shape).astype(np.float32)
+        self.name, self.env_kwargs = "path-steer", dict(PATH_STEER[env_id])
 
 
 def scripted(name: str, seed: int = 0, env_id: str | None = None) -> Agent:

@@ -322,6 +322,9 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
       that the reward's progress then reads.
     - ``path_observation``: append that field's value at the robot and the unit direction in
       which it falls (3 entries; needs ``path_clearance > 0``).
+    - ``steer_gain``: ``0`` (default) or the gain of the path-steering heuristic added to the
+      (world-frame) action before it is clipped (``TaskCore``; along the path field where
+      ``path_clearance > 0``, else straight at the goal).
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
     - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5).
     - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.

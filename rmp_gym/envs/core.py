@@ -25,6 +25,7 @@ from ..observations import time_features
 from ..rmp import check_nominal
 from ..robotarium.dynamics import ROBOTARIUM_INFO_KEYS, RobotariumDynamics
 from ..tasks import Task
+from .path_distance import steer_towards
 from .reward import RewardParams, progress_and_time
 from .scene import Scene
 
@@ -93,7 +94,11 @@ class TaskCore(ABC):
     max_episode_steps: truncate an instance after this many steps (the vector envs; ``None``:
     never); dynamics: ``"double_integrator"`` (the tree's state is the robots' state) or
     ``"robotarium"`` (unicycles driven through their look-ahead points, the testbed's limits
-    and checks; only where ``robotarium_profile`` is true).
+    and checks; only where ``robotarium_profile`` is true); steer_gain: ``0`` (default) or
+    the gain of a steering heuristic added to every action before it is clipped: each goal
+    robot turns its velocity towards ``path_directions`` (the way around the obstacles where
+    the task knows one; ``rmp_gym.envs.path_distance.steer_towards``), so that a policy
+    learns a correction of it and a zero action is the heuristic (``agents.PathSteerAgent``).
     """
 
     task_class: type[Task]
@@ -120,8 +125,14 @@ class TaskCore(ABC):
         reward=None,
         max_episode_steps: int | None = None,
         dynamics: str = "double_integrator",
+        steer_gain: float = 0.0,
     ):
         check_nominal(nominal)
+        if isinstance(steer_gain, bool) or not (
+            isinstance(steer_gain, int | float) and steer_gain >= 0
+        ):
+            raise ValueError(f"steer_gain must be a number ≥ 0, got {steer_gain!r}")
+        self.steer_gain = float(steer_gain)
         if dynamics not in DYNAMICS:
             raise ValueError(f"dynamics must be one of {DYNAMICS}, got {dynamics!r}")
         if dynamics == "robotarium" and not self.robotarium_profile:
@@ -243,6 +254,13 @@ class TaskCore(ABC):
         falls fastest in instances ``index`` (all by default): ``task.goal_directions``."""
         index = slice(None) if index is None else index
         return self.task.goal_directions(self.q[index])
+
+    def steering(self) -> np.ndarray:
+        """The steering heuristic's action ``(B, G, 2)`` at the current state (see the
+        class docstring's ``steer_gain``)."""
+        v = self.task.positions(self.qd).reshape(self.batch, -1, 2)
+        v = v[:, list(self.task.goal_robots)]
+        return steer_towards(self.path_directions(), v, self.steer_gain)
 
     # -- shapes ---------------------------------------------------------------------------
     @property
@@ -432,6 +450,8 @@ class TaskCore(ABC):
             raise RuntimeError("call reset() before step()")
         task = self.task
         q, qd, t, V = self.q, self.qd, self.t, self.V
+        if self.steer_gain > 0:
+            action = np.clip(self.steering() + action, -1.0, 1.0)
         if restart is not None and len(restart):
             q, qd, t, V = q.copy(), qd.copy(), t.copy(), V.copy()
             q[restart], qd[restart], V[restart] = (s[restart] for s in self.start_state)

@@ -120,3 +120,14 @@ class PathDistance:
         )
         norm = np.linalg.norm(grad, axis=1, keepdims=True)
         return -grad / np.where(norm > 0, norm, 1.0)
+
+
+def steer_towards(u: np.ndarray, v: np.ndarray, gain: float) -> np.ndarray:
+    """The steering action ``clip(gain · (u − (u·v̂) v̂), −1, 1)`` ``(..., 2)`` that turns
+    velocities ``v`` ``(..., 2)`` towards unit directions ``u`` ``(..., 2)``: only the part
+    across the velocity (which the CLF leaves free); at rest ``u`` itself (where the
+    action's gate is closed)."""
+    speed = np.linalg.norm(v, axis=-1, keepdims=True)
+    v_hat = v / np.where(speed > 0, speed, 1.0)
+    across = u - np.sum(u * v_hat, axis=-1, keepdims=True) * v_hat
+    return np.clip(gain * across, -1.0, 1.0)
