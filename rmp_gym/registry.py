@@ -27,7 +27,9 @@ class EnvRecord:
     no training); agent: the folder of the shipped agent in ``agents/pretrained`` (its
     unprojected twin is ``agent + "_unfiltered"``; ``None``: none shipped); demo: the
     controllers that the demo (``python -m train.demo``) compares on this env; test_kwargs:
-    keyword arguments that make the env small for the test suite (e.g. fewer robots).
+    keyword arguments that make the env small for the test suite (e.g. fewer robots);
+    variants: the training variants the study runs (``None``: every one of
+    ``train.ppo.VARIANTS``); eval_episodes: the held-out episodes per controller in the study.
     """
 
     id: str
@@ -39,6 +41,8 @@ class EnvRecord:
     agent: str | None = None
     demo: tuple[str, ...] = ()
     test_kwargs: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    variants: tuple[str, ...] | None = None
+    eval_episodes: int = 50
 
     def __post_init__(self):
         if not (isinstance(self.max_episode_steps, int) and self.max_episode_steps > 0):

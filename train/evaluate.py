@@ -107,7 +107,9 @@ def resolve_controller(name: str, env_id: str, seed: int):
         agent = load_decentralized(pretrained_path(env_id, name), name=name)
         return agent, dict(agent.env_kwargs), None
     if name in TRAINED:
-        agent = load_agent(pretrained_path(env_id, TRAINED[name]), name=name)
+        path = pretrained_path(env_id, TRAINED[name])
+        load = load_decentralized if is_decentralized(path) else load_agent
+        agent = load(path, name=name)
     else:
         agent = load_decentralized(name) if is_decentralized(name) else load_agent(name)
     return agent, dict(agent.env_kwargs), None

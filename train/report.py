@@ -17,7 +17,7 @@ import numpy as np
 from rmp_gym.registry import ENVS
 from rmp_gym.stats import iqm_interval
 from train.evaluate import markdown_table
-from train.study import COMPARED, QP_CONTROLLERS, QP_SOLVERS, Job, eval_path, run_name
+from train.study import QP_CONTROLLERS, QP_SOLVERS, Job, compared, eval_path, run_name
 
 #: per-run metrics aggregated across seeds, with their table headings
 SEED_METRICS = {
@@ -129,8 +129,10 @@ def summary_lines(summaries: dict[str, dict], safety: dict[str, dict], baselines
     return lines
 
 
-def env_section(out: Path, figures: Path, env_id: str, variants: list[str], seeds: int):
-    """The lines of one environment's section."""
+def env_section(
+    out: Path, figures: Path, env_id: str, variants: list[str], seeds: int, episodes: int
+):
+    """The lines of one environment's section (``episodes``: held-out, per controller)."""
     name = ENVS[env_id].name
     summaries, safety, runs, speed = {}, {}, {}, []
     for variant in variants:
@@ -155,7 +157,7 @@ def env_section(out: Path, figures: Path, env_id: str, variants: list[str], seed
                     rec.get("diverged"),
                 )
             )
-    baselines = load_rows(out, [Job("eval", env_id, c, 0) for c in COMPARED])
+    baselines = load_rows(out, [Job("eval", env_id, c, 0) for c in compared(env_id)])
     plot_training(figures / f"{name}_training_safety.png", runs)
     lines = [
         f"## {name}",
@@ -167,7 +169,7 @@ def env_section(out: Path, figures: Path, env_id: str, variants: list[str], seed
     lines += seed_table(summaries) + [
         "",
         "Hand-designed controllers and QP baselines on the "
-        "same episodes (one run each; 95 % intervals over "
+        f"same {episodes} episodes (one run each; 95 % intervals over "
         "episodes):",
         "",
         markdown_table(baselines),
@@ -223,8 +225,10 @@ def write_results(out: Path, doc: Path, envs: list[str], variants: list[str], ar
     figures.mkdir(parents=True, exist_ok=True)
     command = (
         f"python -m train.study --out {out} --doc {doc} --seeds {args.seeds} "
-        f"--episodes {args.episodes} --eval-seed {args.eval_seed}"
+        f"--eval-seed {args.eval_seed}"
     )
+    if args.episodes:
+        command += f" --episodes {args.episodes}"
     if args.timesteps:
         command += f" --timesteps {args.timesteps}"
     lines = [
@@ -234,8 +238,9 @@ def write_results(out: Path, doc: Path, envs: list[str], variants: list[str], ar
         "",
         f"```bash\n{command}\n```",
         "",
-        f"Every controller meets the same {args.episodes} held-out episodes (seed "
-        f"{args.eval_seed}). Rates carry Wilson intervals and means bootstrap intervals over "
+        "Within an environment every controller meets the same held-out episodes (seed "
+        f"{args.eval_seed}; how many: in each section). Rates carry Wilson intervals and "
+        "means bootstrap intervals over "
         "episodes; across training seeds, the interquartile mean with a stratified bootstrap "
         "interval. EpCost is the safe-RL cost per episode: 1 per step whose clearance came "
         "within the env's near-miss margin plus 1 per step where V rose past "
@@ -244,7 +249,8 @@ def write_results(out: Path, doc: Path, envs: list[str], variants: list[str], ar
         "",
     ]
     for env_id in envs:
-        lines += env_section(out, figures, env_id, variants, args.seeds)
+        episodes = args.episodes or ENVS[env_id].eval_episodes
+        lines += env_section(out, figures, env_id, variants, args.seeds, episodes)
     lines += backend_section(out, envs[0])
     doc.write_text("\n".join(lines) + "\n")
     print(f"wrote {doc}")

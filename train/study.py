@@ -71,6 +71,14 @@ class Job:
         return f"{ENVS[self.env_id].name}_{name}{solver}_s{self.seed}"
 
 
+def compared(env_id: str) -> tuple[str, ...]:
+    """The hand-designed controllers and baselines evaluated on ``env_id``: ``COMPARED``, and
+    the path-steering heuristic where it has settings (``agents.PATH_STEER``)."""
+    from agents import PATH_STEER
+
+    return COMPARED + (("path-steer",) if env_id in PATH_STEER else ())
+
+
 def run_name(env_id: str, variant: str, seed: int) -> str:
     """The run folder name of a trained variant."""
     return f"{ENVS[env_id].name}_{variant}_s{seed}"
@@ -98,18 +106,24 @@ def train_job(job: Job, timesteps: int | None) -> dict[str, bytes]:
     cfg = load_config(CONFIGS / record.config)
     if timesteps:
         cfg["total_timesteps"] = int(timesteps)
+    config_path = f"train/configs/{record.config}"
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / run_name(job.env_id, job.name, job.seed)
         try:
-            train(
-                cfg,
-                job.seed,
-                folder,
-                job.env_id,
-                variant=job.name,
-                progress_bar=False,
-                config_path=f"train/configs/{record.config}",
-            )
+            if "num_teams" in cfg:  # one parameter-shared policy per robot (train.marl)
+                from train.marl import train as train_shared
+
+                train_shared(cfg, job.seed, folder, config_path)
+            else:
+                train(
+                    cfg,
+                    job.seed,
+                    folder,
+                    job.env_id,
+                    variant=job.name,
+                    progress_bar=False,
+                    config_path=config_path,
+                )
         except (ValueError, RuntimeError) as err:  # PPO's parameters became NaN, say
             if job.name == "projected":
                 raise
@@ -147,8 +161,9 @@ def keep_last_checkpoint(folder: Path, err: Exception) -> None:
     (folder / "agent.json").write_text(json.dumps(record, indent=2))
 
 
-def run_job(job: Job, out: str, timesteps: int | None, episodes: int, eval_seed: int):
-    """Run one job (on whichever machine Ray chose); returns ``(job, result)``."""
+def run_job(job: Job, out: str, timesteps: int | None, episodes: int | None, eval_seed: int):
+    """Run one job (on whichever machine Ray chose); returns ``(job, result)``.
+    ``episodes``: held-out episodes per evaluation (``None``: the env record's)."""
     import numpy as np
     import torch
 
@@ -156,6 +171,7 @@ def run_job(job: Job, out: str, timesteps: int | None, episodes: int, eval_seed:
     np.seterr(all="ignore")  # uncertified runs may overflow; their divergence is reported
     if job.kind == "train":
         return job, train_job(job, timesteps)
+    episodes = ENVS[job.env_id].eval_episodes if episodes is None else episodes
     return job, eval_job(job, Path(out), episodes, eval_seed)
 
 
@@ -185,16 +201,24 @@ def done(job: Job, out: Path) -> bool:
     return eval_path(out, job).exists()
 
 
+def env_variants(env_id: str, variants: list[str]) -> list[str]:
+    """The variants of ``variants`` that the study trains for ``env_id`` (its record's)."""
+    chosen = ENVS[env_id].variants
+    return [v for v in variants if chosen is None or v in chosen]
+
+
 def plan(envs: list[str], variants: list[str], seeds: int) -> tuple[list[Job], list[Job]]:
     """The training jobs and the evaluation jobs of the study."""
-    trains = [Job("train", e, v, s) for e in envs for v in variants for s in range(seeds)]
+    trains = [
+        Job("train", e, v, s) for e in envs for v in env_variants(e, variants) for s in range(seeds)
+    ]
     evals = [Job("eval", j.env_id, run_name(j.env_id, j.name, j.seed), j.seed) for j in trains]
     evals += [
         Job("eval", j.env_id, run_name(j.env_id, j.name, j.seed), j.seed, filtered=True)
         for j in trains
         if j.name == "residual"
     ]
-    evals += [Job("eval", e, c, 0) for e in envs for c in COMPARED]
+    evals += [Job("eval", e, c, 0) for e in envs for c in compared(e)]
     # the QP baselines with the other backends, on the first env (docs/results.md compares)
     evals += [Job("eval", envs[0], c, 0, solver=b) for c in QP_CONTROLLERS for b in QP_SOLVERS[1:]]
     return trains, evals
@@ -252,7 +276,9 @@ def main(argv=None):
     ap.add_argument("--envs", default="", help="comma-separated ids or short names (default all)")
     ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated variants")
     ap.add_argument("--timesteps", type=int, default=None, help="override total_timesteps")
-    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument(
+        "--episodes", type=int, default=None, help="per evaluation (default: the env record's)"
+    )
     ap.add_argument("--eval-seed", type=int, default=777_000)
     ap.add_argument("--address", default=None, help="Ray cluster address (default: local)")
     ap.add_argument("--ship", action="store_true", help="ship the seed-0 runs as pretrained")
