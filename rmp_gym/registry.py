@@ -161,10 +161,14 @@ for _record in (
         env="rmp_gym.envs.cluttered:ClutteredGoalReaching2DEnv",
         vector_env="rmp_gym.envs.cluttered:ClutteredGoalReaching2DVectorEnv",
         max_episode_steps=1200,  # 60 s at dt = 0.05 (docs/cluttered.md: failures are traps)
-        # no config or agent yet: PPO does not beat the nominals here so far (docs/cluttered.md;
-        # train it with python -m train.ppo --config train/configs/cluttered.toml)
+        config="cluttered.toml",
+        agent="cluttered",
         demo=("gds", "potential", "spiral", "random"),
         test_kwargs={"num_obstacles": 3},
+        # the projected agent over 5 seeds (the unsafe baselines' trainings are not run here
+        # yet); 300 episodes, so that a 10-point gap stands out of the intervals
+        variants=("projected",),
+        eval_episodes=300,
     ),
 ):
     ENVS[_record.id] = _record
