@@ -185,3 +185,22 @@ def test_ray_study_runs_resumes_and_writes_the_results(tmp_path, capsys):
         assert "jobs already done" in out and "[1/" not in out
     finally:
         ray.shutdown()
+
+
+def test_study_plan_follows_each_records_variants_and_compared():
+    """An env whose record names its variants trains only those; path-steer is evaluated
+    where it has settings; a train.marl config is recognised by its ``num_teams``."""
+    from train import study
+    from train.ppo import load_config
+
+    envs = ["rmp_gym/GoalReaching2D-v0", "rmp_gym/ClutteredGoalReaching2D-v0"]
+    trains, evals = study.plan(envs, ["projected", "residual"], 2)
+    trained = {(j.env_id, j.name) for j in trains}
+    assert ("rmp_gym/GoalReaching2D-v0", "residual") in trained
+    assert ("rmp_gym/ClutteredGoalReaching2D-v0", "residual") not in trained
+    assert ("rmp_gym/ClutteredGoalReaching2D-v0", "projected") in trained
+    evaluated = {(j.env_id, j.name) for j in evals}
+    assert ("rmp_gym/ClutteredGoalReaching2D-v0", "path-steer") in evaluated
+    assert ("rmp_gym/GoalReaching2D-v0", "path-steer") not in evaluated
+    assert "num_teams" in load_config(study.CONFIGS / "crowd_decentralized.toml")
+    assert "num_teams" not in load_config(study.CONFIGS / "cluttered.toml")
