@@ -163,7 +163,7 @@ for _record in (
         max_episode_steps=1200,  # 60 s at dt = 0.05 (docs/cluttered.md: failures are traps)
         config="cluttered.toml",
         agent="cluttered",
-        demo=("gds", "potential", "spiral", "random"),
+        demo=("pretrained", "path-steer", "gds", "potential", "spiral", "random"),
         test_kwargs={"num_obstacles": 3},
         # the projected agent over 5 seeds (the unsafe baselines' trainings are not run here
         # yet); 300 episodes, so that a 10-point gap stands out of the intervals

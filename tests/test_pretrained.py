@@ -5,6 +5,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from agents import pretrained_path  # noqa: E402
+from rmp_gym.registry import ENVS  # noqa: E402
 from train.evaluate import evaluate_controller  # noqa: E402
 
 HELD_OUT = 31_337  # no training or evaluation run of the study uses this seed
@@ -15,12 +16,15 @@ CASES = [
     ("rmp_gym/GoalReaching2D-v0", 24, 0.9),
     ("rmp_gym/MultiRobotGoalReaching-v0", 6, 0.8),
     ("rmp_gym/FormationPreservation-v0", 6, 0.8),
+    # 0.875 on these 24 episodes (the potential nominal: 0.71), commit of this line
+    ("rmp_gym/ClutteredGoalReaching2D-v0", 24, 0.75),
 ]
+ALL_VARIANTS = ("projected", "unfiltered", "residual", "lagrangian")
 
 
 @pytest.mark.parametrize("env_id,episodes,least", CASES)
 def test_shipped_agent_is_safe_and_beats_gds(env_id, episodes, least):
-    for variant in ("projected", "unfiltered", "residual", "lagrangian"):
+    for variant in ENVS[env_id].variants or ALL_VARIANTS:
         record = pretrained_path(env_id, variant) / "agent.json"
         assert record.exists(), f"no shipped agent at {record.parent}"
     agent = evaluate_controller("pretrained", env_id, episodes, HELD_OUT)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import tempfile
 import time
@@ -183,6 +184,10 @@ def store(job: Job, result, out: Path) -> None:
         folder.mkdir(parents=True, exist_ok=True)
         for name, data in result.items():
             (folder / name).write_bytes(data)
+        record = json.loads((folder / "agent.json").read_text())
+        if record.get("command"):  # the command names the run folder, not the job's scratch one
+            record["command"] = re.sub(r"--out \S+", f"--out {folder}", record["command"])
+            (folder / "agent.json").write_text(json.dumps(record, indent=2))
     else:
         path = eval_path(out, job)
         path.parent.mkdir(parents=True, exist_ok=True)
