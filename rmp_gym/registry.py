@@ -143,9 +143,12 @@ for _record in (
         vector_env="rmp_gym.envs.multi_robot:MultiRobotGoalReachingVectorEnv",
         max_episode_steps=1200,  # 60 s at dt = 0.05 (docs/crowd.md)
         kwargs={"preset": "crowd"},
-        # no shipped agent yet (docs/crowd.md): train/configs/crowd.toml is run by hand
-        demo=("gds", "spiral"),
+        config="crowd_decentralized.toml",  # one policy shared by the robots (train.marl)
+        agent="crowd",
+        demo=("pretrained", "path-steer", "gds", "spiral"),
         test_kwargs={"num_robots": 4},
+        variants=("projected",),  # as the cluttered preset's
+        eval_episodes=300,
     ),
     EnvRecord(
         id="rmp_gym/FormationPreservation-v0",
