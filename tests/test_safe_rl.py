@@ -204,3 +204,14 @@ def test_study_plan_follows_each_records_variants_and_compared():
     assert ("rmp_gym/GoalReaching2D-v0", "path-steer") not in evaluated
     assert "num_teams" in load_config(study.CONFIGS / "crowd_decentralized.toml")
     assert "num_teams" not in load_config(study.CONFIGS / "cluttered.toml")
+
+
+def test_results_embed_the_generalization_tables_one_level_down(tmp_path):
+    from train.report import generalization_section
+
+    assert generalization_section(tmp_path / "missing.md") == []
+    source = tmp_path / "generalization.md"
+    source.write_text("# Title\n\nintro\n\n## N = 4\n\n| a |\n|---|\n| 1 |\n")
+    lines = generalization_section(source)
+    assert lines[0].startswith("## One decentralized policy")
+    assert "### N = 4" in lines and "# Title" not in lines and "| 1 |" in lines

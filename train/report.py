@@ -220,6 +220,16 @@ def backend_section(out: Path, env_id: str) -> list[str]:
     return lines + [""]
 
 
+def generalization_section(source: Path) -> list[str]:
+    """The decentralized policy at every team size: the tables of ``source`` (written by
+    ``python -m train.generalization``) under one heading, its headings one level down."""
+    if not source.exists():
+        return []
+    body = source.read_text().splitlines()[1:]  # without its title
+    body = [f"#{line}" if line.startswith("## ") else line for line in body]
+    return ["## One decentralized policy at every team size (docs/generalization.md)", *body, ""]
+
+
 def write_results(out: Path, doc: Path, envs: list[str], variants: list[str], args) -> None:
     figures = doc.parent / "figures" / "results"
     figures.mkdir(parents=True, exist_ok=True)
@@ -252,5 +262,6 @@ def write_results(out: Path, doc: Path, envs: list[str], variants: list[str], ar
         episodes = args.episodes or ENVS[env_id].eval_episodes
         lines += env_section(out, figures, env_id, variants, args.seeds, episodes)
     lines += backend_section(out, envs[0])
+    lines += generalization_section(doc.parent / "generalization.md")
     doc.write_text("\n".join(lines) + "\n")
     print(f"wrote {doc}")
