@@ -18,6 +18,8 @@ CASES = [
     ("rmp_gym/FormationPreservation-v0", 6, 0.8),
     # 0.875 on these 24 episodes (the potential nominal: 0.71), commit of this line
     ("rmp_gym/ClutteredGoalReaching2D-v0", 24, 0.75),
+    # 0.71 on these 24 episodes (the spiral: 0.67), commit of this line
+    ("rmp_gym/MultiRobotCrowd-v0", 24, 0.55),
 ]
 ALL_VARIANTS = ("projected", "unfiltered", "residual", "lagrangian")
 
@@ -33,4 +35,7 @@ def test_shipped_agent_is_safe_and_beats_gds(env_id, episodes, least):
     assert agent["success_rate"] >= least
     if "Formation" not in env_id:  # the formation agent only matches GDS (docs/results.md)
         gds = evaluate_controller("gds", env_id, episodes, HELD_OUT)
-        assert agent["mean_time_to_goal"] < gds["mean_time_to_goal"]
+        if "Crowd" in env_id:  # GDS deadlocks at the pillars: success is what differs
+            assert agent["success_rate"] > gds["success_rate"]
+        else:
+            assert agent["mean_time_to_goal"] < gds["mean_time_to_goal"]
