@@ -3,7 +3,7 @@
 ``solve_qp(P, q, G, h, solver)`` minimises ``½ xᵀPx + qᵀx`` subject to ``G x ≤ h`` with the
 backend named by ``solver``: ``"daqp"`` (dual active set, the default), ``"clarabel"``
 (interior point) or ``"osqp"`` (ADMM, run to tight tolerances).  It returns ``None`` where the
-backend reports no solution (infeasible, or failed).  docs/results.md compares the backends.
+backend reports no solution (infeasible, or failed, an exception of the backend included).  docs/results.md compares the backends.
 """
 
 from __future__ import annotations
@@ -35,12 +35,15 @@ def solve_qp(P, q, G, h, solver: str = "daqp") -> np.ndarray | None:
     check_solver(solver)
     with warnings.catch_warnings():  # infeasibility is reported by returning None
         warnings.simplefilter("ignore")
-        x = qpsolvers.solve_qp(
-            np.asarray(P, float),
-            np.asarray(q, float),
-            np.ascontiguousarray(G, float),
-            np.asarray(h, float),
-            solver=solver,
-            **_OPTIONS[solver],
-        )
+        try:
+            x = qpsolvers.solve_qp(
+                np.asarray(P, float),
+                np.asarray(q, float),
+                np.ascontiguousarray(G, float),
+                np.asarray(h, float),
+                solver=solver,
+                **_OPTIONS[solver],
+            )
+        except Exception:  # noqa: BLE001  a backend that rejects the data (OSQP's setup
+            return None  # raises on badly scaled rows near contact) failed on this QP
     return None if x is None or not np.isfinite(x).all() else np.asarray(x)

@@ -26,6 +26,22 @@ def test_infeasible_instance_is_reported():
     assert solve_clf_qp(np.zeros(2), A, b) is None
 
 
+def test_a_backend_that_raises_counts_as_a_failed_qp(monkeypatch):
+    """OSQP's setup raises on some near-contact rows; that QP is failed (``None``), not the
+    whole evaluation."""
+    import qpsolvers
+
+    from rmp_gym.qp import solve_qp
+
+    def reject(*args, **kwargs):
+        raise RuntimeError("data validation error")
+
+    monkeypatch.setattr(qpsolvers, "solve_qp", reject)
+    assert solve_qp(np.eye(2), np.zeros(2), np.array([[1.0, 0.0]]), np.array([1.0]), "osqp") is None
+    with pytest.raises(ValueError, match="unknown QP solver"):
+        solve_qp(np.eye(2), np.zeros(2), np.array([[1.0, 0.0]]), np.array([1.0]), "cvx")
+
+
 def test_slack_relaxation_splits_the_conflict():
     # ½u² + ½ρ(δ₁² + δ₂²), u − δ₁ ≤ −1, −u − δ₂ ≤ −1: by symmetry u = 0, δ = (1, 1).
     A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0])
