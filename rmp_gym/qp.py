@@ -3,7 +3,8 @@
 ``solve_qp(P, q, G, h, solver)`` minimises ``½ xᵀPx + qᵀx`` subject to ``G x ≤ h`` with the
 backend named by ``solver``: ``"daqp"`` (dual active set, the default), ``"clarabel"``
 (interior point) or ``"osqp"`` (ADMM, run to tight tolerances).  It returns ``None`` where the
-backend reports no solution (infeasible, or failed, an exception of the backend included).  docs/results.md compares the backends.
+backend reports no solution (infeasible, or failed; an exception of the backend included).
+docs/results.md compares the backends.
 """
 
 from __future__ import annotations
