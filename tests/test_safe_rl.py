@@ -215,3 +215,21 @@ def test_results_embed_the_generalization_tables_one_level_down(tmp_path):
     lines = generalization_section(source)
     assert lines[0].startswith("## One decentralized policy")
     assert "### N = 4" in lines and "# Title" not in lines and "| 1 |" in lines
+
+
+def test_the_report_reads_every_seeds_evaluation_as_the_study_names_it(tmp_path):
+    """The across-seeds rows come from each seed's own evaluation file (the study labels an
+    evaluation with its run's seed)."""
+    from train import study
+    from train.report import load_rows, run_evals
+
+    env_id = "rmp_gym/GoalReaching2D-v0"
+    trains, evals = study.plan([env_id], ["projected"], 3)
+    for job in evals:
+        if job.name.endswith(tuple(f"_s{s}" for s in range(3))) and not job.filtered:
+            path = study.eval_path(tmp_path, job)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({"controller": job.name, "seed": job.seed}))
+    trained = [(s, tmp_path / study.run_name(env_id, "projected", s)) for s in range(3)]
+    rows = load_rows(tmp_path, run_evals(env_id, trained))
+    assert sorted(r["seed"] for r in rows) == [0, 1, 2]

@@ -129,6 +129,11 @@ def summary_lines(summaries: dict[str, dict], safety: dict[str, dict], baselines
     return lines
 
 
+def run_evals(env_id: str, trained: list[tuple[int, Path]], filtered=False) -> list[Job]:
+    """The evaluation jobs of trained runs ``(seed, folder)``, as ``plan`` names them."""
+    return [Job("eval", env_id, f.name, s, filtered=filtered) for s, f in trained]
+
+
 def env_section(
     out: Path, figures: Path, env_id: str, variants: list[str], seeds: int, episodes: int
 ):
@@ -136,13 +141,14 @@ def env_section(
     name = ENVS[env_id].name
     summaries, safety, runs, speed = {}, {}, {}, []
     for variant in variants:
-        folders = [out / run_name(env_id, variant, s) for s in range(seeds)]
-        folders = [f for f in folders if (f / "agent.json").exists()]
-        rows = load_rows(out, [Job("eval", env_id, f.name, 0) for f in folders])
+        trained = [(s, out / run_name(env_id, variant, s)) for s in range(seeds)]
+        trained = [(s, f) for s, f in trained if (f / "agent.json").exists()]
+        folders = [f for _, f in trained]
+        rows = load_rows(out, run_evals(env_id, trained))
         if rows:
             summaries[LABELS.get(variant, variant)] = across_seeds(rows)
         if variant == "residual":
-            cbf = load_rows(out, [Job("eval", env_id, f.name, 0, filtered=True) for f in folders])
+            cbf = load_rows(out, run_evals(env_id, trained, filtered=True))
             if cbf:
                 summaries[LABELS["cbf"]] = across_seeds(cbf)
         safety[variant], runs[LABELS.get(variant, variant)] = training_safety(folders), folders
@@ -155,6 +161,7 @@ def env_section(
                     rec.get("wall_clock_s"),
                     rec.get("steps_per_s"),
                     rec.get("diverged"),
+                    rec.get("kind"),
                 )
             )
     baselines = load_rows(out, [Job("eval", env_id, c, 0) for c in compared(env_id)])
@@ -181,6 +188,8 @@ def env_section(
         "|---|---|---|---|---|---|",
     ]
     for variant, t in safety.items():
+        if not t["runs"]:
+            continue
         lines.append(
             f"| {variant} | {t['runs']} | {t['steps']} | {t['collisions']} | "
             f"{t['v_rises']} | {t['cost']:.0f} |"
@@ -192,8 +201,10 @@ def env_section(
         "| run | steps | wall-clock (s) | env-steps/s incl. learning | note |",
         "|---|---|---|---|---|",
     ]
-    for run, steps, wall, sps, diverged in speed:
+    for run, steps, wall, sps, diverged, kind in speed:
         note = f"diverged: {diverged}" if diverged else ""
+        if kind == "decentralized":  # train.marl counts every robot's step
+            note = "robot-steps (one per robot and env step)"
         lines.append(f"| {run} | {steps} | {wall} | {sps} | {note} |")
     lines += ["", "What this shows:", "", *summary_lines(summaries, safety, baselines), ""]
     return lines
