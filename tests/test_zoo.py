@@ -33,17 +33,26 @@ def call(expr: str):
     return {k.arg: ast.literal_eval(k.value) for k in node.keywords}
 
 
+def config(name: str) -> dict:
+    return tomllib.loads((ROOT / "train" / "configs" / name).read_text())
+
+
 def test_zoo_hyperparameters_are_the_training_configs():
     zoo = yaml.safe_load(HYPERPARAMS.read_text())
-    trained = {r.id for r in ENVS.values() if r.config}
+    configs = {r.id: config(r.config) for r in ENVS.values() if r.config}
+    # train.marl's configs (num_teams: one policy over every robot's slot) have no RL Zoo form
+    trained = {i for i, cfg in configs.items() if "num_teams" not in cfg}
     assert set(zoo) == trained
     for env_id in trained:
-        cfg = tomllib.loads((ROOT / "train" / "configs" / ENVS[env_id].config).read_text())
+        cfg = configs[env_id]
         z = dict(zoo[env_id])
         assert z.pop("n_envs") == cfg["num_envs"]
         assert z.pop("n_timesteps") == cfg["total_timesteps"]
         assert z.pop("policy") == "MlpPolicy"
-        assert z.pop("env_kwargs") == cfg["env_kwargs"]
+        horizon = (
+            {"max_episode_steps": cfg["max_episode_steps"]} if "max_episode_steps" in cfg else {}
+        )
+        assert z.pop("env_kwargs") == {**cfg["env_kwargs"], **horizon}  # gym.make's time limit
         assert call(z.pop("normalize")) == cfg["normalize"]
         ppo = dict(cfg["ppo"])
         assert call(z.pop("policy_kwargs")) == {
