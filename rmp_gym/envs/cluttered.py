@@ -8,7 +8,7 @@ import numpy as np
 
 from ..tasks import ClutteredGoalReaching2D, ClutteredParams
 from .base import RMPEnv, RMPVectorEnv
-from .core import RESET_OPTIONS, TaskCore
+from .core import RESET_OPTIONS, TaskCore, positive_number
 from .path_distance import PathDistance
 from .reward import progress_and_time
 from .scene import Scene
@@ -72,10 +72,7 @@ class ClutteredCore(TaskCore):
     ):
         self.action_frame = _choice("action_frame", action_frame, ACTION_FRAMES)
         self.observation_frame = _choice("observation_frame", observation_frame, OBSERVATION_FRAMES)
-        if isinstance(path_clearance, bool) or not (
-            isinstance(path_clearance, int | float) and path_clearance >= 0
-        ):
-            raise ValueError(f"path_clearance must be a number ≥ 0, got {path_clearance!r}")
+        path_clearance = positive_number("path_clearance", path_clearance, zero=True)
         if path_observation and not path_clearance > 0:
             raise ValueError("path_observation needs a path_clearance > 0 (the path field)")
         self.path_observation = bool(path_observation)

@@ -64,13 +64,15 @@ RESET_OPTIONS = ("start", "start_velocity", "goal")
 DYNAMICS = ("double_integrator", "robotarium")
 
 
-def positive_number(name: str, value) -> float:
-    """``value`` as a float if it is a finite real number > 0, else ``ValueError``."""
+def positive_number(name: str, value, *, zero: bool = False) -> float:
+    """``value`` as a float if it is a finite real number > 0 (≥ 0 with ``zero``), else
+    ``ValueError``."""
+    kind = "a number ≥ 0" if zero else "a positive number"
     if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
+        raise ValueError(f"{name} must be {kind}, got {value!r}")
     value = float(value)
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    if not (np.isfinite(value) and (value >= 0 if zero else value > 0)):
+        raise ValueError(f"{name} must be {kind}, got {value!r}")
     return value
 
 
@@ -128,11 +130,7 @@ class TaskCore(ABC):
         steer_gain: float = 0.0,
     ):
         check_nominal(nominal)
-        if isinstance(steer_gain, bool) or not (
-            isinstance(steer_gain, int | float) and steer_gain >= 0
-        ):
-            raise ValueError(f"steer_gain must be a number ≥ 0, got {steer_gain!r}")
-        self.steer_gain = float(steer_gain)
+        self.steer_gain = positive_number("steer_gain", steer_gain, zero=True)
         if dynamics not in DYNAMICS:
             raise ValueError(f"dynamics must be one of {DYNAMICS}, got {dynamics!r}")
         if dynamics == "robotarium" and not self.robotarium_profile:
