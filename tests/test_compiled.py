@@ -315,3 +315,102 @@ def test_goals_that_do_not_broadcast_raise_instead_of_reading_past_them():
         tree.evaluate(np.ones((5, 2)), np.ones((5, 2)))
     with pytest.raises(ValueError, match="broadcast"):
         tree.lyapunov(np.ones((5, 2)), np.ones((5, 2)))
+
+
+def simulator_pair(tree, clearance, B):
+    """A simulator of ``tree`` on the compiled path and one of the same tree on numpy."""
+    from rmp_gym.sim import Simulator
+
+    assert tree.program({}, B) is not None, "the tree should have a compiled substep"
+    return Simulator(tree, 0.1, clearance), Simulator(numpy_tree(tree), 0.1, clearance)
+
+
+def compare_steps(tree, clearance, q, qd, t, actions):
+    """One control period on both paths: every field of the StepResult agrees."""
+    fast, ref = simulator_pair(tree, clearance, len(q))
+    got = fast.step(q, qd, t, actions)
+    with numpy_path():
+        want = ref.step(q, qd, t, actions)
+    for key in ("q", "qd", "t", "lyapunov_before", "lyapunov_after", "bound_integral"):
+        close(getattr(got, key), getattr(want, key), key)
+    close(got.min_clearance, want.min_clearance, "min_clearance")
+    np.testing.assert_array_equal(got.substeps, want.substeps)
+    np.testing.assert_array_equal(got.depth_limit_hit, want.depth_limit_hit)
+    return got
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    B=st.sampled_from([1, 5]),
+    nominal=st.sampled_from(NOMINALS),
+    projection=st.booleans(),
+    per_instance=st.booleans(),
+)
+def test_the_compiled_substep_is_the_numpy_substep_2d(seed, B, nominal, projection, per_instance):
+    """RK4 stages, V at the end, step control and the clearance on the interpolant."""
+    rng = np.random.default_rng(seed)
+    options = dict(nominal=nominal, projection=projection)
+    tree = tree_2d(rng, B, options, per_instance, 1.0, "quadratic")
+    center = tree.root.edges[1][0].center
+
+    def clearance(x):
+        c = np.broadcast_to(center, (B, 2))
+        c = np.tile(c, (len(x) // B, 1))
+        return np.linalg.norm(x - c, axis=1) - 1.0
+
+    q = rng.uniform(1.3, 4, (B, 2)) * rng.choice([-1, 1], (B, 2))
+    qd = rng.uniform(-3, 3, (B, 2))
+    actions = {"goal": rng.uniform(-1, 1, (B, 1, 2))}
+    compare_steps(tree, clearance, q, qd, rng.uniform(0, 20, B), actions)
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), N=st.sampled_from([3, 10]), B=st.sampled_from([1, 4]))
+def test_the_compiled_substep_is_the_numpy_substep_for_teams(seed, N, B):
+    rng = np.random.default_rng(seed)
+    tree = team_tree(rng, N, True, "quadratic", 1.0)
+    th = 2 * np.pi * np.arange(N) / N
+    q = (6.0 * np.stack([np.cos(th), np.sin(th)], 1)).reshape(-1)
+    q = q + 0.2 * rng.standard_normal((B, 2 * N))
+    qd = 2.0 * rng.standard_normal((B, 2 * N))
+    compare_steps(tree, None, q, qd, 0.0, {"goal": rng.uniform(-1, 1, (B, N, 2))})
+
+
+def test_a_substep_that_leaves_the_finite_numbers_stays_put_on_both_paths():
+    """An instance whose start is the obstacle's centre (resolve undefined) is rolled back,
+    with bound 0, on the compiled path as on numpy; the clearance is asked at the same
+    points of the interpolant."""
+    from rmp_gym.sim import integrator
+
+    rng = np.random.default_rng(3)
+    tree = tree_2d(rng, 3, dict(nominal="spiral"), False, 1.0, "quadratic")
+    q = rng.uniform(2, 4, (3, 2))
+    q[1] = tree.root.edges[1][0].center
+    qd = rng.uniform(-1, 1, (3, 2))
+    t = np.zeros(3)
+    asked = []
+
+    def clearance(x):
+        asked.append(x.copy())
+        return x.sum(axis=1)
+
+    got = integrator._substep(tree, clearance, q, qd, t, 0.05, {}, None)
+    with numpy_path(), np.errstate(all="ignore"):
+        want = integrator._substep(numpy_tree(tree), clearance, q, qd, t, 0.05, {}, None)
+    np.testing.assert_array_equal(got[4], want[4])
+    assert got[4].tolist() == [False, True, False]
+    for i, what in enumerate(("q1", "qd1", "bound", "V1", "lost", "clearance")):
+        close(got[i], want[i], what)
+    close(asked[0], asked[1], "the clearance's sample points")
+
+
+def test_a_tree_listing_a_distance_edge_first_agrees_to_round_off():
+    """The substep kernel adds block edges before distance edges; another order is a
+    different sum of the same terms."""
+    rng = np.random.default_rng(5)
+    tree = tree_2d(rng, 4, dict(nominal="sinusoidal"), True, 1.0, "exponential")
+    tree = RMPTree(Node(tree.root.edges[::-1]), 2)
+    q = rng.uniform(2, 4, (4, 2))
+    qd = rng.uniform(-1, 1, (4, 2))
+    compare_steps(tree, None, q, qd, rng.uniform(0, 9, 4), {"goal": rng.uniform(-1, 1, (4, 2))})

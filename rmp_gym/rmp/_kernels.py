@@ -453,3 +453,50 @@ def cholesky_solve(L, F):
     for b in range(B):
         _substitute(L[b], F[b], a[b])
     return a
+
+
+@njit(cache=True, error_model="numpy")
+def tree_stage(x, xd, t, blocks, distances, tol):
+    """The root acceleration ``a (B, n)`` and the certified rate ``bound (B,)`` of a whole
+    compiled tree at ``x, xd (B, n)``, time ``t (1 or B,)`` s, as ``RMPTree.evaluate`` with
+    ``strict=False`` (NaN where resolve is undefined), for ``n ≤ 64``.
+
+    ``blocks``: per block edge ``(idx, goal, act, kind, p, flags, d)`` (see ``block_edge``);
+    ``distances``: per distance edge ``(pi, pj, centre, dim, circle, offset, scale, kind, p)``
+    (see ``distance_edge``); ``tol``: resolve's pivot tolerance.
+    """
+    B, n = x.shape
+    F = np.zeros((B, n))
+    MM = np.zeros((B, n, n))
+    bound = np.zeros(B)
+    for edge in blocks:
+        idx, goal, act, kind, p, flags, d = edge
+        K = idx.shape[0] // d
+        vec, M = np.empty((5, B, K, d)), np.empty((B, K, d, d))
+        blk, tot = np.empty((4, B, K)), np.empty((2, B))
+        block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot)
+        bound += tot[1]
+    for edge in distances:
+        pi, pj, center, dim, circle, offset, scale, kind, p = edge
+        out, vdot = np.empty((6, B, pi.shape[0])), np.empty(B)
+        distance_edge(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p, F, MM, out, vdot)
+        bound += vdot
+    a, ok, failed = resolve(F, MM, tol)
+    if failed:
+        for b in range(B):
+            if not ok[b]:
+                a[b, :] = np.nan
+    return a, bound
+
+
+@njit(cache=True, error_model="numpy")
+def tree_potential(x, xd, blocks, distances, gl_x, gl_w):
+    """``V (B,)`` of a whole compiled tree at ``x, xd (B, n)`` (edges as ``tree_stage``)."""
+    V = np.zeros(x.shape[0])
+    for edge in blocks:
+        idx, goal, _, kind, p, _, d = edge
+        V += block_potential(x, xd, idx, goal, d, kind, p, gl_x, gl_w)
+    for edge in distances:
+        pi, pj, center, dim, circle, offset, scale, kind, p = edge
+        V += distance_potential(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p)
+    return V

@@ -122,20 +122,32 @@ class BlockEdge:
             ]
         return np.array(p), np.array(flags, dtype=np.int64)
 
+    def action(self, action, B: int) -> np.ndarray:
+        """The leaf's action as the kernels take it: ``(B, K·d)``, or ``(0, 0)`` for none;
+        ``ValueError`` for an action of a GDS leaf or of the wrong size."""
+        if action is None:
+            return _NO_ACTION
+        if not self.clf:
+            raise ValueError(f"leaf '{self.leaf.name}' is a GDS leaf and takes no action")
+        act = np.ascontiguousarray(np.asarray(action, dtype=float).reshape(B, -1))
+        if act.shape[1] != len(self.idx):
+            raise ValueError(
+                f"action of leaf '{self.leaf.name}' has {act.shape[1]} entries per "
+                f"instance, expected {len(self.idx)}"
+            )
+        return act
+
+    def program_args(self, action, B: int) -> tuple:
+        """This edge with its current goal and ``action`` as ``K.tree_stage`` takes it:
+        ``(idx, goal, act, kind, p, flags, d)``."""
+        goal = _writable(self._goal(self.offset.goal, B, len(self.idx)))
+        act = _writable(self.action(action, B))
+        return (self.idx, goal, act, self.kind, self.params, self.flags, self.leaf.dim)
+
     def evaluate(self, q, qd, t, action, F, MM) -> LeafEval:
         """The leaf's ``LeafEval``; adds the pullback into ``F (B, n)``, ``MM (B, n, n)``."""
         B, d = q.shape[0], self.leaf.dim
-        if action is None:
-            act = _NO_ACTION
-        elif not self.clf:
-            raise ValueError(f"leaf '{self.leaf.name}' is a GDS leaf and takes no action")
-        else:
-            act = np.ascontiguousarray(np.asarray(action, dtype=float).reshape(B, -1))
-            if act.shape[1] != len(self.idx):
-                raise ValueError(
-                    f"action of leaf '{self.leaf.name}' has {act.shape[1]} entries per "
-                    f"instance, expected {len(self.idx)}"
-                )
+        act = self.action(action, B)
         goal = self._goal(self.offset.goal, B, len(self.idx))
         Kb = len(self.idx) // d
         vec, M = np.empty((5, B, Kb, d)), np.empty((B, Kb, d, d))
@@ -206,10 +218,26 @@ class DistanceEdge:
             center = self._center
         return (self.pi, self.pj, center, self.map.dim, self.circle, self.offset, self.scale)
 
+    def program_args(self, action, B: int) -> tuple:
+        """This edge as ``K.tree_stage`` takes it: ``(pi, pj, centre, dim, circle, offset,
+        scale, kind, p)``."""
+        _no_action(self.leaf, action)
+        pi, pj, center, dim, circle, offset, scale = self._args(B)
+        return (
+            pi,
+            pj,
+            _writable(center),
+            dim,
+            circle,
+            offset,
+            float(scale),
+            self.kind,
+            self.params,
+        )
+
     def evaluate(self, q, qd, t, action, F, MM) -> LeafEval:
         """The leaf's ``LeafEval``; adds the pullback into ``F (B, n)``, ``MM (B, n, n)``."""
-        if action is not None:
-            raise ValueError(f"leaf '{self.leaf.name}' is a GDS leaf and takes no action")
+        _no_action(self.leaf, action)
         B, P = q.shape[0], len(self.pi)
         out, vdot = np.empty((6, B, P)), np.empty(B)
         K.distance_edge(q, qd, *self._args(B), self.kind, self.params, F, MM, out, vdot)
@@ -222,6 +250,53 @@ class DistanceEdge:
     def lyapunov(self, q, qd) -> np.ndarray:
         """The leaf's ``V = Σ_p ½ g ṡ² + Φ``, ``(B,)``."""
         return K.distance_potential(q, qd, *self._args(q.shape[0]), self.kind, self.params)
+
+
+def _writable(a: np.ndarray) -> np.ndarray:
+    """``a``, or a copy where it is read-only: the kernels' edge tuples must share one type."""
+    return a if a.flags.writeable else a.copy()
+
+
+def _no_action(leaf, action):
+    if action is not None:
+        raise ValueError(f"leaf '{leaf.name}' is a GDS leaf and takes no action")
+
+
+# Placeholders for a tree without edges of one family: numba cannot iterate an empty tuple,
+# and an edge with no blocks (no pairs) adds nothing.
+_NO_BLOCKS = (
+    np.zeros(0, dtype=np.int64),
+    np.zeros((1, 0)),
+    _NO_ACTION,
+    0,
+    np.zeros(9),
+    np.zeros(5, dtype=np.int64),
+    1,
+)
+_NO_DISTANCES = (
+    np.zeros(0, dtype=np.int64),
+    np.zeros(0, dtype=np.int64),
+    np.zeros((1, 1)),
+    1,
+    False,
+    np.zeros(0),
+    1.0,
+    0,
+    np.zeros(4),
+)
+
+
+def program(edges: list, actions: dict, names: list, B: int) -> tuple:
+    """A compiled tree's edges, with their current goals and the ``actions`` (leaf name →
+    array), as the whole-tree kernels (``K.tree_stage``, ``K.tree_potential``) take them:
+    ``(blocks, distances)``, tuples of per-edge argument tuples.  ``names`` are the edges'
+    leaf names.  The kernels add the block edges first: the shipped trees list them first,
+    so that the sums are in the order of ``RMPTree.evaluate``."""
+    blocks, distances = [], []
+    for edge, name in zip(edges, names):
+        family = blocks if isinstance(edge, BlockEdge) else distances
+        family.append(edge.program_args(actions.get(name), B))
+    return tuple(blocks) or (_NO_BLOCKS,), tuple(distances) or (_NO_DISTANCES,)
 
 
 def _edge(task_map, child):

@@ -317,6 +317,15 @@ class RMPTree:
             out[child.name] = edge.evaluate(q, qd, tt, actions.get(child.name), f, M)
         return f, M
 
+    def program(self, actions: dict, B: int) -> tuple | None:
+        """The tree with its current goals and ``actions`` (leaf name → array) as the
+        whole-tree kernels take it (``fused.program``), for a batch of ``B``; ``None`` where
+        the numpy code evaluates the tree or the root is beyond the kernels' resolve."""
+        if self._fused is None or self.dim > _SUBSTITUTION_MAX_DIM:
+            return None
+        names = [child.name for _, child in self.root.edges]
+        return fused.program(self._fused, actions, names, B)
+
     def leaf_states(self, q, qd, strict: bool = True) -> dict[str, tuple]:
         """Every leaf's pushed-forward ``(z, ż)``, each of shape ``(B, K, d)`` (``strict=False``
         accepts non-finite states)."""

@@ -17,8 +17,17 @@ from dataclasses import dataclass, fields, is_dataclass
 
 import numpy as np
 
+from ..rmp.leaves import _GL_W as GL_W
+from ..rmp.leaves import _GL_X as GL_X
+from ..rmp.tree import _PIVOT_TOL as PIVOT_TOL
 from ..rmp.tree import RMPTree, TreeEval
 from .certificate import LYAPUNOV_TOL
+
+try:  # numba is optional: without it every substep runs numpy
+    from ..rmp._kernels import tree_stage
+    from . import _kernels as _SK
+except ImportError:
+    _SK = None
 
 # Points inside a substep where the clearance is sampled on the cubic Hermite interpolant.
 _HERMITE_S = np.array([0.25, 0.5, 0.75])
@@ -182,15 +191,10 @@ class Simulator:
         Returns ``(q, qd, V, min_clearance, substeps, depth_limit_hit, bound_integral)``
         after ``h``; ``stage0`` is ``(a, bound)`` at the start if already known.
         """
-        q1, qd1, bound = self._rk4(tree, q, qd, t, h, acts, stage0)
+        q1, qd1, bound, V1, lost, clear = _substep(tree, clearance, q, qd, t, h, acts, stage0)
         # where resolve was undefined at some stage (a robot all but touching another, which
         # only an uncertified controller reaches) the substep fails: the instance stays put,
         # in contact (clearance 0), and is halved or, at the depth limit, reported
-        lost = ~(np.isfinite(q1).all(axis=1) & np.isfinite(qd1).all(axis=1))
-        if lost.any():
-            q1[lost], qd1[lost], bound[lost] = q[lost], qd[lost], 0.0
-        V1 = tree.lyapunov(q1, qd1)
-        clear = _path_clearance(clearance, q, qd, q1, qd1, h)
         clear[lost] = 0.0
         ok = (clear > 0.0) & np.isfinite(V1)
         if self.lyapunov_control:
@@ -239,6 +243,34 @@ class Simulator:
         q1 = q + h / 6.0 * (qd + 2 * k2v + 2 * k3v + k4v)
         qd1 = qd + h / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
         return q1, qd1, h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
+
+
+def _substep(tree, clearance, q, qd, t, h, acts, stage0):
+    """One RK4 substep of ``h`` s, by the compiled kernel where the tree has one, else numpy.
+
+    Returns ``(q1, qd1, bound_integral, V1, lost, clearance)`` ``(B, n)``, ``(B,)``…: the
+    state after ``h`` (an instance whose stages left the finite numbers, ``lost``, stays put
+    with bound 0), V there and the smallest clearance at the end and on the interpolant.
+    """
+    compiled = getattr(tree, "program", None)  # trees of other types have no kernel
+    program = None if _SK is None or compiled is None else compiled(acts, len(q))
+    if program is None:
+        q1, qd1, bound = Simulator._rk4(tree, q, qd, t, h, acts, stage0)
+        lost = ~(np.isfinite(q1).all(axis=1) & np.isfinite(qd1).all(axis=1))
+        if lost.any():
+            q1[lost], qd1[lost], bound[lost] = q[lost], qd[lost], 0.0
+        V1 = tree.lyapunov(q1, qd1)
+        return q1, qd1, bound, V1, lost, _path_clearance(clearance, q, qd, q1, qd1, h)
+    q, qd, t = (np.ascontiguousarray(a, dtype=float) for a in (q, qd, t))
+    if stage0 is None:
+        stage0 = tree_stage(q, qd, t, *program, PIVOT_TOL)
+    a, b = (np.ascontiguousarray(x, dtype=float) for x in stage0)
+    q1, qd1, bound, V1, lost, points = _SK.rk4_substep(
+        q, qd, t, h, a, b, *program, PIVOT_TOL, GL_X, GL_W, _HERMITE
+    )
+    if clearance is None:
+        return q1, qd1, bound, V1, lost, np.full(len(q), np.inf)
+    return q1, qd1, bound, V1, lost, clearance(points).reshape(-1, len(q)).min(axis=0)
 
 
 def _path_clearance(clearance, q0, qd0, q1, qd1, h):
