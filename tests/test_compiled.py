@@ -414,3 +414,24 @@ def test_a_tree_listing_a_distance_edge_first_agrees_to_round_off():
     q = rng.uniform(2, 4, (4, 2))
     qd = rng.uniform(-1, 1, (4, 2))
     compare_steps(tree, None, q, qd, rng.uniform(0, 9, 4), {"goal": rng.uniform(-1, 1, (4, 2))})
+
+
+@pytest.mark.parametrize(
+    "sigma, alpha", [(1.0, 1.0), (0.1, 1.0), (2.0, 20.0), (3.0, 0.1), (0.1, 50.0), (0.5, 0.5)]
+)
+def test_the_goal_potential_interpolant_is_the_quadrature_to_round_off(sigma, alpha):
+    """The compiled V interpolates the numpy code's Gauss–Legendre rule in r: over every
+    panel, near the goal and past 10σ it agrees to 1e-14 of the potential's scale."""
+    leaf = GoalAttractor(GoalAttractorParams(w_u=10.0, sigma=sigma, alpha=alpha), name="goal")
+    root = Node()
+    root.add(Offset(np.zeros(2)), leaf)
+    tree = RMPTree(root, 2)
+    rng = np.random.default_rng(7)
+    r = np.concatenate([rng.uniform(0, 12 * sigma, 4000), [0.0, 1e-9, 10 * sigma]])
+    angle = rng.uniform(0, 2 * np.pi, len(r))
+    q = r[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    got = tree.lyapunov(q, np.zeros_like(q))
+    with numpy_path():
+        want = numpy_tree(tree).lyapunov(q, np.zeros_like(q))
+    scale = 10.0 * (alpha * 12 * sigma + sigma)  # the size of Φ over the range
+    assert np.abs(got - want).max() <= 1e-14 * scale

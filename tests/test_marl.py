@@ -34,6 +34,11 @@ def small(name: str, **kwargs):
     return module.parallel_env(**{**base, **kwargs})
 
 
+def test_each_module_names_its_env_in_the_metadata():
+    names = {name: small(name).metadata["name"] for name in MODULES}
+    assert names == {name: name for name in MODULES}
+
+
 @pytest.mark.parametrize("name", MODULES)
 def test_pettingzoo_api_and_seed_tests_pass(name):
     with warnings.catch_warnings():

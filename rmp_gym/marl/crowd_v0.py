@@ -29,7 +29,7 @@ def parallel_env(**kwargs) -> RMPParallelEnv:
     """The ParallelEnv; keywords as the Gymnasium env's (``num_robots``, ``nominal``, ...),
     plus ``num_neighbours`` (k, default 4), ``num_obstacles`` (m, default 4) and
     ``max_episode_steps`` (default the id's, 1200)."""
-    return RMPParallelEnv.registered(ENV_ID, **kwargs)
+    return RMPParallelEnv.registered(ENV_ID, name="crowd_v0", **kwargs)
 
 
 def env(**kwargs):

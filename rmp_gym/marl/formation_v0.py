@@ -34,7 +34,7 @@ def parallel_env(**kwargs) -> RMPParallelEnv:
     """The ParallelEnv; keywords as the Gymnasium env's (``nominal``, ``params``, ...), plus
     ``num_neighbours`` (k, default 4: every follower) and ``max_episode_steps`` (default the
     id's, 1200)."""
-    return RMPParallelEnv.registered(ENV_ID, **kwargs)
+    return RMPParallelEnv.registered(ENV_ID, name="formation_v0", **kwargs)
 
 
 def env(**kwargs):

@@ -25,7 +25,7 @@ def parallel_env(**kwargs) -> RMPParallelEnv:
     """The ParallelEnv; keywords as the Gymnasium env's (``num_robots``, ``nominal``, ...),
     plus ``num_neighbours`` (k, default 4), ``num_obstacles`` (m, default 0 unless ``params``
     has obstacles) and ``max_episode_steps`` (default the id's)."""
-    return RMPParallelEnv.registered(ENV_ID, **kwargs)
+    return RMPParallelEnv.registered(ENV_ID, name="multi_robot_v0", **kwargs)
 
 
 def env(**kwargs):

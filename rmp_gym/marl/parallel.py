@@ -35,7 +35,9 @@ class RMPParallelEnv(ParallelEnv):
     core_class: the task's ``TaskCore``; max_episode_steps: the time limit (truncation);
     num_neighbours, num_obstacles: k and m of the observation (``rmp_gym.marl.agents``;
     ``num_obstacles=None``: 4 where the task has static obstacles, else 0); other keywords
-    go to the core (``num_robots``, ``nominal``, ``projection``, ``action_scale``, ...).
+    go to the core (``num_robots``, ``nominal``, ``projection``, ``action_scale``, ...);
+    name: ``metadata["name"]``, PettingZoo's name of the env (the module's, ``crowd_v0``, for
+    the envs of ``rmp_gym.marl``).
     """
 
     metadata = {"name": "rmp_gym_parallel_v0", "render_modes": []}
@@ -46,9 +48,11 @@ class RMPParallelEnv(ParallelEnv):
         max_episode_steps: int,
         num_neighbours: int = NUM_NEIGHBOURS,
         num_obstacles: int | None = None,
+        name: str = "rmp_gym_parallel_v0",
         **kwargs,
     ):
         self.core = core_class(1, max_episode_steps=max_episode_steps, **kwargs)
+        self.metadata = {**self.metadata, "name": name}
         self.k, self.m = view_sizes(self.core.task, num_neighbours, num_obstacles)
         self.render_mode = None
         self.possible_agents = [f"robot_{i}" for i in self.core.task.goal_robots]

@@ -258,9 +258,10 @@ def distance_edge(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p, F,
 
 
 @njit(cache=True, error_model="numpy")
-def _goal_potential(z, p, gl_x, gl_w, far):
-    """GoalAttractor.potential of one block (two Gauss–Legendre panels, as the numpy code);
-    ``far`` is ``_gaussian_part`` at ``r = 10σ``, the value for every ``r ≥ 10σ``."""
+def _goal_potential(z, p, table, far):
+    """GoalAttractor.potential of one block: the closed-form ``log cosh`` part and the
+    Gaussian part interpolated by ``table`` (``gauss_table``) up to ``r = 10σ``, ``far``
+    (``_gaussian_part`` there) beyond."""
     w_u, w_l, sigma, alpha, gain = p[0], p[1], p[2], p[3], p[5]
     r2 = 0.0
     for i in range(z.shape[0]):
@@ -272,8 +273,55 @@ def _goal_potential(z, p, gl_x, gl_w, far):
         logcosh = math.log1p(2.0 * small * small)
     else:
         logcosh = ar + math.log1p(math.exp(-2.0 * ar)) - math.log(2.0)
-    gauss = far if r >= 10.0 * sigma else _gaussian_part(r, sigma, alpha, gl_x, gl_w)
+    gauss = far if r >= 10.0 * sigma else _interpolate(table, 10.0 * sigma, r)
     return gain * (w_l / alpha * logcosh + (w_u - w_l) * gauss)
+
+
+#: Chebyshev coefficients per panel of the goal potential's interpolant (``gauss_table``).
+CHEB_NODES = 16
+
+
+def gauss_panels(sigma: float, alpha: float) -> int:
+    """Panels of ``gauss_table`` on ``[0, 10σ]``: each at most ``min(σ, 1/α)/2`` wide, so that
+    the nearest poles of ``tanh(αρ)`` (``±iπ/2α``) and the Gaussian's growth off the real
+    axis stay far from it; 16 coefficients then interpolate the rule to ~3e-15 of its
+    largest value (tests/test_compiled.py)."""
+    return int(math.ceil(20.0 * max(1.0, sigma * alpha)))
+
+
+@njit(cache=True, error_model="numpy")
+def gauss_table(sigma, alpha, panels, gl_x, gl_w):
+    """Chebyshev coefficients ``(panels, CHEB_NODES)`` of ``_gaussian_part`` (the numpy
+    code's Gauss–Legendre rule) on ``[0, 10σ]`` cut into ``panels`` equal panels: the values
+    at each panel's Chebyshev points of the first kind, transformed."""
+    D = CHEB_NODES
+    width = 10.0 * sigma / panels
+    table = np.zeros((panels, D))
+    values = np.empty(D)
+    for j in range(panels):
+        for k in range(D):
+            u = math.cos(math.pi * (k + 0.5) / D)
+            values[k] = _gaussian_part(width * (j + 0.5 * (u + 1.0)), sigma, alpha, gl_x, gl_w)
+        for m in range(D):
+            acc = 0.0
+            for k in range(D):
+                acc += values[k] * math.cos(math.pi * m * (k + 0.5) / D)
+            table[j, m] = (1.0 if m == 0 else 2.0) / D * acc
+    return table
+
+
+@njit(cache=True, error_model="numpy")
+def _interpolate(table, length, r):
+    """The interpolant of ``table`` (panels of ``[0, length]``) at ``0 ≤ r ≤ length``
+    (Clenshaw's recurrence on r's panel)."""
+    panels = table.shape[0]
+    width = length / panels
+    j = min(int(r / width), panels - 1)
+    u = 2.0 * (r - j * width) / width - 1.0
+    b1, b2 = 0.0, 0.0
+    for m in range(table.shape[1] - 1, 0, -1):
+        b1, b2 = 2.0 * u * b1 - b2 + table[j, m], b1
+    return u * b1 - b2 + table[j, 0]
 
 
 @njit(cache=True, error_model="numpy")
@@ -300,17 +348,15 @@ def _panel(lo, width, sigma, alpha, gl_x, gl_w):
 
 
 @njit(cache=True, error_model="numpy")
-def block_potential(x, xd, idx, goal, d, kind, p, gl_x, gl_w):
-    """``V = Σ_k ½ ż_kᵀ G ż_k + Φ_k`` of a block edge (as ``block_edge``), shape ``(B,)``."""
+def block_potential(x, xd, idx, goal, d, kind, p, table, far):
+    """``V = Σ_k ½ ż_kᵀ G ż_k + Φ_k`` of a block edge (as ``block_edge``; the goal's
+    ``table, far`` as ``_goal_potential``), shape ``(B,)``."""
     B = x.shape[0]
     K = idx.shape[0] // d
     V = np.zeros(B)
     z = np.empty(d)
     zd = np.empty(d)
     gb_rows = goal.shape[0]
-    far = 0.0
-    if kind == GOAL:
-        far = _gaussian_part(10.0 * p[2], p[2], p[3], gl_x, gl_w)
     for b in range(B):
         gb = b if gb_rows > 1 else 0
         for k in range(K):
@@ -324,7 +370,7 @@ def block_potential(x, xd, idx, goal, d, kind, p, gl_x, gl_w):
                 w, phi = p[0], 0.0
             else:
                 w = (p[0] - p[1]) * math.exp((-0.5 / (p[2] * p[2])) * r2) + p[1]
-                phi = _goal_potential(z, p, gl_x, gl_w, far)
+                phi = _goal_potential(z, p, table, far)
             for i in range(d):
                 kin += zd[i] * (w * zd[i])
             V[b] += 0.5 * kin + phi
@@ -461,7 +507,8 @@ def tree_stage(x, xd, t, blocks, distances, tol):
     compiled tree at ``x, xd (B, n)``, time ``t (1 or B,)`` s, as ``RMPTree.evaluate`` with
     ``strict=False`` (NaN where resolve is undefined), for ``n ≤ 64``.
 
-    ``blocks``: per block edge ``(idx, goal, act, kind, p, flags, d)`` (see ``block_edge``);
+    ``blocks``: per block edge ``(idx, goal, act, kind, p, flags, d, table, far)`` (see
+    ``block_edge``; ``table, far``: the goal potential's, see ``block_potential``);
     ``distances``: per distance edge ``(pi, pj, centre, dim, circle, offset, scale, kind, p)``
     (see ``distance_edge``); ``tol``: resolve's pivot tolerance.
     """
@@ -470,7 +517,7 @@ def tree_stage(x, xd, t, blocks, distances, tol):
     MM = np.zeros((B, n, n))
     bound = np.zeros(B)
     for edge in blocks:
-        idx, goal, act, kind, p, flags, d = edge
+        idx, goal, act, kind, p, flags, d, _, _ = edge
         K = idx.shape[0] // d
         vec, M = np.empty((5, B, K, d)), np.empty((B, K, d, d))
         blk, tot = np.empty((4, B, K)), np.empty((2, B))
@@ -490,12 +537,12 @@ def tree_stage(x, xd, t, blocks, distances, tol):
 
 
 @njit(cache=True, error_model="numpy")
-def tree_potential(x, xd, blocks, distances, gl_x, gl_w):
+def tree_potential(x, xd, blocks, distances):
     """``V (B,)`` of a whole compiled tree at ``x, xd (B, n)`` (edges as ``tree_stage``)."""
     V = np.zeros(x.shape[0])
     for edge in blocks:
-        idx, goal, _, kind, p, _, d = edge
-        V += block_potential(x, xd, idx, goal, d, kind, p, gl_x, gl_w)
+        idx, goal, _, kind, p, _, d, table, far = edge
+        V += block_potential(x, xd, idx, goal, d, kind, p, table, far)
     for edge in distances:
         pi, pj, center, dim, circle, offset, scale, kind, p = edge
         V += distance_potential(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p)

@@ -59,6 +59,20 @@ def numpy_path():
         ENABLED = before
 
 
+_TABLES: dict = {}
+_NO_TABLE = np.zeros((1, 1))
+
+
+def _gauss_table(sigma: float, alpha: float):
+    """The goal potential's interpolant for ``(σ, α)``: ``(K.gauss_table, far)``, built once
+    per pair of parameters (trees restricted by ``take`` share it)."""
+    key = (float(sigma), float(alpha))
+    if key not in _TABLES:
+        table = K.gauss_table(*key, K.gauss_panels(*key), _GL_X, _GL_W)
+        _TABLES[key] = table, float(K._gaussian_part(10.0 * key[0], *key, _GL_X, _GL_W))
+    return _TABLES[key]
+
+
 _NOMINAL_CODES = {"potential": 0, "spiral": 1, "sinusoidal": 2, "gds": 3}  # K.POTENTIAL, ...
 _NO_ACTION = np.zeros((0, 0))
 
@@ -99,6 +113,9 @@ class BlockEdge:
         self.clf = isinstance(leaf, ClfLeaf)
         self.kind = K.DAMPER if isinstance(leaf, Damper) else K.GOAL
         self.params, self.flags = self._params()
+        self.table, self.far = _NO_TABLE, 0.0
+        if self.kind == K.GOAL:
+            self.table, self.far = _gauss_table(self.params[2], self.params[3])
         self._goal = _Rows("goal")
 
     def _params(self):
@@ -142,7 +159,8 @@ class BlockEdge:
         ``(idx, goal, act, kind, p, flags, d)``."""
         goal = _writable(self._goal(self.offset.goal, B, len(self.idx)))
         act = _writable(self.action(action, B))
-        return (self.idx, goal, act, self.kind, self.params, self.flags, self.leaf.dim)
+        d = self.leaf.dim
+        return (self.idx, goal, act, self.kind, self.params, self.flags, d, self.table, self.far)
 
     def evaluate(self, q, qd, t, action, F, MM) -> LeafEval:
         """The leaf's ``LeafEval``; adds the pullback into ``F (B, n)``, ``MM (B, n, n)``."""
@@ -182,7 +200,7 @@ class BlockEdge:
         """The leaf's ``V = Σ_k ½ żᵀGż + Φ``, ``(B,)``."""
         goal = self._goal(self.offset.goal, q.shape[0], len(self.idx))
         return K.block_potential(
-            q, qd, self.idx, goal, self.leaf.dim, self.kind, self.params, _GL_X, _GL_W
+            q, qd, self.idx, goal, self.leaf.dim, self.kind, self.params, self.table, self.far
         )
 
 
@@ -272,6 +290,8 @@ _NO_BLOCKS = (
     np.zeros(9),
     np.zeros(5, dtype=np.int64),
     1,
+    _NO_TABLE,
+    0.0,
 )
 _NO_DISTANCES = (
     np.zeros(0, dtype=np.int64),

@@ -19,13 +19,12 @@ from ..rmp._kernels import tree_potential, tree_stage
 
 
 @njit(cache=True, error_model="numpy")
-def rk4_substep(q, qd, t, h, k1a, b1, blocks, distances, tol, gl_x, gl_w, hermite):
+def rk4_substep(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite):
     """One RK4 substep of ``h`` s from ``q, qd (B, n)`` at times ``t (B,)``.
 
     ``k1a (B, n)``, ``b1 (B,)``: the acceleration and rate bound at the start (the first
-    stage); ``blocks, distances, tol``: the tree as ``tree_stage`` takes it; ``gl_x, gl_w``:
-    the goal potential's quadrature rule; ``hermite (S, 4)``: the cubic Hermite weights of
-    the clearance's sample points.
+    stage); ``blocks, distances, tol``: the tree as ``tree_stage`` takes it; ``hermite (S,
+    4)``: the cubic Hermite weights of the clearance's sample points.
 
     Returns ``q1, qd1 (B, n)``, ``bound (B,)`` (RK4's ``h/6·(b₁ + 2b₂ + 2b₃ + b₄)``), ``V1
     (B,)``, ``lost (B,)`` (a stage left the finite numbers: the instance stays put with
@@ -49,7 +48,7 @@ def rk4_substep(q, qd, t, h, k1a, b1, blocks, distances, tol, gl_x, gl_w, hermit
         if not finite:
             lost[b] = True
             q1[b, :], qd1[b, :], bound[b] = q[b, :], qd[b, :], 0.0
-    V1 = tree_potential(q1, qd1, blocks, distances, gl_x, gl_w)
+    V1 = tree_potential(q1, qd1, blocks, distances)
     S = hermite.shape[0]
     points = np.empty((S * B, n))
     for s in range(S):

@@ -17,8 +17,6 @@ from dataclasses import dataclass, fields, is_dataclass
 
 import numpy as np
 
-from ..rmp.leaves import _GL_W as GL_W
-from ..rmp.leaves import _GL_X as GL_X
 from ..rmp.tree import _PIVOT_TOL as PIVOT_TOL
 from ..rmp.tree import RMPTree, TreeEval
 from .certificate import LYAPUNOV_TOL
@@ -31,10 +29,10 @@ except ImportError:
 
 # Points inside a substep where the clearance is sampled on the cubic Hermite interpolant.
 _HERMITE_S = np.array([0.25, 0.5, 0.75])
-# Rows: the substep's end (s = 1) and the interior points; columns: the Hermite basis
-# (h00, h10, h01, h11) weighting (q0, h·q̇0, q1, h·q̇1).
+# Rows: the substep's end (s = 1), its start (s = 0) and the interior points; columns: the
+# Hermite basis (h00, h10, h01, h11) weighting (q0, h·q̇0, q1, h·q̇1).
 _HERMITE = np.array(
-    [[0.0, 0.0, 1.0, 0.0]]
+    [[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0]]
     + [
         [2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2]
         for s in _HERMITE_S
@@ -181,8 +179,6 @@ class Simulator:
         q1, qd1, V1, clear, substeps, hit, bound = self._integrate(
             tree, clearance, q, qd, V0, t, self.dt, 0, acts, budget, (start.a, start.bound)
         )
-        if clearance is not None:
-            clear = np.minimum(clear, clearance(q))
         return StepResult(q1, qd1, t + self.dt, V0, V1, start, substeps, hit, clear, bound)
 
     def _integrate(self, tree, clearance, q, qd, V, t, h, depth, acts, budget, stage0=None):
@@ -250,7 +246,8 @@ def _substep(tree, clearance, q, qd, t, h, acts, stage0):
 
     Returns ``(q1, qd1, bound_integral, V1, lost, clearance)`` ``(B, n)``, ``(B,)``…: the
     state after ``h`` (an instance whose stages left the finite numbers, ``lost``, stays put
-    with bound 0), V there and the smallest clearance at the end and on the interpolant.
+    with bound 0), V there and the smallest clearance over the substep (its start, its end
+    and the interpolant between).
     """
     compiled = getattr(tree, "program", None)  # trees of other types have no kernel
     program = None if _SK is None or compiled is None else compiled(acts, len(q))
@@ -266,7 +263,7 @@ def _substep(tree, clearance, q, qd, t, h, acts, stage0):
         stage0 = tree_stage(q, qd, t, *program, PIVOT_TOL)
     a, b = (np.ascontiguousarray(x, dtype=float) for x in stage0)
     q1, qd1, bound, V1, lost, points = _SK.rk4_substep(
-        q, qd, t, h, a, b, *program, PIVOT_TOL, GL_X, GL_W, _HERMITE
+        q, qd, t, h, a, b, *program, PIVOT_TOL, _HERMITE
     )
     if clearance is None:
         return q1, qd1, bound, V1, lost, np.full(len(q), np.inf)
@@ -274,10 +271,11 @@ def _substep(tree, clearance, q, qd, t, h, acts, stage0):
 
 
 def _path_clearance(clearance, q0, qd0, q1, qd1, h):
-    """Smallest clearance at the substep's end and on its cubic Hermite interpolant."""
+    """Smallest clearance at the substep's start and end and on its cubic Hermite
+    interpolant."""
     if clearance is None:
         return np.full(q0.shape[0], np.inf)
-    # The end point and the interior points in one call: (1 + S) B configurations.
+    # The end, the start and the interior points in one call: (2 + S) B configurations.
     points = (
         _HERMITE[:, 0, None, None] * q0
         + _HERMITE[:, 1, None, None] * (h * qd0)

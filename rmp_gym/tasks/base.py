@@ -48,6 +48,12 @@ def pairwise_distances(points: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("bpi,bpi->bp", delta, delta))
 
 
+def norms(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Euclidean norms of ``x`` along ``axis``: ``np.linalg.norm``'s values bit for bit, at a
+    fraction of its overhead on the small arrays of a single env."""
+    return np.sqrt((x * x).sum(axis=axis))
+
+
 def all_pairs(n: int) -> np.ndarray:
     """All unordered pairs ``i < j`` of n robots, shape ``(n(n−1)/2, 2)``."""
     i, j = np.triu_indices(n, 1)
@@ -200,11 +206,12 @@ class Task(ABC):
 
     def goal_distances(self, q: np.ndarray) -> np.ndarray:
         """Distance of each goal block to its goal, ``(B, G)`` (task units)."""
-        return np.linalg.norm(self.goal_error(q), axis=2)
+        return norms(self.goal_error(q), axis=2)
 
     def goal_distance(self, q: np.ndarray) -> np.ndarray:
         """Mean of ``goal_distances`` over the goal blocks, ``(B,)``."""
-        return self.goal_distances(q).mean(axis=1)
+        d = self.goal_distances(q)
+        return d.sum(axis=1) / d.shape[1]  # the mean, as ``mean`` computes it
 
     def goal_directions(self, q: np.ndarray, step: float = 1e-6) -> np.ndarray:
         """The unit direction ``(B, G, 2)`` in which each goal block's ``goal_distances``

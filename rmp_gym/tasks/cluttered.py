@@ -25,7 +25,7 @@ from ..rmp import (
     Node,
     Offset,
 )
-from .base import ControlParams, Task
+from .base import ControlParams, Task, norms
 
 #: Rejection-sampling draws before a layout or a start is declared infeasible, and the
 #: restarts from scratch among them of a layout that has no room for its next obstacle.
@@ -198,8 +198,8 @@ class ClutteredGoalReaching2D(Task):
 
     def success(self, q, qd):
         p = self.params
-        return (np.linalg.norm(q - self.goal[:, 0], axis=1) <= p.success_radius) & (
-            np.linalg.norm(qd, axis=1) <= p.success_speed
+        return (norms(q - self.goal[:, 0], axis=1) <= p.success_radius) & (
+            norms(qd, axis=1) <= p.success_speed
         )
 
     # -- sampling -------------------------------------------------------------------------

@@ -30,6 +30,7 @@ from .base import (
     ControlParams,
     RobotTeamTask,
     all_pairs,
+    norms,
     pairwise_distances,
     rejection_sample,
 )
@@ -144,8 +145,8 @@ class FormationPreservation(RobotTeamTask):
 
     def success(self, q, qd):
         p, lead = self.params, self.leader_slice
-        return (np.linalg.norm(q[:, lead] - self.goal[:, 0], axis=1) <= p.success_radius) & (
-            np.linalg.norm(qd[:, lead], axis=1) <= p.success_speed
+        return (norms(q[:, lead] - self.goal[:, 0], axis=1) <= p.success_radius) & (
+            norms(qd[:, lead], axis=1) <= p.success_speed
         )
 
     def sample(self, rng: np.random.Generator, n: int):

@@ -18,7 +18,7 @@ from ..rmp import (
     Node,
     Offset,
 )
-from .base import ControlParams, Task, rejection_sample
+from .base import ControlParams, Task, norms, rejection_sample
 
 
 @dataclass(frozen=True)
@@ -95,8 +95,8 @@ class GoalReaching2D(Task):
 
     def success(self, q, qd):
         p = self.params
-        return (np.linalg.norm(q - self.goal[:, 0], axis=1) <= p.success_radius) & (
-            np.linalg.norm(qd, axis=1) <= p.success_speed
+        return (norms(q - self.goal[:, 0], axis=1) <= p.success_radius) & (
+            norms(qd, axis=1) <= p.success_speed
         )
 
     def sample(self, rng: np.random.Generator, n: int):

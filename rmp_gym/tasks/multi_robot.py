@@ -29,6 +29,7 @@ from .base import (
     ControlParams,
     RobotTeamTask,
     all_pairs,
+    norms,
     pairwise_distances,
     rejection_sample,
 )
@@ -234,8 +235,8 @@ class MultiRobotGoalReaching(RobotTeamTask):
 
     def success(self, q, qd):
         p = self.params
-        dist = np.linalg.norm(self.goal_error(q), axis=2)
-        speed = np.linalg.norm(self.positions(qd), axis=2)
+        dist = norms(self.goal_error(q), axis=2)
+        speed = norms(self.positions(qd), axis=2)
         return np.all((dist <= p.success_radius) & (speed <= p.success_speed), axis=1)
 
     def sample(self, rng: np.random.Generator, n: int):
