@@ -244,16 +244,15 @@ numpy path.
 
 {single}
 
-Both paths run the same simulator and environment code: the compiled path replaces only the
-tree's root edges, resolve and V (`rmp_gym/rmp/fused.py`), and tests/test_compiled.py holds
-it to the numpy path to 1e-12. docs/benchmarks.md splits a step into its parts: the four tree
-evaluations of the RK4 step and V are no longer where the time goes; the simulator's RK4
-arithmetic, step control and path clearance and the environment layer (action check,
-reward, success, observation and the fifteen-key `info`), numpy on arrays of two numbers,
-are. That is the gap to the targets: closing it means a kernel for the control period
-(`Simulator.step`) and a leaner environment layer, both in code shared with the batched
-envs and being reworked for other issues (autoreset modes, a dynamics hook), left for a
-follow-up.
+Both paths run the same environment code and the same simulator logic: the compiled path
+replaces the tree's root edges, resolve and V (`rmp_gym/rmp/fused.py`) and the RK4 substep
+(`rmp_gym/sim/_kernels.py`), one kernel for the single env and every batch size, and
+tests/test_compiled.py holds it to the numpy path to 1e-12 (every field of the step's
+result, on random trees, states and actions). docs/benchmarks.md splits a step into its
+parts: the tree and the substep now take about a third of it, and the environment layer
+(action check, reward, success, observation and the fifteen-key `info`), numpy on arrays of
+two numbers, about half. That layer is where the rest of the gap to the 5× target lies: at
+B = 1 every numpy call costs about 1 µs whatever its size, and the layer makes some forty.
 
 ## Native vector envs against SyncVectorEnv
 
@@ -275,27 +274,32 @@ FOOTER = """
 A control period is one RK4 step of the closed loop (four tree evaluations, the first shared
 with the certificate reported in `info`), one V at its end and the clearance on the step's
 cubic Hermite interpolant. The sync column runs the same single envs as the table above, so
-it got faster with the kernels too (2.5–4×): for the 2D and the 10-robot tasks the native
-env's throughput rose less than that, and its ratio to sync fell although both went up.
+every speed-up of the single env raises it too: the ratios compare the native batch with
+single envs that are themselves compiled.
 
-For the 2D task a tree evaluation is now a fraction of a µs per instance, and V costs about
-as much as the four evaluations together: the goal attractor's potential is a 40-node
-Gauss–Legendre rule of `exp` and `tanh`, some 80 scalar calls per instance (numpy's SIMD
-versions of these functions were 1.5–2× faster over batches of 256–1024 and no faster at
-4096, so the kernel keeps one code path; an interpolant of the 40-node rule in `r`, exact to
-round-off, would remove most of it and is the next step for this row). The rest is numpy
-over the batch: the RK4 combination and step control, the clearance at four points, the
-reward, the observation and the `info` arrays, about 150 array operations per step whose
-cost per instance stays at a few tens of ns only at the largest batches.
+For the 2D task the substep kernel (three stages, V, rollback, sample points) costs about
+0.5 µs per instance and the start evaluation about 0.15 µs. V no longer dominates: the goal
+attractor's Gaussian part, a 40-node Gauss–Legendre rule of `exp` and `tanh` on the numpy
+path, is on the compiled path a piecewise Chebyshev interpolant of that same rule in `r`
+(16 coefficients per panel, panels at most `min(σ, 1/α)/2` wide, built once per `(σ, α)`),
+within 3e-15 of the rule's scale (tests/test_compiled.py). The rest is numpy over the batch:
+the start evaluation's `TreeEval`, the clearance at five points, the reward, the observation
+and the `info` arrays, about a hundred array operations per step.
 
 For robot teams each evaluation does N(N − 1)/2 pairs (a few divisions each, which dominate)
 and one 2N × 2N Cholesky factorisation per instance; V is cheap while robots are farther than
 10σ from their goals (the potential's Gaussian part is then one constant). The clearance
-(all-pairs distances at the four Hermite points, numpy) and the simulator's and env layer's
+(all-pairs distances at the five sample points, numpy) and the simulator's and env layer's
 numpy are the rest; the observation's k nearest neighbours are a kernel. For 50 and 100
 robots the pairs (1 225 and 4 950) and the factorisations dominate. Batches larger than the
 simulator's `chunk` (about 330 instances for the 10-robot tree) are integrated chunk by
-chunk, with the same results. Profile a configuration with
+chunk, with the same results. Per instance and stage at N = 10 the Cholesky factorisation
+of the 20 × 20 metric takes about 1 µs (measured alone; reassociating its sums, which numba
+allows with `fastmath`, gained 15 % and was left out), the 45 pairs about 1.5 µs and the
+goal blocks about 1 µs, so the substep alone costs about 14 µs per instance: with the single
+10-robot env itself compiled, a ratio of 50× over `SyncVectorEnv` would need the whole
+batched step below the cost of that substep, which the exact dense solve does not allow on
+one core. Profile a configuration with
 `python -m cProfile -s tottime benchmarks/bench_envs.py --quick`.
 """
 

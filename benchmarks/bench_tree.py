@@ -218,21 +218,29 @@ def table(rows, batches) -> str:
 def step_profile(budget: float, steps: int = 100) -> list[tuple[str, float, float]]:
     """Where one step of the single 2D env goes: ``(part, compiled µs, numpy µs)`` rows.
 
-    The tree's ``evaluate`` and ``lyapunov`` and the simulator's ``step`` are wrapped with
-    timers, so that one run of ``steps`` env steps splits into its parts (consistent shares,
-    whatever the load); the run with the least total time of several, alternating between
-    the two paths, is reported."""
+    The simulator's ``step``, its substep (``integrator._substep``) and the tree's
+    ``evaluate`` outside the substep (the start evaluation) are wrapped with timers, so that
+    one run of ``steps`` env steps splits into its parts (consistent shares, whatever the
+    load); the run with the least total time of several, alternating between the two paths,
+    is reported."""
     import gymnasium as gym
 
     import rmp_gym  # noqa: F401  (registers the environments)
+    from rmp_gym.sim import integrator
 
-    def timed(fn, key, acc):
+    state = {"acc": None, "in_substep": False}
+
+    def timed(fn, key):
         def wrapper(*args, **kwargs):
+            if key == "start" and state["in_substep"]:
+                return fn(*args, **kwargs)
             t0 = time.perf_counter()
+            state["in_substep"] |= key == "substep"
             try:
                 return fn(*args, **kwargs)
             finally:
-                acc[key] += time.perf_counter() - t0
+                state["in_substep"] &= key != "substep"
+                state["acc"][key] += time.perf_counter() - t0
 
         return wrapper
 
@@ -240,13 +248,13 @@ def step_profile(budget: float, steps: int = 100) -> list[tuple[str, float, floa
         env = gym.make("rmp_gym/GoalReaching2D-v0")
         core = env.unwrapped.core
         tree, sim = core.task.tree, core.task.simulator
-        acc = dict.fromkeys(("env", "sim", "eval", "V"), 0.0)
-        tree.evaluate = timed(tree.evaluate, "eval", acc)
-        tree.lyapunov = timed(tree.lyapunov, "V", acc)
-        sim.step = timed(sim.step, "sim", acc)
+        acc = dict.fromkeys(("env", "sim", "start", "substep"), 0.0)
+        tree.evaluate = timed(tree.evaluate, "start")
+        sim.step = timed(sim.step, "sim")
         actions = np.random.default_rng(0).uniform(-1, 1, (steps, 2)).astype(np.float32)
 
         def run():
+            state["acc"] = acc
             for key in acc:
                 acc[key] = 0.0
             env.reset(seed=0)
@@ -260,30 +268,40 @@ def step_profile(budget: float, steps: int = 100) -> list[tuple[str, float, floa
 
         return run
 
-    compiled = instrumented()
-    with fused.numpy_path():
-        plain = instrumented()
-    best = {"c": None, "n": None}
-    t_end = time.perf_counter() + 4 * budget
-    while time.perf_counter() < t_end or best["n"] is None:
-        for key, run in (("c", compiled), ("n", plain)):
-            with contextlib.ExitStack() as stack:
-                if key == "n":
-                    stack.enter_context(fused.numpy_path())
-                parts = run()
-            if best[key] is None or parts["env"] < best[key]["env"]:
-                best[key] = parts
+    substep = integrator._substep
+    integrator._substep = timed(substep, "substep")
+    try:
+        compiled = instrumented()
+        with fused.numpy_path():
+            plain = instrumented()
+        best = {"c": None, "n": None}
+        t_end = time.perf_counter() + 4 * budget
+        while time.perf_counter() < t_end or best["n"] is None:
+            for key, run in (("c", compiled), ("n", plain)):
+                with contextlib.ExitStack() as stack:
+                    if key == "n":
+                        stack.enter_context(fused.numpy_path())
+                    parts = run()
+                if best[key] is None or parts["env"] < best[key]["env"]:
+                    best[key] = parts
+    finally:
+        integrator._substep = substep
 
     def row(label, fn):
         return (label, fn(best["c"]), fn(best["n"]))
 
     return [
         row("env step (`env.step`, the whole)", lambda p: p["env"]),
-        row("tree evaluations (`RMPTree.evaluate`: the RK4 stages)", lambda p: p["eval"]),
-        row("V at the step's end (`RMPTree.lyapunov`)", lambda p: p["V"]),
         row(
-            "rest of the simulator (RK4 arithmetic, step control, clearance on the path)",
-            lambda p: p["sim"] - p["eval"] - p["V"],
+            "start evaluation (`RMPTree.evaluate`: the certificate in `info`)", lambda p: p["start"]
+        ),
+        row(
+            "RK4 substep (three stages, V at the end, clearance on the path)",
+            lambda p: p["substep"],
+        ),
+        row(
+            "rest of the simulator (checks, step control)",
+            lambda p: p["sim"] - p["start"] - p["substep"],
         ),
         row(
             "environment layer (action check, reward, success, observation, `info`)",
@@ -375,20 +393,24 @@ One step of the single `GoalReaching2D-v0` env (B = 1, the unit of Gymnasium's
 
 {profile}
 
-The parts are timed inside the same steps (the tree's `evaluate` and `lyapunov` and the
-simulator's `step` wrapped with timers; 100 random-action steps, the least disturbed of
+The parts are timed inside the same steps (the simulator's `step`, its RK4 substep and the
+tree's start evaluation wrapped with timers; 100 random-action steps, the least disturbed of
 several runs). A control period is one RK4 step (four tree evaluations, the first shared with
 the certificate reported in `info`) plus one V at its end (V at its start is the previous
 step's); step control almost never subdivides with the projection on. On the numpy path the
-four evaluations dominate: at B = 1 each is some 80 numpy calls on arrays of two or four
-numbers, so per-call overhead, not arithmetic, is the cost. The compiled path does each root
-edge (map, leaf, CLF projection, pullback) in one kernel call and resolve in another, so an
-evaluation is a handful of calls plus building the `TreeEval`; what is left of the step is
-the simulator's RK4 arithmetic, step control and path clearance and the environment layer
-(action check, reward, success test, observation, the `info` dict of fifteen keys), all
-numpy on tiny arrays, each a few µs per call. Those are `rmp_gym/sim/integrator.py` and
-`rmp_gym/envs/core.py`, shared with the batched envs: making them a kernel too is the next
-step, and is where the gap to the single-env target lies (docs/benchmarks-envs.md).
+evaluations dominate: at B = 1 each is some 80 numpy calls on arrays of two or four numbers,
+so per-call overhead, not arithmetic, is the cost. The compiled path evaluates the start
+state edge by edge (a kernel per root edge and one for resolve, then the `TreeEval` with
+every leaf's terms that `info` reports) and does the rest of the substep in one kernel call
+(`rmp_gym/sim/_kernels.py`: the three later stages, the RK4 combination, the rollback of
+instances that left the finite numbers, V at the end and the points of the path where the
+clearance is sampled; the task's clearance is one call on those five points). What is left
+is numpy on tiny arrays, a few µs per call: the simulator's checks and step control and, now
+half of the step, the environment layer (action check, reward with two goal distances,
+success test, observation, the fifteen-key `info` and its conversion to Python scalars).
+That layer is shared with the batched envs and with subclasses that override its parts
+(rewards, observations); it is where the gap to the single-env targets lies
+(docs/benchmarks-envs.md).
 
 ## The N-robot resolve
 
