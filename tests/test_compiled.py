@@ -11,7 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rmp_gym.rmp import (
+    BoxDistance,
     CircleDistance,
+    CirclesDistance,
     ClfLeaf,
     CollisionAvoidance,
     CollisionAvoidanceParams,
@@ -435,3 +437,68 @@ def test_the_goal_potential_interpolant_is_the_quadrature_to_round_off(sigma, al
         want = numpy_tree(tree).lyapunov(q, np.zeros_like(q))
     scale = 10.0 * (alpha * 12 * sigma + sigma)  # the size of Φ over the range
     assert np.abs(got - want).max() <= 1e-14 * scale
+
+
+def cluttered_tree(rng, B, per_instance, nominal="potential"):
+    """A robot among K circles (``CirclesDistance``) inside a box (``BoxDistance``)."""
+    K = 5
+    shape = (B, K) if per_instance else (K,)
+    centers = rng.uniform(-3, 3, shape + (2,))
+    radii = rng.uniform(0.2, 0.6, shape)
+    root = Node()
+    root.add(
+        Offset(rng.uniform(-3, 3, (B, 2))), ClfLeaf(GoalAttractor(name="goal"), nominal=nominal)
+    )
+    circles = CollisionAvoidanceParams(epsilon=0.2, eta=rng.choice([0.0, 0.5]))
+    root.add(CirclesDistance(centers, radii), CollisionAvoidance(circles, name="obstacles"))
+    walls = CollisionAvoidanceParams(epsilon=1e-3, gate="exponential")
+    root.add(
+        BoxDistance([-4.0, -4.5], [4.5, 4.0], scale=0.7), CollisionAvoidance(walls, name="walls")
+    )
+    return RMPTree(root, 2)
+
+
+def free_states(rng, tree, B):
+    """Random states at least 0.1 from every circle of ``cluttered_tree``."""
+    circles = tree.root.edges[1][0]
+    q = rng.uniform(-3.8, 3.8, (B, 2))
+    for _ in range(200):
+        gap = circles.value(q)
+        bad = (gap < 0.1).any(axis=1)
+        if not bad.any():
+            return q, rng.uniform(-2, 2, (B, 2))
+        q[bad] = rng.uniform(-3.8, 3.8, (bad.sum(), 2))
+    raise AssertionError("no free states")
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    B=st.sampled_from([1, 6]),
+    per_instance=st.booleans(),
+    nominal=st.sampled_from(NOMINALS),
+)
+def test_circles_and_box_trees_agree_with_numpy(seed, B, per_instance, nominal):
+    """The cluttered task's edges: one point to K circles with per-instance centres and
+    radii, and to a box's walls (a plane geometry, J̇ = 0)."""
+    rng = np.random.default_rng(seed)
+    tree = cluttered_tree(rng, B, per_instance, nominal)
+    q, qd = free_states(rng, tree, B)
+    actions = {"goal": rng.uniform(-1, 1, (B, 2))}
+    compare(tree, q, qd, rng.uniform(0, 9, B), actions)
+    compare_steps(tree, None, q, qd, rng.uniform(0, 9, B), actions)
+
+
+def test_circles_moved_in_place_are_read_by_the_kernels():
+    """The task moves its obstacles by writing into the map's arrays; the compiled path
+    sees the new layout, as numpy does."""
+    rng = np.random.default_rng(11)
+    tree = cluttered_tree(rng, 3, True)
+    q, qd = free_states(rng, tree, 3)
+    circles = tree.root.edges[1][0]
+    before = tree.evaluate(q, qd).a.copy()
+    circles.centers[:] = rng.uniform(-3, 3, circles.centers.shape)
+    circles.radii[:] = 0.1
+    q, qd = free_states(rng, tree, 3)
+    compare(tree, q, qd, 0.0, None)
+    assert not np.allclose(tree.evaluate(q, qd).a, before)

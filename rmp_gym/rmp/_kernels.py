@@ -11,8 +11,9 @@ Two edge families cover the shipped tasks:
 * ``block_edge``: a coordinate map (``Offset``, ``Select`` then ``Offset``: ``z = x[idx] − g``,
   J a selection) into a leaf of K blocks of dimension d: the goal attractor (GDS, or under a
   ``ClfLeaf``: nominal, learnable action, CLF projection) or the damper;
-* ``distance_edge``: a distance map (``CircleDistance``: point to centre, ``PairwiseDistance``:
-  point to point) into a scalar leaf: collision avoidance or distance preservation.
+* ``distance_edge``: a distance map (``CircleDistance``, ``CirclesDistance``: points to
+  circles; ``PairwiseDistance``: point to point; ``BoxDistance``: a point to a box's walls)
+  into a scalar leaf: collision avoidance or distance preservation.
 
 Both accumulate the pullback into the root's ``F (B, n)`` and ``MM (B, n, n)``.
 """
@@ -30,6 +31,8 @@ GOAL, DAMPER = 0, 1
 POTENTIAL, SPIRAL, SINUSOIDAL, GDS = 0, 1, 2, 3
 # leaf kinds of distance_edge
 COLLISION_QUADRATIC, COLLISION_EXPONENTIAL, PRESERVATION = 0, 1, 2
+# geometries of a distance of distance_edge: to a point, to a circle's centre, to a plane
+POINT, CENTRE, PLANE = 0, 1, 2
 
 
 @njit(cache=True, error_model="numpy")
@@ -185,50 +188,66 @@ def _collision(s, sd, kind, p):
 
 
 @njit(cache=True, error_model="numpy")
-def distance_edge(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p, F, MM, out, vdot):
+def _distance(x, xd, b, q, pi, pj, geo, centers, cb, normals, offset, R, dim, nrm):
+    """``(s, ṡ, J̇ẋ)`` of distance q of instance b (see ``distance_edge``); writes the unit
+    direction ``∂s/∂x_i · R`` into ``nrm (dim,)``."""
+    i, j, g = pi[q], pj[q], geo[q]
+    xi = dim * i
+    if g == PLANE:
+        s, vn = 0.0, 0.0
+        for c in range(dim):
+            nrm[c] = normals[q, c]
+            s += nrm[c] * x[b, xi + c]
+            vn += nrm[c] * xd[b, xi + c]
+        return (s + offset[q]) / R, vn / R, 0.0
+    r2 = 0.0
+    for c in range(dim):
+        other = x[b, dim * j + c] if g == POINT else centers[cb, j, c]
+        nrm[c] = x[b, xi + c] - other
+        r2 += nrm[c] * nrm[c]
+    r = math.sqrt(r2)
+    vn, vv = 0.0, 0.0
+    for c in range(dim):
+        v = xd[b, xi + c] - xd[b, dim * j + c] if g == POINT else xd[b, xi + c]
+        nrm[c] = nrm[c] / r
+        vn += v * nrm[c]
+        vv += v * v
+    s = (r - offset[q]) / R if g == POINT else r / R - 1.0
+    return s, vn / R, (vv - vn * vn) / (r * R)
+
+
+@njit(cache=True, error_model="numpy")
+def distance_edge(
+    x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p, F, MM, out, vdot
+):
     """A distance map into a scalar leaf, for every instance; adds the pullback into ``F``,
     ``MM`` (as ``block_edge``).
 
-    Distance p joins point ``pi[p]`` of ``x (B, N·dim)`` to point ``pj[p]``, or to the centre
-    ``center (1 or B, dim)`` where ``pj[p] < 0``: ``s = ‖Δ‖/R − 1`` if ``circle`` (with
-    ``R = scale``), else ``(‖Δ‖ − offset[p]) / scale``.  kind: ``COLLISION_QUADRATIC``,
-    ``COLLISION_EXPONENTIAL`` (``p = ε, α_b, η, σ_gate``) or ``PRESERVATION``
-    (``p = gain, η, w``).
+    Distance q starts at point ``pi[q]`` of ``x (B, N·dim)``; by its geometry ``geo[q]`` it
+    goes to point ``pj[q]`` (``POINT``: ``s = (‖Δ‖ − offset[q]) / R``, pairwise distances),
+    to centre ``pj[q]`` of ``centers (1 or B, C, dim)`` (``CENTRE``: ``s = ‖Δ‖/R − 1``,
+    circles) or to the plane of unit normal ``normals[q]`` (``PLANE``: ``s = (n·x_i +
+    offset[q]) / R``, J̇ = 0, box walls); ``R = scales[·, q]``, ``scales (1 or B, P)``.
+    kind: ``COLLISION_QUADRATIC``, ``COLLISION_EXPONENTIAL`` (``p = ε, α_b, η, σ_gate``) or
+    ``PRESERVATION`` (``p = gain, η, w``).
 
     Writes the leaf's ``f, M, ξ, ∇Φ, energy, Bṡ`` into ``out (6, B, P)`` and ``V̇`` into
     ``vdot (B,)``.
     """
     B = x.shape[0]
     P = pi.shape[0]
-    R = scale
     f, M, xi, gphi, energy, damping = out[0], out[1], out[2], out[3], out[4], out[5]
-    delta = np.empty(dim)
-    v = np.empty(dim)
     nrm = np.empty(dim)
-    cb_rows = center.shape[0]
+    cb_rows, sb_rows = centers.shape[0], scales.shape[0]
     for b in range(B):
         cb = b if cb_rows > 1 else 0
+        sb = b if sb_rows > 1 else 0
         vdot[b] = 0.0
         for q in range(P):
-            i, j = pi[q], pj[q]
-            r2 = 0.0
-            for c in range(dim):
-                if j < 0:
-                    delta[c] = x[b, dim * i + c] - center[cb, c]
-                    v[c] = xd[b, dim * i + c]
-                else:
-                    delta[c] = x[b, dim * i + c] - x[b, dim * j + c]
-                    v[c] = xd[b, dim * i + c] - xd[b, dim * j + c]
-                r2 += delta[c] * delta[c]
-            r = math.sqrt(r2)
-            vn, vv = 0.0, 0.0
-            for c in range(dim):
-                nrm[c] = delta[c] / r
-                vn += v[c] * nrm[c]
-                vv += v[c] * v[c]
-            jd = (vv - vn * vn) / (r * R)
-            s = r / R - 1.0 if circle else (r - offset[q]) / R
-            sd = vn / R
+            R = scales[sb, q]
+            s, sd, jd = _distance(
+                x, xd, b, q, pi, pj, geo, centers, cb, normals, offset, R, dim, nrm
+            )
             if kind == PRESERVATION:
                 gain, eta, w = p[0], p[1], p[2]
                 m, xq, gq, en, dq = w, 0.0, gain * w * s, w * (sd * sd), eta * w * sd
@@ -241,16 +260,17 @@ def distance_edge(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p, F,
             h = fq - m * jd
             if R != 1.0:
                 h, m = h / R, m / (R * R)
+            i, j, pair = pi[q], pj[q], geo[q] == POINT
             for c in range(dim):
                 ri = dim * i + c
                 F[b, ri] += h * nrm[c]
-                if j >= 0:
+                if pair:
                     F[b, dim * j + c] -= h * nrm[c]
                 mc = m * nrm[c]
                 for e in range(dim):
                     wce = mc * nrm[e]
                     MM[b, ri, dim * i + e] += wce
-                    if j >= 0:
+                    if pair:
                         rj = dim * j + c
                         MM[b, rj, dim * j + e] += wce
                         MM[b, ri, dim * j + e] -= wce
@@ -378,29 +398,21 @@ def block_potential(x, xd, idx, goal, d, kind, p, table, far):
 
 
 @njit(cache=True, error_model="numpy")
-def distance_potential(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p):
+def distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p):
     """``V = Σ_p ½ g ṡ² + Φ`` of a distance edge (as ``distance_edge``), shape ``(B,)``."""
     B = x.shape[0]
     P = pi.shape[0]
-    R = scale
     V = np.zeros(B)
-    cb_rows = center.shape[0]
+    nrm = np.empty(dim)
+    cb_rows, sb_rows = centers.shape[0], scales.shape[0]
     for b in range(B):
         cb = b if cb_rows > 1 else 0
+        sb = b if sb_rows > 1 else 0
         for q in range(P):
-            i, j = pi[q], pj[q]
-            r2, vn = 0.0, 0.0
-            for c in range(dim):
-                other = center[cb, c] if j < 0 else x[b, dim * j + c]
-                dc = x[b, dim * i + c] - other
-                r2 += dc * dc
-            r = math.sqrt(r2)
-            for c in range(dim):
-                other = center[cb, c] if j < 0 else x[b, dim * j + c]
-                vo = 0.0 if j < 0 else xd[b, dim * j + c]
-                vn += (xd[b, dim * i + c] - vo) * ((x[b, dim * i + c] - other) / r)
-            s = r / R - 1.0 if circle else (r - offset[q]) / R
-            sd = vn / R
+            R = scales[sb, q]
+            s, sd, _ = _distance(
+                x, xd, b, q, pi, pj, geo, centers, cb, normals, offset, R, dim, nrm
+            )
             if kind == PRESERVATION:
                 gain, w = p[0], p[2]
                 V[b] += 0.5 * (sd * (w * sd)) + 0.5 * gain * w * (s * s)
@@ -509,8 +521,8 @@ def tree_stage(x, xd, t, blocks, distances, tol):
 
     ``blocks``: per block edge ``(idx, goal, act, kind, p, flags, d, table, far)`` (see
     ``block_edge``; ``table, far``: the goal potential's, see ``block_potential``);
-    ``distances``: per distance edge ``(pi, pj, centre, dim, circle, offset, scale, kind, p)``
-    (see ``distance_edge``); ``tol``: resolve's pivot tolerance.
+    ``distances``: per distance edge ``(pi, pj, geo, centers, normals, offset, scales, dim,
+    kind, p)`` (see ``distance_edge``); ``tol``: resolve's pivot tolerance.
     """
     B, n = x.shape
     F = np.zeros((B, n))
@@ -524,9 +536,8 @@ def tree_stage(x, xd, t, blocks, distances, tol):
         block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot)
         bound += tot[1]
     for edge in distances:
-        pi, pj, center, dim, circle, offset, scale, kind, p = edge
-        out, vdot = np.empty((6, B, pi.shape[0])), np.empty(B)
-        distance_edge(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p, F, MM, out, vdot)
+        out, vdot = np.empty((6, B, edge[0].shape[0])), np.empty(B)
+        distance_edge(x, xd, *edge, F, MM, out, vdot)
         bound += vdot
     a, ok, failed = resolve(F, MM, tol)
     if failed:
@@ -544,6 +555,5 @@ def tree_potential(x, xd, blocks, distances):
         idx, goal, _, kind, p, _, d, table, far = edge
         V += block_potential(x, xd, idx, goal, d, kind, p, table, far)
     for edge in distances:
-        pi, pj, center, dim, circle, offset, scale, kind, p = edge
-        V += distance_potential(x, xd, pi, pj, center, dim, circle, offset, scale, kind, p)
+        V += distance_potential(x, xd, *edge)
     return V

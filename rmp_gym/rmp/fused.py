@@ -7,8 +7,8 @@ of thousands (one code path).  Supported edges (the shipped tasks' trees):
 
 * ``Offset`` or ``Compose(Select, Offset)`` into ``GoalAttractor``, ``ClfLeaf`` over a
   ``GoalAttractor``, or ``Damper``;
-* ``CircleDistance`` or ``PairwiseDistance`` into ``CollisionAvoidance`` or
-  ``DistancePreservation``.
+* ``CircleDistance``, ``CirclesDistance``, ``PairwiseDistance`` or ``BoxDistance`` into
+  ``CollisionAvoidance`` or ``DistancePreservation``.
 
 Any other tree (inner nodes, other maps or leaves, subclasses) runs the numpy code, which is
 the reference: the compiled path agrees with it to round-off (tests/test_compiled.py).  The
@@ -36,7 +36,15 @@ from .leaves import (
     GoalAttractor,
     LeafEval,
 )
-from .maps import CircleDistance, Compose, Offset, PairwiseDistance, Select
+from .maps import (
+    BoxDistance,
+    CircleDistance,
+    CirclesDistance,
+    Compose,
+    Offset,
+    PairwiseDistance,
+    Select,
+)
 
 try:
     from . import _kernels as K
@@ -205,21 +213,36 @@ class BlockEdge:
 
 
 class DistanceEdge:
-    """A circle or pairwise distance map into a collision or distance-preservation leaf."""
+    """A distance map (circles, point pairs, box walls) into a collision or
+    distance-preservation leaf (``K.distance_edge``: each distance's geometry, ends and
+    scale)."""
 
     def __init__(self, task_map, leaf):
         self.map, self.leaf = task_map, leaf
-        if isinstance(task_map, CircleDistance):
-            self.pi = np.arange(task_map.K)
-            self.pj = np.full(task_map.K, -1)
-            self.offset, self.scale, self.circle = np.zeros(task_map.K), task_map.radius, True
-        else:
+        dim, P = task_map.dim, task_map.out_dim
+        self.normals, self.offset = np.zeros((P, dim)), np.zeros(P)
+        self.scales = None  # per distance (1, P), or None: the circles' radii, read in place
+        geo, ends = K.CENTRE, np.zeros(P, dtype=np.int64)
+        if isinstance(task_map, CircleDistance):  # K points to one centre
+            self.pi, self.pj = np.arange(P), ends
+            self.scales = np.full((1, P), task_map.radius)
+        elif isinstance(task_map, CirclesDistance):  # one point to K centres
+            self.pi, self.pj = ends, np.arange(P)
+        elif isinstance(task_map, BoxDistance):  # one point to the 2·dim walls
+            geo, self.pi, self.pj = K.PLANE, ends, ends
+            self.normals[np.arange(P), task_map._axis] = task_map._sign
+            self.offset = np.ascontiguousarray(task_map._offset)
+            self.scales = np.full((1, P), task_map.scale)
+        else:  # PairwiseDistance
+            geo = K.POINT
             self.pi = np.ascontiguousarray(task_map.pairs[:, 0])
             self.pj = np.ascontiguousarray(task_map.pairs[:, 1])
-            self.offset, self.scale, self.circle = task_map.offset, task_map.scale, False
-            self._center = np.zeros((1, task_map.dim))
+            self.offset = np.ascontiguousarray(task_map.offset, dtype=float)
+            self.scales = np.full((1, P), task_map.scale)
+        self.geo = np.full(P, geo, dtype=np.int64)
         self.kind, self.params = self._params()
-        self._centers = _Rows("circle centre")
+        self._centers, self._radii = _Rows("circle centres"), _Rows("circle radii")
+        self._no_centers = np.zeros((1, 1, dim))
 
     def _params(self):
         """The leaf's kind and parameters for the kernels (read when the tree is built)."""
@@ -229,29 +252,27 @@ class DistanceEdge:
         kind = K.COLLISION_QUADRATIC if p.gate == "quadratic" else K.COLLISION_EXPONENTIAL
         return kind, np.array([p.epsilon, p.alpha_b, p.eta, p.gate_sigma])
 
-    def _args(self, B: int):
-        if self.circle:
-            center = self._centers(self.map.center, B, self.map.dim)
-        else:
-            center = self._center
-        return (self.pi, self.pj, center, self.map.dim, self.circle, self.offset, self.scale)
+    def _args(self, B: int) -> tuple:
+        """The map's part of ``K.distance_edge``'s arguments, ``(pi, pj, geo, centers,
+        normals, offset, scales, dim)``, with the current centres and radii."""
+        task_map, dim = self.map, self.map.dim
+        centers, scales = self._no_centers, self.scales
+        if isinstance(task_map, CircleDistance):
+            centers = self._centers(task_map.center, B, dim).reshape(-1, 1, dim)
+        elif isinstance(task_map, CirclesDistance):
+            c, P = task_map.centers, task_map.K
+            flat = c.reshape(c.shape[0], -1) if c.ndim == 3 else c.reshape(-1)
+            centers = self._centers(flat, B, P * dim).reshape(-1, P, dim)
+            scales = self._radii(task_map.radii, B, P)
+        return (self.pi, self.pj, self.geo, centers, self.normals, self.offset, scales, dim)
 
     def program_args(self, action, B: int) -> tuple:
-        """This edge as ``K.tree_stage`` takes it: ``(pi, pj, centre, dim, circle, offset,
-        scale, kind, p)``."""
+        """This edge as ``K.tree_stage`` takes it: ``(pi, pj, geo, centers, normals, offset,
+        scales, dim, kind, p)``."""
         _no_action(self.leaf, action)
-        pi, pj, center, dim, circle, offset, scale = self._args(B)
-        return (
-            pi,
-            pj,
-            _writable(center),
-            dim,
-            circle,
-            offset,
-            float(scale),
-            self.kind,
-            self.params,
-        )
+        pi, pj, geo, centers, normals, offset, scales, dim = self._args(B)
+        centers, scales = _writable(centers), _writable(scales)
+        return (pi, pj, geo, centers, normals, offset, scales, dim, self.kind, self.params)
 
     def evaluate(self, q, qd, t, action, F, MM) -> LeafEval:
         """The leaf's ``LeafEval``; adds the pullback into ``F (B, n)``, ``MM (B, n, n)``."""
@@ -296,11 +317,12 @@ _NO_BLOCKS = (
 _NO_DISTANCES = (
     np.zeros(0, dtype=np.int64),
     np.zeros(0, dtype=np.int64),
-    np.zeros((1, 1)),
-    1,
-    False,
+    np.zeros(0, dtype=np.int64),
+    np.zeros((1, 1, 1)),
+    np.zeros((0, 1)),
     np.zeros(0),
-    1.0,
+    np.ones((1, 0)),
+    1,
     0,
     np.zeros(4),
 )
@@ -338,7 +360,9 @@ def _edge(task_map, child):
             return BlockEdge(task_map.first.indices, task_map.second, child)
         return None
     if leaf_type in (CollisionAvoidance, DistancePreservation) and map_type in (
+        BoxDistance,
         CircleDistance,
+        CirclesDistance,
         PairwiseDistance,
     ):
         return DistanceEdge(task_map, child)
