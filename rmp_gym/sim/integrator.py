@@ -146,13 +146,9 @@ class Simulator:
         """
         q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
         B = q.shape[0]
-        t = np.broadcast_to(np.asarray(t, dtype=float), (B,))
+        t = _per_instance(t, B)
         acts = {k: np.asarray(v, dtype=float).reshape(B, -1) for k, v in (actions or {}).items()}
-        V0 = (
-            None
-            if lyapunov is None
-            else np.broadcast_to(np.asarray(lyapunov, dtype=float), (B,)).copy()
-        )
+        V0 = None if lyapunov is None else _per_instance(lyapunov, B)
         if B <= self.chunk:
             return self._step(self.tree, self.clearance, q, qd, t, acts, V0)
         parts = []
@@ -239,6 +235,17 @@ class Simulator:
         q1 = q + h / 6.0 * (qd + 2 * k2v + 2 * k3v + k4v)
         qd1 = qd + h / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
         return q1, qd1, h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
+
+
+def _per_instance(x, B: int) -> np.ndarray:
+    """A scalar, one value or ``(B,)`` values as a fresh float array ``(B,)`` (``ValueError``
+    for another shape)."""
+    x = np.array(x, dtype=float)
+    if x.shape == (B,):
+        return x
+    if x.size == 1:
+        return np.full(B, x.reshape(-1)[0])
+    raise ValueError(f"expected a scalar or shape ({B},), got shape {x.shape}")
 
 
 def _substep(tree, clearance, q, qd, t, h, acts, stage0):
