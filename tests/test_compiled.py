@@ -459,15 +459,16 @@ def cluttered_tree(rng, B, per_instance, nominal="potential"):
 
 
 def free_states(rng, tree, B):
-    """Random states at least 0.1 from every circle of ``cluttered_tree``."""
+    """Random states at least half a radius from every circle and 0.5 from the walls of
+    ``cluttered_tree``: nearer, the barriers' metrics (s⁻⁴) make resolve ill-conditioned and
+    round-off of different summation orders exceeds 1e-12."""
     circles = tree.root.edges[1][0]
-    q = rng.uniform(-3.8, 3.8, (B, 2))
+    q = rng.uniform(-3.5, 3.5, (B, 2))
     for _ in range(200):
-        gap = circles.value(q)
-        bad = (gap < 0.1).any(axis=1)
+        bad = (circles.value(q) < 0.5).any(axis=1)
         if not bad.any():
             return q, rng.uniform(-2, 2, (B, 2))
-        q[bad] = rng.uniform(-3.8, 3.8, (bad.sum(), 2))
+        q[bad] = rng.uniform(-3.5, 3.5, (bad.sum(), 2))
     raise AssertionError("no free states")
 
 
