@@ -46,6 +46,7 @@ CASES = [
         (1, 64, 256, 1024, 4096),
     ),
     ("rmp_gym/FormationPreservation-v0", {}, "formation (5 robots)", (1, 64, 1024, 4096)),
+    ("rmp_gym/ClutteredGoalReaching2D-v0", {}, "cluttered 2D", (1, 16, 64, 1024)),
     (
         "rmp_gym/MultiRobotGoalReaching-v0",
         {"num_robots": 50},
@@ -59,7 +60,7 @@ CASES = [
         (1, 16),
     ),
 ]
-SINGLE = [CASES[0][:3], CASES[1][:3], CASES[2][:3]]
+SINGLE = [case[:3] for case in CASES[:4]]
 #: Targets (issue 14), as ratios measured in one process.
 TARGET_STEP_PER_REFERENCE = 2.0  # the single 2D env's step, in reference-style solves
 TARGET_SINGLE_SPEEDUP = 5.0  # the single envs against today's (the numpy path)
@@ -157,7 +158,7 @@ def single_table(budget: float) -> str:
         r = single_env(env_id, kwargs, budget)
         speedup, per_ref = r["numpy"] / r["compiled"], r["compiled"] / r["reference"]
         met = []
-        if not label.startswith("formation"):
+        if label.startswith(("2D", "10-robot")):
             ok = speedup >= TARGET_SINGLE_SPEEDUP
             met.append(f"speed-up ≥ {TARGET_SINGLE_SPEEDUP:g}×: " + ("yes" if ok else "**no**"))
         if label.startswith("2D"):
