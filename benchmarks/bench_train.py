@@ -30,8 +30,13 @@ def throughput(config: Path, updates: int) -> tuple[int, float]:
 
     cfg = load_config(config)
     decentralized = "num_teams" in cfg
-    slots = cfg["num_teams"] * cfg["env_kwargs"]["num_robots"] if decentralized else None
-    per_update = (slots or int(cfg.get("num_envs", 8))) * int(cfg["ppo"]["n_steps"])
+    if decentralized:  # one slot per robot of every team (the preset's team size by default)
+        from train.marl import make_env
+
+        slots = make_env(cfg, 0).num_envs
+    else:
+        slots = int(cfg.get("num_envs", 8))
+    per_update = slots * int(cfg["ppo"]["n_steps"])
     cfg["total_timesteps"] = updates * per_update
     with tempfile.TemporaryDirectory() as out, contextlib.redirect_stdout(io.StringIO()):
         if decentralized:

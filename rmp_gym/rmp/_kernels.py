@@ -188,32 +188,13 @@ def _collision(s, sd, kind, p):
 
 
 @njit(cache=True, error_model="numpy")
-def _distance(x, xd, b, q, pi, pj, geo, centers, cb, normals, offset, R, dim, nrm):
-    """``(s, ṡ, J̇ẋ)`` of distance q of instance b (see ``distance_edge``); writes the unit
-    direction ``∂s/∂x_i · R`` into ``nrm (dim,)``."""
-    i, j, g = pi[q], pj[q], geo[q]
-    xi = dim * i
-    if g == PLANE:
-        s, vn = 0.0, 0.0
-        for c in range(dim):
-            nrm[c] = normals[q, c]
-            s += nrm[c] * x[b, xi + c]
-            vn += nrm[c] * xd[b, xi + c]
-        return (s + offset[q]) / R, vn / R, 0.0
-    r2 = 0.0
-    for c in range(dim):
-        other = x[b, dim * j + c] if g == POINT else centers[cb, j, c]
-        nrm[c] = x[b, xi + c] - other
-        r2 += nrm[c] * nrm[c]
-    r = math.sqrt(r2)
-    vn, vv = 0.0, 0.0
-    for c in range(dim):
-        v = xd[b, xi + c] - xd[b, dim * j + c] if g == POINT else xd[b, xi + c]
-        nrm[c] = nrm[c] / r
-        vn += v * nrm[c]
-        vv += v * v
-    s = (r - offset[q]) / R if g == POINT else r / R - 1.0
-    return s, vn / R, (vv - vn * vn) / (r * R)
+def _scalar_leaf(s, sd, kind, p):
+    """The scalar leaf's ``(M, ξ, ∇Φ, energy, damping)`` at ``(s, ṡ)`` (see
+    ``distance_edge``)."""
+    if kind == PRESERVATION:
+        gain, eta, w = p[0], p[1], p[2]
+        return w, 0.0, gain * w * s, w * (sd * sd), eta * w * sd
+    return _collision(s, sd, kind, p)
 
 
 @njit(cache=True, error_model="numpy")
@@ -223,8 +204,8 @@ def distance_edge(
     """A distance map into a scalar leaf, for every instance; adds the pullback into ``F``,
     ``MM`` (as ``block_edge``).
 
-    Distance q starts at point ``pi[q]`` of ``x (B, N·dim)``; by its geometry ``geo[q]`` it
-    goes to point ``pj[q]`` (``POINT``: ``s = (‖Δ‖ − offset[q]) / R``, pairwise distances),
+    Distance q starts at point ``pi[q]`` of ``x (B, N·dim)``; by the edge's geometry ``geo``
+    it goes to point ``pj[q]`` (``POINT``: ``s = (‖Δ‖ − offset[q]) / R``, pairwise distances),
     to centre ``pj[q]`` of ``centers (1 or B, C, dim)`` (``CENTRE``: ``s = ‖Δ‖/R − 1``,
     circles) or to the plane of unit normal ``normals[q]`` (``PLANE``: ``s = (n·x_i +
     offset[q]) / R``, J̇ = 0, box walls); ``R = scales[·, q]``, ``scales (1 or B, P)``.
@@ -237,22 +218,45 @@ def distance_edge(
     B = x.shape[0]
     P = pi.shape[0]
     f, M, xi, gphi, energy, damping = out[0], out[1], out[2], out[3], out[4], out[5]
+    delta = np.empty(dim)
+    v = np.empty(dim)
     nrm = np.empty(dim)
     cb_rows, sb_rows = centers.shape[0], scales.shape[0]
+    pair = geo == POINT
     for b in range(B):
         cb = b if cb_rows > 1 else 0
         sb = b if sb_rows > 1 else 0
         vdot[b] = 0.0
         for q in range(P):
+            i, j = pi[q], pj[q]
             R = scales[sb, q]
-            s, sd, jd = _distance(
-                x, xd, b, q, pi, pj, geo, centers, cb, normals, offset, R, dim, nrm
-            )
-            if kind == PRESERVATION:
-                gain, eta, w = p[0], p[1], p[2]
-                m, xq, gq, en, dq = w, 0.0, gain * w * s, w * (sd * sd), eta * w * sd
+            if geo == PLANE:
+                s, vn = offset[q], 0.0
+                for c in range(dim):
+                    nrm[c] = normals[q, c]
+                    s += nrm[c] * x[b, dim * i + c]
+                    vn += nrm[c] * xd[b, dim * i + c]
+                s, jd = s / R, 0.0
             else:
-                m, xq, gq, en, dq = _collision(s, sd, kind, p)
+                r2 = 0.0
+                for c in range(dim):
+                    if pair:
+                        delta[c] = x[b, dim * i + c] - x[b, dim * j + c]
+                        v[c] = xd[b, dim * i + c] - xd[b, dim * j + c]
+                    else:
+                        delta[c] = x[b, dim * i + c] - centers[cb, j, c]
+                        v[c] = xd[b, dim * i + c]
+                    r2 += delta[c] * delta[c]
+                r = math.sqrt(r2)
+                vn, vv = 0.0, 0.0
+                for c in range(dim):
+                    nrm[c] = delta[c] / r
+                    vn += v[c] * nrm[c]
+                    vv += v[c] * v[c]
+                jd = (vv - vn * vn) / (r * R)
+                s = (r - offset[q]) / R if pair else r / R - 1.0
+            sd = vn / R
+            m, xq, gq, en, dq = _scalar_leaf(s, sd, kind, p)
             fq = -gq - dq - xq
             f[b, q], M[b, q] = fq, m
             xi[b, q], gphi[b, q], energy[b, q], damping[b, q] = xq, gq, en, dq
@@ -260,7 +264,6 @@ def distance_edge(
             h = fq - m * jd
             if R != 1.0:
                 h, m = h / R, m / (R * R)
-            i, j, pair = pi[q], pj[q], geo[q] == POINT
             for c in range(dim):
                 ri = dim * i + c
                 F[b, ri] += h * nrm[c]
@@ -398,33 +401,54 @@ def block_potential(x, xd, idx, goal, d, kind, p, table, far):
 
 
 @njit(cache=True, error_model="numpy")
+def _scalar_potential(s, sd, kind, p):
+    """The scalar leaf's ``½ g ṡ² + Φ`` at ``(s, ṡ)`` (see ``distance_edge``)."""
+    if kind == PRESERVATION:
+        gain, w = p[0], p[2]
+        return 0.5 * (sd * (w * sd)) + 0.5 * gain * w * (s * s)
+    approach = min(sd, 0.0)
+    if kind == COLLISION_QUADRATIC:
+        u = p[0] + approach * sd
+    else:
+        u = p[0] + 1.0 - math.exp(-0.5 * (approach * approach) / (p[3] * p[3]))
+    s2 = s * s
+    s4 = s2 * s2
+    return 0.5 * (sd * ((u / (s2 * s2)) * sd)) + (0.5 * p[1]) / (s4 * s4)
+
+
+@njit(cache=True, error_model="numpy")
 def distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p):
     """``V = Σ_p ½ g ṡ² + Φ`` of a distance edge (as ``distance_edge``), shape ``(B,)``."""
     B = x.shape[0]
     P = pi.shape[0]
     V = np.zeros(B)
-    nrm = np.empty(dim)
     cb_rows, sb_rows = centers.shape[0], scales.shape[0]
+    pair = geo == POINT
     for b in range(B):
         cb = b if cb_rows > 1 else 0
         sb = b if sb_rows > 1 else 0
         for q in range(P):
+            i, j = pi[q], pj[q]
             R = scales[sb, q]
-            s, sd, _ = _distance(
-                x, xd, b, q, pi, pj, geo, centers, cb, normals, offset, R, dim, nrm
-            )
-            if kind == PRESERVATION:
-                gain, w = p[0], p[2]
-                V[b] += 0.5 * (sd * (w * sd)) + 0.5 * gain * w * (s * s)
-            else:
-                approach = min(sd, 0.0)
-                if kind == COLLISION_QUADRATIC:
-                    u = p[0] + approach * sd
-                else:
-                    u = p[0] + 1.0 - math.exp(-0.5 * (approach * approach) / (p[3] * p[3]))
-                s2 = s * s
-                s4 = s2 * s2
-                V[b] += 0.5 * (sd * ((u / (s2 * s2)) * sd)) + (0.5 * p[1]) / (s4 * s4)
+            if geo == PLANE:
+                s, vn = offset[q], 0.0
+                for c in range(dim):
+                    s += normals[q, c] * x[b, dim * i + c]
+                    vn += normals[q, c] * xd[b, dim * i + c]
+                V[b] += _scalar_potential(s / R, vn / R, kind, p)
+                continue
+            r2, vn = 0.0, 0.0
+            for c in range(dim):
+                other = x[b, dim * j + c] if pair else centers[cb, j, c]
+                dc = x[b, dim * i + c] - other
+                r2 += dc * dc
+            r = math.sqrt(r2)
+            for c in range(dim):
+                other = x[b, dim * j + c] if pair else centers[cb, j, c]
+                vo = xd[b, dim * j + c] if pair else 0.0
+                vn += (xd[b, dim * i + c] - vo) * ((x[b, dim * i + c] - other) / r)
+            s = (r - offset[q]) / R if pair else r / R - 1.0
+            V[b] += _scalar_potential(s, vn / R, kind, p)
     return V
 
 

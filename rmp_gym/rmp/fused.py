@@ -239,7 +239,7 @@ class DistanceEdge:
             self.pj = np.ascontiguousarray(task_map.pairs[:, 1])
             self.offset = np.ascontiguousarray(task_map.offset, dtype=float)
             self.scales = np.full((1, P), task_map.scale)
-        self.geo = np.full(P, geo, dtype=np.int64)
+        self.geo = geo
         self.kind, self.params = self._params()
         self._centers, self._radii = _Rows("circle centres"), _Rows("circle radii")
         self._no_centers = np.zeros((1, 1, dim))
@@ -317,7 +317,7 @@ _NO_BLOCKS = (
 _NO_DISTANCES = (
     np.zeros(0, dtype=np.int64),
     np.zeros(0, dtype=np.int64),
-    np.zeros(0, dtype=np.int64),
+    0,
     np.zeros((1, 1, 1)),
     np.zeros((0, 1)),
     np.zeros(0),
