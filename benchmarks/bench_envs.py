@@ -247,8 +247,8 @@ numpy path.
 
 Both paths run the same environment code and the same simulator logic: the compiled path
 replaces the tree's root edges, resolve and V (`rmp_gym/rmp/fused.py`) and the RK4 substep
-(`rmp_gym/sim/_kernels.py`), one kernel for the single env and every batch size, and
-tests/test_compiled.py holds it to the numpy path to 1e-12 (every field of the step's
+(`rk4_substep` in `rmp_gym/rmp/_kernels.py`), one kernel for the single env and every batch
+size, and tests/test_compiled.py holds it to the numpy path to 1e-12 (every field of the step's
 result, on random trees, states and actions). docs/benchmarks.md splits a step into its
 parts: the tree and the substep now take about a third of it, and the environment layer
 (action check, reward, success, observation and the fifteen-key `info`), numpy on arrays of

@@ -402,9 +402,10 @@ evaluations dominate: at B = 1 each is some 80 numpy calls on arrays of two or f
 so per-call overhead, not arithmetic, is the cost. The compiled path evaluates the start
 state edge by edge (a kernel per root edge and one for resolve, then the `TreeEval` with
 every leaf's terms that `info` reports) and does the rest of the substep in one kernel call
-(`rmp_gym/sim/_kernels.py`: the three later stages, the RK4 combination, the rollback of
-instances that left the finite numbers, V at the end and the points of the path where the
-clearance is sampled; the task's clearance is one call on those five points). What is left
+(`rk4_substep` in `rmp_gym/rmp/_kernels.py`: the three later stages, the RK4 combination,
+the rollback of instances that left the finite numbers, V at the end and the points of the
+path where the clearance is sampled; the task's clearance is one call on those five
+points). What is left
 is numpy on tiny arrays, a few µs per call: the simulator's checks and step control and, now
 half of the step, the environment layer (action check, reward with two goal distances,
 success test, observation, the fifteen-key `info` and its conversion to Python scalars).

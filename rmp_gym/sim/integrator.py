@@ -22,8 +22,7 @@ from ..rmp.tree import RMPTree, TreeEval
 from .certificate import LYAPUNOV_TOL
 
 try:  # numba is optional: without it every substep runs numpy
-    from ..rmp._kernels import tree_stage
-    from . import _kernels as _SK
+    from ..rmp import _kernels as _SK
 except ImportError:
     _SK = None
 
@@ -267,7 +266,7 @@ def _substep(tree, clearance, q, qd, t, h, acts, stage0):
         return q1, qd1, bound, V1, lost, _path_clearance(clearance, q, qd, q1, qd1, h)
     q, qd, t = (np.ascontiguousarray(a, dtype=float) for a in (q, qd, t))
     if stage0 is None:
-        stage0 = tree_stage(q, qd, t, *program, PIVOT_TOL)
+        stage0 = _SK.tree_stage(q, qd, t, *program, PIVOT_TOL)
     a, b = (np.ascontiguousarray(x, dtype=float) for x in stage0)
     q1, qd1, bound, V1, lost, points = _SK.rk4_substep(
         q, qd, t, h, a, b, *program, PIVOT_TOL, _HERMITE
