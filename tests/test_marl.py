@@ -330,3 +330,56 @@ def test_decentralized_agent_trains_once_and_runs_at_any_team_size(
         row = evaluate.evaluate_controller(str(folder), env_id, 2, 5, {"num_robots": n})
         assert row["episodes"] == 2 and row["collision_rate"] == 0
         assert row["lyapunov_violations"] == 0
+
+
+def test_mixed_team_sizes_are_their_parts_slot_for_slot():
+    """A VecEnv of teams of 3 and of 5 robots steps each part as that part alone would."""
+    pytest.importorskip("stable_baselines3")
+    from rmp_gym.marl.sb3 import MixedTeamsVecEnv, SharedPolicyVecEnv
+
+    env_id, kwargs = multi_robot_v0.ENV_ID, {"max_episode_steps": 6}
+    mixed = MixedTeamsVecEnv.registered(env_id, 2, (3, 5), seed=4, **kwargs)
+    alone = [
+        SharedPolicyVecEnv.registered(env_id, 2, num_robots=n, seed=4 + i, **kwargs)
+        for i, n in enumerate((3, 5))
+    ]
+    assert mixed.num_envs == 2 * 3 + 2 * 5
+    obs = mixed.reset()
+    np.testing.assert_array_equal(obs, np.concatenate([part.reset() for part in alone]))
+    rng = np.random.default_rng(0)
+    for _ in range(8):  # past the time limit: autoresets included
+        actions = rng.uniform(-1, 1, (mixed.num_envs, 2)).astype(np.float32)
+        got = mixed.step(actions)
+        parts = [alone[0].step(actions[:6]), alone[1].step(actions[6:])]
+        for i in range(3):
+            np.testing.assert_array_equal(got[i], np.concatenate([p[i] for p in parts]))
+        lyapunov = [info["lyapunov"] for part in parts for info in part[3]]
+        assert [info["lyapunov"] for info in got[3]] == lyapunov
+    with pytest.raises(ValueError, match="expected 16 actions"):
+        mixed.step_async(np.zeros((15, 2)))
+
+
+def test_mixed_team_sizes_need_one_observation_size():
+    pytest.importorskip("stable_baselines3")
+    from rmp_gym.marl.sb3 import MixedTeamsVecEnv, SharedPolicyVecEnv
+
+    parts = [
+        SharedPolicyVecEnv.registered(multi_robot_v0.ENV_ID, 1, num_robots=3, num_neighbours=k)
+        for k in (2, 4)
+    ]
+    with pytest.raises(ValueError, match="observe differently"):
+        MixedTeamsVecEnv(parts)
+
+
+def test_a_config_with_team_sizes_trains_on_every_size(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from train import marl
+    from train.ppo import load_config
+
+    cfg = load_config("train/configs/decentralized.toml")
+    cfg.update(total_timesteps=1024, num_teams=2, team_sizes=[3, 4])
+    cfg["ppo"].update(n_steps=64, batch_size=224, n_epochs=1)
+    venv = marl.make_env(cfg, 0)
+    assert venv.num_envs == 2 * 3 + 2 * 4
+    folder = marl.train(cfg, seed=0, out=tmp_path / "mixed")
+    assert '"kind": "decentralized"' in (folder / "agent.json").read_text()

@@ -6,12 +6,14 @@
 The env is ``rmp_gym.marl.sb3.SharedPolicyVecEnv`` of the config's ``env`` (a registered
 multi-robot id: ``rmp_gym/MultiRobotGoalReaching-v0`` or ``rmp_gym/MultiRobotCrowd-v0``, its
 registered keywords under ``[env_kwargs]``): ``num_teams`` teams as one native batch, one SB3
-slot per robot; ``num_neighbours`` and the optional ``num_obstacles`` are the per-robot
-observation's k and m (``rmp_gym.marl.agents``; m defaults to 4 where the task has
-obstacles, else 0).  The run folder holds ``model.zip``, ``vecnormalize.pkl`` and
-``agent.json`` (``kind = "decentralized"``, k and m, the algorithm, the command); the agent
-then runs at any team size (``python -m train.evaluate --controllers <folder> --num-robots
-40``).
+slot per robot.  With ``team_sizes = [4, 10]``, say, it is ``num_teams`` teams of each size,
+each size a batch of its own (``rmp_gym.marl.sb3.MixedTeamsVecEnv``), and
+``env_kwargs.num_robots`` is the size the agent's record names.  ``num_neighbours`` and the
+optional ``num_obstacles`` are the per-robot observation's k and m (``rmp_gym.marl.agents``;
+m defaults to 4 where the task has obstacles, else 0).  The run folder holds ``model.zip``,
+``vecnormalize.pkl`` and ``agent.json`` (``kind = "decentralized"``, k and m, the algorithm,
+the command); the agent then runs at any team size (``python -m train.evaluate
+--controllers <folder> --num-robots 40``).
 """
 
 from __future__ import annotations
@@ -28,17 +30,19 @@ def make_env(cfg: dict, seed: int):
     """The shared-policy VecEnv of the config, with episode statistics and the safety counts."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from rmp_gym.marl.sb3 import SharedPolicyVecEnv
+    from rmp_gym.marl.sb3 import MixedTeamsVecEnv, SharedPolicyVecEnv
     from train.safety import SafetyMonitor
 
-    venv = SharedPolicyVecEnv.registered(
-        cfg["env"],
-        int(cfg["num_teams"]),
-        num_neighbours=int(cfg["num_neighbours"]),
-        num_obstacles=cfg.get("num_obstacles"),
-        seed=seed,
-        **cfg.get("env_kwargs", {}),
-    )
+    views = dict(num_neighbours=int(cfg["num_neighbours"]), num_obstacles=cfg.get("num_obstacles"))
+    if "team_sizes" in cfg:  # num_teams teams of each size; num_robots is the evaluation's
+        kwargs = {k: v for k, v in cfg.get("env_kwargs", {}).items() if k != "num_robots"}
+        venv = MixedTeamsVecEnv.registered(
+            cfg["env"], int(cfg["num_teams"]), cfg["team_sizes"], seed=seed, **views, **kwargs
+        )
+    else:
+        venv = SharedPolicyVecEnv.registered(
+            cfg["env"], int(cfg["num_teams"]), seed=seed, **views, **cfg.get("env_kwargs", {})
+        )
     monitor = SafetyMonitor(venv, venv.core.cost_margin)
     return VecMonitor(monitor, info_keywords=("is_success",))
 

@@ -138,3 +138,89 @@ class SharedPolicyVecEnv(VecEnv):
 
     def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
+
+
+class MixedTeamsVecEnv(VecEnv):
+    """Several ``SharedPolicyVecEnv`` (teams of different sizes, say) as one SB3 ``VecEnv``
+    whose slots are theirs in order: one shared policy trains on every team size at once.
+
+    The parts must share their observation and action spaces (the per-agent view has the
+    same size at any N); each steps as its own native batch.  ``core`` is the first part's
+    (its ``cost_margin``, its task's parameters).
+    """
+
+    def __init__(self, parts: list[SharedPolicyVecEnv]):
+        if not parts:
+            raise ValueError("MixedTeamsVecEnv needs at least one part")
+        first = parts[0]
+        for part in parts[1:]:
+            if part.observation_space != first.observation_space:
+                raise ValueError(
+                    f"parts observe differently: {part.observation_space} and "
+                    f"{first.observation_space}"
+                )
+        self.parts, self.core = list(parts), first.core
+        self.k, self.m = first.k, first.m
+        self._bounds = np.cumsum([0] + [p.num_envs for p in parts])
+        self.render_mode = None
+        super().__init__(int(self._bounds[-1]), first.observation_space, first.action_space)
+
+    @classmethod
+    def registered(
+        cls, env_id: str, num_teams: int, team_sizes, seed: int | None = None, **kwargs
+    ) -> MixedTeamsVecEnv:
+        """``num_teams`` teams of each size in ``team_sizes`` of a registered id (part i is
+        seeded with ``seed + i``); other keywords as ``SharedPolicyVecEnv.registered``."""
+        return cls(
+            [
+                SharedPolicyVecEnv.registered(
+                    env_id,
+                    num_teams,
+                    num_robots=int(n),
+                    seed=None if seed is None else seed + i,
+                    **kwargs,
+                )
+                for i, n in enumerate(team_sizes)
+            ]
+        )
+
+    def seed(self, seed: int | None = None):
+        """Seed the next ``reset`` of part i with ``seed + i``."""
+        for i, part in enumerate(self.parts):
+            part.seed(None if seed is None else seed + i)
+        return [seed] * self.num_envs
+
+    def reset(self):
+        obs = np.concatenate([part.reset() for part in self.parts])
+        self.reset_infos = [info for part in self.parts for info in part.reset_infos]
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions)
+        if len(actions) != self.num_envs:
+            raise ValueError(f"expected {self.num_envs} actions, got {len(actions)}")
+        for part, lo, hi in zip(self.parts, self._bounds[:-1], self._bounds[1:]):
+            part.step_async(actions[lo:hi])
+
+    def step_wait(self):
+        results = [part.step_wait() for part in self.parts]
+        self.reset_infos = [info for part in self.parts for info in part.reset_infos]
+        obs, rewards, dones = (np.concatenate([r[i] for r in results]) for i in range(3))
+        return obs, rewards, dones, [info for r in results for info in r[3]]
+
+    def close(self) -> None:
+        for part in self.parts:
+            part.close()
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices: VecEnvIndices = None, **kwargs):
+        result = getattr(self, method_name)(*args, **kwargs)
+        return [result for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
