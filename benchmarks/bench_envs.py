@@ -278,14 +278,19 @@ cubic Hermite interpolant. The sync column runs the same single envs as the tabl
 every speed-up of the single env raises it too: the ratios compare the native batch with
 single envs that are themselves compiled.
 
-For the 2D task the substep kernel (three stages, V, rollback, sample points) costs about
-0.5 µs per instance and the start evaluation about 0.15 µs. V no longer dominates: the goal
-attractor's Gaussian part, a 40-node Gauss–Legendre rule of `exp` and `tanh` on the numpy
-path, is on the compiled path a piecewise Chebyshev interpolant of that same rule in `r`
-(16 coefficients per panel, panels at most `min(σ, 1/α)/2` wide, built once per `(σ, α)`),
-within 3e-15 of the rule's scale (tests/test_compiled.py). The rest is numpy over the batch:
-the start evaluation's `TreeEval`, the clearance at five points, the reward, the observation
-and the `info` arrays, about a hundred array operations per step.
+For the 2D task at B = 4096 the substep kernel (three stages, V, rollback, sample points)
+takes about 55 % of a step (some 190 ns per instance and stage: `exp`, `tanh`, square roots
+and divisions), the start evaluation about 15 % and the clearance about 8 %. V no longer
+dominates: the goal attractor's Gaussian part, a 40-node Gauss–Legendre rule of `exp` and
+`tanh` on the numpy path, is on the compiled path a piecewise Chebyshev interpolant of that
+same rule in `r` (16 coefficients per panel, panels at most `min(σ, 1/α)/2` wide, built once
+per `(σ, α)`), within 3e-15 of the rule's scale (tests/test_compiled.py). The rest is numpy
+over the batch: the reward, the observation and the `info` arrays, about a hundred array
+operations per step. One env-step per instance is about 0.011 of a reference-style solve
+against the target's 0.01: the kernels run on one core. Their loops over instances are
+independent, so numba's `prange` could split them over both cores; that was left out because
+the training stacks already use the cores (SB3's learner between rollouts, Ray's workers in
+the study), where a second thread pool would compete.
 
 For robot teams each evaluation does N(N − 1)/2 pairs (a few divisions each, which dominate)
 and one 2N × 2N Cholesky factorisation per instance; V is cheap while robots are farther than
@@ -297,7 +302,7 @@ simulator's `chunk` (about 330 instances for the 10-robot tree) are integrated c
 chunk, with the same results. Per instance and stage at N = 10 the Cholesky factorisation
 of the 20 × 20 metric takes about 1 µs (measured alone; reassociating its sums, which numba
 allows with `fastmath`, gained 15 % and was left out), the 45 pairs about 1.5 µs and the
-goal blocks about 1 µs, so the substep alone costs about 14 µs per instance: with the single
+goal blocks about 1 µs, so the substep alone costs about 12 µs per instance: with the single
 10-robot env itself compiled, a ratio of 50× over `SyncVectorEnv` would need the whole
 batched step below the cost of that substep, which the exact dense solve does not allow on
 one core. Profile a configuration with
