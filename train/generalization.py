@@ -1,11 +1,11 @@
-"""How one decentralized policy trained at N = 10 does at other team sizes.
+"""How one decentralized policy does at team sizes it was and was not trained on.
 
     python -m train.generalization --doc docs/generalization.md [--sizes 4,10,20,40]
 
 For each team size N it evaluates, on the same held-out episodes of
 ``rmp_gym/MultiRobotGoalReaching-v0`` with N robots, the shipped ``decentralized`` agent,
 every hand-designed nominal (potential, spiral, sinusoidal) and RMPflow-GDS (``gds``), and at
-the training size the centralized shipped agent (``pretrained``, whose observation size fixes
+N = 10 the centralized shipped agent (``pretrained``, whose observation size fixes
 N = 10), and writes one table per N with 95 % intervals.
 """
 
@@ -35,6 +35,16 @@ def evaluate_size(n: int, episodes: int, seed: int) -> list[dict]:
             flush=True,
         )
     return rows
+
+
+def training_sizes() -> str:
+    """The team sizes the shipped decentralized agent was trained on, as text ("4 and 10")."""
+    from agents import pretrained_path
+
+    record = json.loads((pretrained_path(ENV_ID, "decentralized") / "agent.json").read_text())
+    config = record["config"]
+    sizes = config.get("team_sizes") or [config["env_kwargs"]["num_robots"]]
+    return " and ".join(str(n) for n in sizes)
 
 
 def best_hand(rows: list[dict]) -> dict:
@@ -76,8 +86,9 @@ def main(argv=None):
         f"```bash\npython -m train.generalization --doc {args.doc} --sizes {args.sizes} "
         f"--episodes {args.episodes} --seed {args.seed}\n```",
         "",
-        f"The shipped `decentralized` agent (one PPO policy shared by every robot, trained at "
-        f"N = {CENTRALIZED_SIZE}, `python -m train.marl`) against the hand-designed nominals "
+        f"The shipped `decentralized` agent (one PPO policy shared by every robot, trained on "
+        f"teams of {training_sizes()} robots, `python -m train.marl`) against the hand-designed "
+        "nominals "
         f"and RMPflow-GDS on the same {args.episodes} held-out episodes per team size, and at "
         f"N = {CENTRALIZED_SIZE} against the centralized agent. Rates with Wilson intervals, "
         "times with bootstrap intervals.",
