@@ -11,7 +11,7 @@ from rmp_gym.tasks import (
     MultiRobotGoalReaching,
     MultiRobotParams,
 )
-from rmp_gym.tasks.base import pairwise_distances
+from rmp_gym.tasks.base import norms, pairwise_distances
 
 # --- start states ---------------------------------------------------------------------------
 
@@ -293,3 +293,9 @@ def test_formation_leader_reaches_goal_and_keeps_pentagon():
     assert 10.0 < (k + 1) * dt < 22.0
     assert worst < 1e-3
     assert worst > 1e-5  # the measurement is not vacuous
+
+
+@pytest.mark.parametrize("shape, axis", [((1, 2), 1), ((7, 2), -1), ((5, 10, 2), 2), ((3, 4), 0)])
+def test_norms_are_numpys_bit_for_bit(shape, axis):
+    x = np.random.default_rng(len(shape)).standard_normal(shape) * 1e3
+    np.testing.assert_array_equal(norms(x, axis=axis), np.linalg.norm(x, axis=axis))

@@ -164,7 +164,7 @@ class BlockEdge:
 
     def program_args(self, action, B: int) -> tuple:
         """This edge with its current goal and ``action`` as ``K.tree_stage`` takes it:
-        ``(idx, goal, act, kind, p, flags, d)``."""
+        ``(idx, goal, act, kind, p, flags, d, table, far)``."""
         goal = _writable(self._goal(self.offset.goal, B, len(self.idx)))
         act = _writable(self.action(action, B))
         d = self.leaf.dim

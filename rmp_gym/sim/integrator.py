@@ -22,9 +22,9 @@ from ..rmp.tree import RMPTree, TreeEval
 from .certificate import LYAPUNOV_TOL
 
 try:  # numba is optional: without it every substep runs numpy
-    from ..rmp import _kernels as _SK
+    from ..rmp import _kernels
 except ImportError:
-    _SK = None
+    _kernels = None
 
 # Points inside a substep where the clearance is sampled on the cubic Hermite interpolant.
 _HERMITE_S = np.array([0.25, 0.5, 0.75])
@@ -256,7 +256,7 @@ def _substep(tree, clearance, q, qd, t, h, acts, stage0):
     and the interpolant between).
     """
     compiled = getattr(tree, "program", None)  # trees of other types have no kernel
-    program = None if _SK is None or compiled is None else compiled(acts, len(q))
+    program = None if _kernels is None or compiled is None else compiled(acts, len(q))
     if program is None:
         q1, qd1, bound = Simulator._rk4(tree, q, qd, t, h, acts, stage0)
         lost = ~(np.isfinite(q1).all(axis=1) & np.isfinite(qd1).all(axis=1))
@@ -266,9 +266,9 @@ def _substep(tree, clearance, q, qd, t, h, acts, stage0):
         return q1, qd1, bound, V1, lost, _path_clearance(clearance, q, qd, q1, qd1, h)
     q, qd, t = (np.ascontiguousarray(a, dtype=float) for a in (q, qd, t))
     if stage0 is None:
-        stage0 = _SK.tree_stage(q, qd, t, *program, PIVOT_TOL)
+        stage0 = _kernels.tree_stage(q, qd, t, *program, PIVOT_TOL)
     a, b = (np.ascontiguousarray(x, dtype=float) for x in stage0)
-    q1, qd1, bound, V1, lost, points = _SK.rk4_substep(
+    q1, qd1, bound, V1, lost, points = _kernels.rk4_substep(
         q, qd, t, h, a, b, *program, PIVOT_TOL, _HERMITE
     )
     if clearance is None:
