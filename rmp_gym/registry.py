@@ -147,7 +147,7 @@ for _record in (
         agent="crowd",
         demo=("pretrained", "path-steer", "gds", "spiral"),
         test_kwargs={"num_robots": 4},
-        variants=("projected",),  # as the cluttered preset's
+        variants=("projected",),  # train.marl trains the projected policy only
         eval_episodes=300,
     ),
     EnvRecord(
@@ -168,9 +168,8 @@ for _record in (
         agent="cluttered",
         demo=("pretrained", "path-steer", "gds", "potential", "spiral", "random"),
         test_kwargs={"num_obstacles": 3},
-        # the projected agent over 5 seeds (the unsafe baselines' trainings are not run here
-        # yet); 300 episodes, so that a 10-point gap stands out of the intervals
-        variants=("projected",),
+        # every variant, the unsafe baselines included; 300 episodes, so that a 10-point gap
+        # stands out of the intervals
         eval_episodes=300,
     ),
 ):

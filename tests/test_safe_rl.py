@@ -193,14 +193,14 @@ def test_study_plan_follows_each_records_variants_and_compared():
     from train import study
     from train.ppo import load_config
 
-    envs = ["rmp_gym/GoalReaching2D-v0", "rmp_gym/ClutteredGoalReaching2D-v0"]
+    envs = ["rmp_gym/GoalReaching2D-v0", "rmp_gym/MultiRobotCrowd-v0"]
     trains, evals = study.plan(envs, ["projected", "residual"], 2)
     trained = {(j.env_id, j.name) for j in trains}
     assert ("rmp_gym/GoalReaching2D-v0", "residual") in trained
-    assert ("rmp_gym/ClutteredGoalReaching2D-v0", "residual") not in trained
-    assert ("rmp_gym/ClutteredGoalReaching2D-v0", "projected") in trained
+    assert ("rmp_gym/MultiRobotCrowd-v0", "residual") not in trained
+    assert ("rmp_gym/MultiRobotCrowd-v0", "projected") in trained
     evaluated = {(j.env_id, j.name) for j in evals}
-    assert ("rmp_gym/ClutteredGoalReaching2D-v0", "path-steer") in evaluated
+    assert ("rmp_gym/MultiRobotCrowd-v0", "path-steer") in evaluated
     assert ("rmp_gym/GoalReaching2D-v0", "path-steer") not in evaluated
     assert "num_teams" in load_config(study.CONFIGS / "crowd_decentralized.toml")
     assert "num_teams" not in load_config(study.CONFIGS / "cluttered.toml")

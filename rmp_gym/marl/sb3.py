@@ -32,7 +32,25 @@ from .agents import (
 )
 
 
-class SharedPolicyVecEnv(VecEnv):
+class _OneBatchVecEnv(VecEnv):
+    """A VecEnv whose slots are one object (a native batch): attributes and methods are the
+    object's, the same for every slot."""
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices: VecEnvIndices = None, **kwargs):
+        result = getattr(self, method_name)(*args, **kwargs)
+        return [result for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+class SharedPolicyVecEnv(_OneBatchVecEnv):
     """``num_teams`` teams of a team ``TaskCore`` as ``num_teams · A`` SB3 slots.
 
     core_class: the task's ``TaskCore``; max_episode_steps: the time limit; num_neighbours,
@@ -126,21 +144,8 @@ class SharedPolicyVecEnv(VecEnv):
     def close(self) -> None:
         pass
 
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
 
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *args, indices: VecEnvIndices = None, **kwargs):
-        result = getattr(self, method_name)(*args, **kwargs)
-        return [result for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
-
-
-class MixedTeamsVecEnv(VecEnv):
+class MixedTeamsVecEnv(_OneBatchVecEnv):
     """Several ``SharedPolicyVecEnv`` (teams of different sizes, say) as one SB3 ``VecEnv``
     whose slots are theirs in order: one shared policy trains on every team size at once.
 
@@ -211,16 +216,3 @@ class MixedTeamsVecEnv(VecEnv):
     def close(self) -> None:
         for part in self.parts:
             part.close()
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *args, indices: VecEnvIndices = None, **kwargs):
-        result = getattr(self, method_name)(*args, **kwargs)
-        return [result for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
