@@ -253,7 +253,7 @@ result, on random trees, states and actions). docs/benchmarks.md splits a step i
 parts: the tree and the substep now take about a third of it, and the environment layer
 (action check, reward, success, observation and the fifteen-key `info`), numpy on arrays of
 two numbers, about half. That layer is where the rest of the gap to the 5× target lies: at
-B = 1 every numpy call costs about 1 µs whatever its size, and the layer makes some forty.
+B = 1 every numpy call costs about 1 µs whatever its size, and the layer makes dozens.
 
 ## Native vector envs against SyncVectorEnv
 
@@ -278,13 +278,14 @@ cubic Hermite interpolant. The sync column runs the same single envs as the tabl
 every speed-up of the single env raises it too: the ratios compare the native batch with
 single envs that are themselves compiled.
 
-For the 2D task at B = 4096 the substep kernel (three stages, V, rollback, sample points)
-takes about 55 % of a step (some 190 ns per instance and stage: `exp`, `tanh`, square roots
-and divisions), the start evaluation about 15 % and the clearance about 8 %. V no longer
+For the 2D task at large B the substep kernel (three stages, V, rollback, sample points)
+takes the largest share of a step (per instance and stage: `exp`, `tanh`, square roots and
+divisions), then the start evaluation and the clearance (the profile command below shows the
+split). V no longer
 dominates: the goal attractor's Gaussian part, a 40-node Gauss–Legendre rule of `exp` and
 `tanh` on the numpy path, is on the compiled path a piecewise Chebyshev interpolant of that
 same rule in `r` (16 coefficients per panel, panels at most `min(σ, 1/α)/2` wide, built once
-per `(σ, α)`), within 3e-15 of the rule's scale (tests/test_compiled.py). The rest is numpy
+per `(σ, α)`), within 1e-14 of the potential's scale (tests/test_compiled.py). The rest is numpy
 over the batch: the reward, the observation and the `info` arrays, about a hundred array
 operations per step. One env-step per instance is about 0.011 of a reference-style solve
 against the target's 0.01: the kernels run on one core. Their loops over instances are
@@ -299,13 +300,13 @@ and one 2N × 2N Cholesky factorisation per instance; V is cheap while robots ar
 numpy are the rest; the observation's k nearest neighbours are a kernel. For 50 and 100
 robots the pairs (1 225 and 4 950) and the factorisations dominate. Batches larger than the
 simulator's `chunk` (about 330 instances for the 10-robot tree) are integrated chunk by
-chunk, with the same results. Per instance and stage at N = 10 the Cholesky factorisation
-of the 20 × 20 metric takes about 1 µs (measured alone; reassociating its sums, which numba
-allows with `fastmath`, gained 15 % and was left out), the 45 pairs about 1.5 µs and the
-goal blocks about 1 µs, so the substep alone costs about 12 µs per instance: with the single
-10-robot env itself compiled, a ratio of 50× over `SyncVectorEnv` would need the whole
-batched step below the cost of that substep, which the exact dense solve does not allow on
-one core. Profile a configuration with
+chunk, with the same results. At N = 10 the substep kernel (45 pairs, 10 goal blocks and a
+20 × 20 Cholesky factorisation per instance and stage, exact and dense) takes most of the
+batched step. With the single 10-robot env itself compiled, the sync column above is some
+4 500 env-steps/s, so a ratio of 50× would need the whole batched step at about 4.4 µs per
+instance (1 / (50 × 4 500) s), less than that substep's own cost per instance
+(`rk4_substep`'s time per call divided by B in the profile below), which the exact solve
+does not allow on one core. Profile a configuration with
 `python -m cProfile -s tottime benchmarks/bench_envs.py --quick`.
 """
 

@@ -312,8 +312,8 @@ CHEB_NODES = 16
 def gauss_panels(sigma: float, alpha: float) -> int:
     """Panels of ``gauss_table`` on ``[0, 10σ]``: each at most ``min(σ, 1/α)/2`` wide, so that
     the nearest poles of ``tanh(αρ)`` (``±iπ/2α``) and the Gaussian's growth off the real
-    axis stay far from it; 16 coefficients then interpolate the rule to ~3e-15 of its
-    largest value (tests/test_compiled.py)."""
+    axis stay far from it; 16 coefficients then interpolate the rule to within 1e-14 of the
+    potential's scale (tests/test_compiled.py)."""
     return int(math.ceil(20.0 * max(1.0, sigma * alpha)))
 
 
