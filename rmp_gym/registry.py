@@ -28,8 +28,7 @@ class EnvRecord:
     unprojected twin is ``agent + "_unfiltered"``; ``None``: none shipped); demo: the
     controllers that the demo (``python -m train.demo``) compares on this env; test_kwargs:
     keyword arguments that make the env small for the test suite (e.g. fewer robots);
-    variants: the training variants the study runs (``None``: every one of
-    ``train.ppo.VARIANTS``); eval_episodes: the held-out episodes per controller in the study.
+    eval_episodes: the held-out episodes per controller in the study.
     """
 
     id: str
@@ -41,7 +40,6 @@ class EnvRecord:
     agent: str | None = None
     demo: tuple[str, ...] = ()
     test_kwargs: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
-    variants: tuple[str, ...] | None = None
     eval_episodes: int = 50
 
     def __post_init__(self):
@@ -147,7 +145,6 @@ for _record in (
         agent="crowd",
         demo=("pretrained", "path-steer", "gds", "spiral"),
         test_kwargs={"num_robots": 4},
-        variants=("projected",),  # train.marl trains the projected policy only
         eval_episodes=300,
     ),
     EnvRecord(

@@ -332,6 +332,32 @@ def test_decentralized_agent_trains_once_and_runs_at_any_team_size(
         assert row["lyapunov_violations"] == 0
 
 
+def test_the_decentralized_lagrangian_baseline_is_unprojected_and_priced(tmp_path):
+    """``variant="lagrangian"``: the goal leaves unprojected over the gds base, the dual
+    multiplier updated after every rollout, checkpoints kept, and the evaluation reports the
+    agent as uncertified."""
+    pytest.importorskip("stable_baselines3")
+    import json
+
+    from train import evaluate, marl
+    from train.ppo import load_config
+
+    cfg = load_config("train/configs/crowd_decentralized.toml")
+    cfg.update(total_timesteps=2048, num_teams=2, checkpoint={"freq": 512})
+    cfg["env_kwargs"]["num_robots"] = 4
+    cfg["ppo"].update(n_steps=64, batch_size=256, n_epochs=1)
+    folder = marl.train(cfg, seed=0, out=tmp_path / "lag", variant="lagrangian")
+    record = json.loads((folder / "agent.json").read_text())
+    assert record["variant"] == "lagrangian" and record["command"] is None
+    assert record["env_spec"]["kwargs"]["projection"] is False
+    assert record["env_spec"]["kwargs"]["nominal"] == "gds"
+    log = [json.loads(line) for line in (folder / "training_safety.jsonl").read_text().splitlines()]
+    assert len(log) == 4 and all("lagrange_multiplier" in entry for entry in log)
+    assert len(list((folder / "checkpoints").glob("*_steps.zip"))) == 4
+    row = evaluate.evaluate_controller(str(folder), "rmp_gym/MultiRobotCrowd-v0", 2, 5)
+    assert row["projection"] is False and row["episodes"] == 2
+
+
 def test_mixed_team_sizes_are_their_parts_slot_for_slot():
     """A VecEnv of teams of 3 and of 5 robots steps each part as that part alone would."""
     pytest.importorskip("stable_baselines3")

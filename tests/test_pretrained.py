@@ -26,7 +26,7 @@ ALL_VARIANTS = ("projected", "unfiltered", "residual", "lagrangian")
 
 @pytest.mark.parametrize("env_id,episodes,least", CASES)
 def test_shipped_agent_is_safe_and_beats_gds(env_id, episodes, least):
-    for variant in ENVS[env_id].variants or ALL_VARIANTS:
+    for variant in ALL_VARIANTS:
         record = pretrained_path(env_id, variant) / "agent.json"
         assert record.exists(), f"no shipped agent at {record.parent}"
     agent = evaluate_controller("pretrained", env_id, episodes, HELD_OUT)

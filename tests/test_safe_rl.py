@@ -187,21 +187,20 @@ def test_ray_study_runs_resumes_and_writes_the_results(tmp_path, capsys):
         ray.shutdown()
 
 
-def test_study_plan_follows_each_records_variants_and_compared():
-    """An env whose record names its variants trains only those; path-steer is evaluated
-    where it has settings; a train.marl config is recognised by its ``num_teams``."""
+def test_study_plan_trains_every_variant_and_compares_path_steer_where_it_applies():
+    """Every env trains every variant asked for (a train.marl config, recognised by its
+    ``num_teams``, included); path-steer is evaluated where it has settings."""
     from train import study
     from train.ppo import load_config
 
     envs = ["rmp_gym/GoalReaching2D-v0", "rmp_gym/MultiRobotCrowd-v0"]
     trains, evals = study.plan(envs, ["projected", "residual"], 2)
-    trained = {(j.env_id, j.name) for j in trains}
-    assert ("rmp_gym/GoalReaching2D-v0", "residual") in trained
-    assert ("rmp_gym/MultiRobotCrowd-v0", "residual") not in trained
-    assert ("rmp_gym/MultiRobotCrowd-v0", "projected") in trained
-    evaluated = {(j.env_id, j.name) for j in evals}
-    assert ("rmp_gym/MultiRobotCrowd-v0", "path-steer") in evaluated
-    assert ("rmp_gym/GoalReaching2D-v0", "path-steer") not in evaluated
+    trained = {(j.env_id, j.name, j.seed) for j in trains}
+    assert trained == {(e, v, s) for e in envs for v in ("projected", "residual") for s in (0, 1)}
+    evaluated = {(j.env_id, j.name, j.filtered) for j in evals}
+    assert ("rmp_gym/MultiRobotCrowd-v0", "MultiRobotCrowd_residual_s1", True) in evaluated
+    assert ("rmp_gym/MultiRobotCrowd-v0", "path-steer", False) in evaluated
+    assert ("rmp_gym/GoalReaching2D-v0", "path-steer", False) not in evaluated
     assert "num_teams" in load_config(study.CONFIGS / "crowd_decentralized.toml")
     assert "num_teams" not in load_config(study.CONFIGS / "cluttered.toml")
 

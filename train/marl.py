@@ -14,6 +14,12 @@ m defaults to 4 where the task has obstacles, else 0).  The run folder holds ``m
 ``vecnormalize.pkl`` and ``agent.json`` (``kind = "decentralized"``, k and m, the algorithm,
 the command); the agent then runs at any team size (``python -m train.evaluate
 --controllers <folder> --num-robots 40``).
+
+``--variant`` trains the baselines of ``train.ppo.VARIANTS`` on the same per-robot form:
+``unfiltered`` and ``residual`` change the env keywords (the goal leaves unprojected),
+``lagrangian`` also prices every slot's reward with the team's safe-RL cost (PPO-Lagrangian,
+the config's ``[lagrangian]``).  Checkpoints are kept every ``[checkpoint] freq`` robot-steps,
+so that a baseline whose parameters become NaN keeps its last one (``train.study``).
 """
 
 from __future__ import annotations
@@ -23,7 +29,15 @@ import json
 import time
 from pathlib import Path
 
-from train.ppo import env_spec, load_config, new_normalization, new_ppo
+from train.ppo import (
+    VARIANTS,
+    env_spec,
+    lagrangian_env,
+    load_config,
+    new_normalization,
+    new_ppo,
+    variant_kwargs,
+)
 
 
 def make_env(cfg: dict, seed: int):
@@ -47,37 +61,59 @@ def make_env(cfg: dict, seed: int):
     return VecMonitor(monitor, info_keywords=("is_success",))
 
 
-def train(cfg: dict, seed: int, out, config_path: str | None = None) -> Path:
-    """Train as ``cfg`` says; returns the run folder."""
+def train(
+    cfg: dict, seed: int, out, config_path: str | None = None, variant: str = "projected"
+) -> Path:
+    """Train ``variant`` (``train.ppo.VARIANTS``) as ``cfg`` says; returns the run folder."""
     import torch
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
     from train.safety import TrainingSafety
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
-    venv = new_normalization(cfg, make_env(cfg, seed))
+    cfg = {**cfg, "env_kwargs": variant_kwargs(cfg, variant)}
+    venv = make_env(cfg, seed)
+    if VARIANTS[variant][1]:
+        venv = lagrangian_env(venv, cfg.get("lagrangian", {}), out)
+    venv = new_normalization(cfg, venv)
     model = new_ppo(cfg, venv, seed, out)
-    start = time.time()
-    model.learn(int(cfg["total_timesteps"]), callback=TrainingSafety(out), tb_log_name="ppo")
-    wall = time.time() - start
-    model.save(out / "model.zip")
-    venv.save(str(out / "vecnormalize.pkl"))
     record = {
         "kind": "decentralized",
         "algo": "ppo",
-        "env_spec": env_spec(cfg["env"], dict(cfg.get("env_kwargs", {}))),
+        "env_spec": env_spec(cfg["env"], cfg["env_kwargs"]),
         "num_neighbours": int(cfg["num_neighbours"]),
         "num_obstacles": venv.get_attr("m")[0],
         "seed": seed,
         "config": cfg,
+        "variant": variant,
         "command": None
         if config_path is None
-        else f"python -m train.marl --config {config_path} --seed {seed} --out {out}",
-        "timesteps": int(model.num_timesteps),
-        "wall_clock_s": round(wall, 1),
-        "steps_per_s": round(model.num_timesteps / max(wall, 1e-9), 1),
+        else f"python -m train.marl --config {config_path} --seed {seed} --out {out}"
+        + f" --variant {variant}",
     }
+    (out / "agent.json").write_text(json.dumps(record, indent=2))
+    every = int(cfg.get("checkpoint", {}).get("freq", 500_000))
+    checkpoints = CheckpointCallback(
+        save_freq=max(every // venv.num_envs, 1),
+        save_path=str(out / "checkpoints"),
+        save_vecnormalize=True,
+    )
+    start = time.time()
+    model.learn(
+        int(cfg["total_timesteps"]),
+        callback=CallbackList([checkpoints, TrainingSafety(out)]),
+        tb_log_name="ppo",
+    )
+    wall = time.time() - start
+    model.save(out / "model.zip")
+    venv.save(str(out / "vecnormalize.pkl"))
+    record.update(
+        timesteps=int(model.num_timesteps),
+        wall_clock_s=round(wall, 1),
+        steps_per_s=round(model.num_timesteps / max(wall, 1e-9), 1),
+    )
     (out / "agent.json").write_text(json.dumps(record, indent=2))
     print(f"saved {out}/model.zip after {model.num_timesteps} robot-steps ({wall:.0f} s)")
     return out
@@ -89,11 +125,12 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True)
     ap.add_argument("--timesteps", type=int, default=None, help="override total_timesteps")
+    ap.add_argument("--variant", default="projected", choices=sorted(VARIANTS))
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
     if args.timesteps:
         cfg["total_timesteps"] = args.timesteps
-    train(cfg, args.seed, args.out, args.config)
+    train(cfg, args.seed, args.out, args.config, args.variant)
 
 
 if __name__ == "__main__":

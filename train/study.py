@@ -114,7 +114,7 @@ def train_job(job: Job, timesteps: int | None) -> dict[str, bytes]:
             if "num_teams" in cfg:  # one parameter-shared policy per robot (train.marl)
                 from train.marl import train as train_shared
 
-                train_shared(cfg, job.seed, folder, config_path)
+                train_shared(cfg, job.seed, folder, config_path, variant=job.name)
             else:
                 train(
                     cfg,
@@ -206,16 +206,10 @@ def done(job: Job, out: Path) -> bool:
     return eval_path(out, job).exists()
 
 
-def env_variants(env_id: str, variants: list[str]) -> list[str]:
-    """The variants of ``variants`` that the study trains for ``env_id`` (its record's)."""
-    chosen = ENVS[env_id].variants
-    return [v for v in variants if chosen is None or v in chosen]
-
-
 def plan(envs: list[str], variants: list[str], seeds: int) -> tuple[list[Job], list[Job]]:
     """The training jobs and the evaluation jobs of the study."""
     trains = [
-        Job("train", e, v, s) for e in envs for v in env_variants(e, variants) for s in range(seeds)
+        Job("train", e, v, s) for e in envs for v in variants for s in range(seeds)
     ]
     evals = [Job("eval", j.env_id, run_name(j.env_id, j.name, j.seed), j.seed) for j in trains]
     evals += [
