@@ -5,7 +5,6 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from agents import pretrained_path  # noqa: E402
-from rmp_gym.registry import ENVS  # noqa: E402
 from train.evaluate import evaluate_controller  # noqa: E402
 
 HELD_OUT = 31_337  # no training or evaluation run of the study uses this seed

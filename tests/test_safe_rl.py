@@ -232,3 +232,23 @@ def test_the_report_reads_every_seeds_evaluation_as_the_study_names_it(tmp_path)
     trained = [(s, tmp_path / study.run_name(env_id, "projected", s)) for s in range(3)]
     rows = load_rows(tmp_path, run_evals(env_id, trained))
     assert sorted(r["seed"] for r in rows) == [0, 1, 2]
+
+
+def test_ship_takes_seed_0_or_else_the_lowest_seed_with_a_model(tmp_path, monkeypatch):
+    import agents
+    from train import study
+
+    env_id = "rmp_gym/MultiRobotCrowd-v0"
+    out, shipped = tmp_path / "runs", tmp_path / "pretrained"
+    monkeypatch.setattr(agents, "pretrained_path", lambda e, v: shipped / v)
+    for variant, seeds in (("projected", (0, 1)), ("unfiltered", (1, 2)), ("residual", ())):
+        for s in seeds:
+            run = out / study.run_name(env_id, variant, s)
+            run.mkdir(parents=True)
+            for name in ("model.zip", "vecnormalize.pkl", "agent.json"):
+                (run / name).write_text(f"seed {s}")
+        (out / study.run_name(env_id, variant, 0)).mkdir(parents=True, exist_ok=True)
+    study.ship(out, [env_id], ["projected", "unfiltered", "residual"], seeds=3)
+    assert (shipped / "projected" / "model.zip").read_text() == "seed 0"
+    assert (shipped / "unfiltered" / "agent.json").read_text() == "seed 1"
+    assert not (shipped / "residual").exists()

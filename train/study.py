@@ -11,7 +11,8 @@ controller and per baseline, each on the same held-out episodes.  Each job is a 
 returns its files or its result row to the driver, which writes them under ``--out``: the
 results do not depend on where a job ran (every job is seeded, one torch thread), and a job
 whose files exist is not run again, so an interrupted study resumes.  Progress is printed as
-jobs finish.  ``--ship`` copies the seed-0 runs into ``agents/pretrained``.
+jobs finish.  ``--ship`` copies the seed-0 runs into ``agents/pretrained`` (a variant whose
+seed 0 has no model: its lowest seed that has one).
 """
 
 from __future__ import annotations
@@ -208,9 +209,7 @@ def done(job: Job, out: Path) -> bool:
 
 def plan(envs: list[str], variants: list[str], seeds: int) -> tuple[list[Job], list[Job]]:
     """The training jobs and the evaluation jobs of the study."""
-    trains = [
-        Job("train", e, v, s) for e in envs for v in variants for s in range(seeds)
-    ]
+    trains = [Job("train", e, v, s) for e in envs for v in variants for s in range(seeds)]
     evals = [Job("eval", j.env_id, run_name(j.env_id, j.name, j.seed), j.seed) for j in trains]
     evals += [
         Job("eval", j.env_id, run_name(j.env_id, j.name, j.seed), j.seed, filtered=True)
@@ -248,15 +247,17 @@ def run_all(
         print(f"[{k}/{len(todo)}] {job.kind} {job.label} ({time.time() - start:.0f} s)", flush=True)
 
 
-def ship(out: Path, envs: list[str], variants: list[str], seed: int = 0) -> None:
-    """Copy the seed-``seed`` runs into ``agents/pretrained`` (model, statistics, record)."""
+def ship(out: Path, envs: list[str], variants: list[str], seeds: int) -> None:
+    """Copy each variant's lowest-seed run with a model (seed 0 unless that run diverged
+    before its first checkpoint) into ``agents/pretrained`` (model, statistics, record)."""
     from agents import pretrained_path
 
     for env_id in envs:
         for variant in variants:
-            src = out / run_name(env_id, variant, seed)
-            if not (src / "model.zip").exists():
-                print(f"not shipped (no model): {src}")
+            runs = [out / run_name(env_id, variant, s) for s in range(seeds)]
+            src = next((r for r in runs if (r / "model.zip").exists()), None)
+            if src is None:
+                print(f"not shipped (no seed has a model): {env_id} {variant}")
                 continue
             dst = pretrained_path(env_id, variant)
             dst.mkdir(parents=True, exist_ok=True)
@@ -280,7 +281,9 @@ def main(argv=None):
     )
     ap.add_argument("--eval-seed", type=int, default=777_000)
     ap.add_argument("--address", default=None, help="Ray cluster address (default: local)")
-    ap.add_argument("--ship", action="store_true", help="ship the seed-0 runs as pretrained")
+    ap.add_argument(
+        "--ship", action="store_true", help="ship the seed-0 runs (else the lowest with a model)"
+    )
     ap.add_argument("--num-cpus", type=int, default=None, help="local Ray: jobs at a time")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -294,7 +297,7 @@ def main(argv=None):
     options = dict(timesteps=args.timesteps, episodes=args.episodes, eval_seed=args.eval_seed)
     run_all(trains, out, args.address, args.num_cpus, **options)
     if args.ship:
-        ship(out, envs, variants)
+        ship(out, envs, variants, args.seeds)
     run_all(evals, out, args.address, args.num_cpus, **options)
     if args.doc:
         from train.report import write_results
