@@ -252,3 +252,17 @@ def test_ship_takes_seed_0_or_else_the_lowest_seed_with_a_model(tmp_path, monkey
     assert (shipped / "projected" / "model.zip").read_text() == "seed 0"
     assert (shipped / "unfiltered" / "agent.json").read_text() == "seed 1"
     assert not (shipped / "residual").exists()
+
+
+def test_the_wall_clock_line_sums_each_variants_seeds():
+    from train.report import wall_clock_line
+
+    speed = [
+        ("GoalReaching2D_projected_s0", 10, 60.0, 1.0, None, None),
+        ("GoalReaching2D_projected_s1", 10, 120.0, 1.0, None, None),
+        ("GoalReaching2D_residual_s0", 10, None, None, "diverged", None),
+        ("GoalReaching2D_residual_s1", 10, 30.0, 1.0, None, None),
+    ]
+    line = wall_clock_line(speed, ["projected", "residual"], "rmp_gym/GoalReaching2D-v0")
+    assert "projected 3.0 min (2 runs), residual 0.5 min (1 run)." in line
+    assert "No run" in wall_clock_line(speed[2:3], ["residual"], "rmp_gym/GoalReaching2D-v0")

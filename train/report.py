@@ -206,8 +206,24 @@ def env_section(
         if kind == "decentralized":  # train.marl counts every robot's step
             note = "robot-steps (one per robot and env step)"
         lines.append(f"| {run} | {steps} | {wall} | {sps} | {note} |")
+    lines += ["", wall_clock_line(speed, variants, env_id)]
     lines += ["", "What this shows:", "", *summary_lines(summaries, safety, baselines), ""]
     return lines
+
+
+def wall_clock_line(speed: list[tuple], variants: list[str], env_id: str) -> str:
+    """The training wall-clock of each variant, summed over its seeds (one core per run; a
+    diverged run records none)."""
+    parts = []
+    for variant in variants:
+        prefix = f"{ENVS[env_id].name}_{variant}_s"
+        walls = [row[2] for row in speed if row[0].startswith(prefix) and row[2] is not None]
+        if walls:
+            runs = f"{len(walls)} run" + ("s" if len(walls) > 1 else "")
+            parts.append(f"{variant} {sum(walls) / 60:.1f} min ({runs})")
+    if not parts:
+        return "No run recorded its training wall-clock."
+    return "Training wall-clock summed over seeds (one core per run): " + ", ".join(parts) + "."
 
 
 def backend_section(out: Path, env_id: str) -> list[str]:
