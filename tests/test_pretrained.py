@@ -32,7 +32,7 @@ def test_shipped_agent_is_safe_and_beats_gds(env_id, episodes, least):
     assert agent["collision_rate"] == 0 and agent["lyapunov_violations"] == 0
     assert agent["rate_violations"] == 0
     assert agent["success_rate"] >= least
-    if "Formation" not in env_id:  # the formation agent only matches GDS (docs/results.md)
+    if "Formation" not in env_id:  # the formation agent ties GDS (docs/free-space.md)
         gds = evaluate_controller("gds", env_id, episodes, HELD_OUT)
         if "Crowd" in env_id:  # GDS deadlocks at the pillars: success is what differs
             assert agent["success_rate"] > gds["success_rate"]
