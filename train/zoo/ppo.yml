@@ -55,14 +55,14 @@ rmp_gym/FormationPreservation-v0:
   n_steps: 256
   batch_size: 512
   n_epochs: 10
-  learning_rate: !!float 1e-4
+  learning_rate: !!float 3e-5
   gamma: 0.995
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.0)"
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-2.0)"
 
 rmp_gym/ClutteredGoalReaching2D-v0:
   n_envs: 16
