@@ -266,3 +266,15 @@ def test_the_wall_clock_line_sums_each_variants_seeds():
     line = wall_clock_line(speed, ["projected", "residual"], "rmp_gym/GoalReaching2D-v0")
     assert "projected 3.0 min (2 runs), residual 0.5 min (1 run)." in line
     assert "No run" in wall_clock_line(speed[2:3], ["residual"], "rmp_gym/GoalReaching2D-v0")
+
+
+def test_a_run_that_diverged_without_a_checkpoint_is_not_evaluated(tmp_path):
+    from train import study
+
+    env_id = "rmp_gym/MultiRobotCrowd-v0"
+    trains, evals = study.plan([env_id], ["unfiltered"], 2)
+    (tmp_path / study.run_name(env_id, "unfiltered", 0)).mkdir()
+    (tmp_path / study.run_name(env_id, "unfiltered", 0) / "DIVERGED").write_text("NaN\n")
+    names = {j.name for j in study.evaluable(evals, tmp_path)}
+    assert study.run_name(env_id, "unfiltered", 0) not in names
+    assert {study.run_name(env_id, "unfiltered", 1), "gds", "path-steer"} <= names

@@ -222,6 +222,12 @@ def plan(envs: list[str], variants: list[str], seeds: int) -> tuple[list[Job], l
     return trains, evals
 
 
+def evaluable(evals: list[Job], out: Path) -> list[Job]:
+    """The evaluation jobs less those of runs that diverged before their first checkpoint
+    (``DIVERGED``, no model: the report lists them as such)."""
+    return [j for j in evals if not (out / j.name / "DIVERGED").exists()]
+
+
 def run_all(
     jobs: list[Job], out: Path, address: str | None, num_cpus: int | None = None, **options
 ) -> None:
@@ -298,7 +304,7 @@ def main(argv=None):
     run_all(trains, out, args.address, args.num_cpus, **options)
     if args.ship:
         ship(out, envs, variants, args.seeds)
-    run_all(evals, out, args.address, args.num_cpus, **options)
+    run_all(evaluable(evals, out), out, args.address, args.num_cpus, **options)
     if args.doc:
         from train.report import write_results
 
