@@ -278,3 +278,11 @@ def test_a_run_that_diverged_without_a_checkpoint_is_not_evaluated(tmp_path):
     names = {j.name for j in study.evaluable(evals, tmp_path)}
     assert study.run_name(env_id, "unfiltered", 0) not in names
     assert {study.run_name(env_id, "unfiltered", 1), "gds", "path-steer"} <= names
+
+
+def test_a_run_note_is_one_table_cell():
+    from train.report import run_note
+
+    note = run_note("ValueError: invalid values:\ntensor([nan])", "decentralized")
+    assert note == "diverged: ValueError: invalid values:; robot-steps (one per robot and env step)"
+    assert run_note(None, None) == ""

@@ -202,13 +202,19 @@ def env_section(
         "|---|---|---|---|---|",
     ]
     for run, steps, wall, sps, diverged, kind in speed:
-        note = f"diverged: {diverged}" if diverged else ""
-        if kind == "decentralized":  # train.marl counts every robot's step
-            note = "robot-steps (one per robot and env step)"
-        lines.append(f"| {run} | {steps} | {wall} | {sps} | {note} |")
+        lines.append(f"| {run} | {steps} | {wall} | {sps} | {run_note(diverged, kind)} |")
     lines += ["", wall_clock_line(speed, variants, env_id)]
     lines += ["", "What this shows:", "", *summary_lines(summaries, safety, baselines), ""]
     return lines
+
+
+def run_note(diverged: str | None, kind: str | None) -> str:
+    """The note of a run's row: the first line of why it diverged, and that a train.marl
+    run counts every robot's step."""
+    notes = [f"diverged: {diverged.splitlines()[0]}"] if diverged else []
+    if kind == "decentralized":
+        notes.append("robot-steps (one per robot and env step)")
+    return "; ".join(notes)
 
 
 def wall_clock_line(speed: list[tuple], variants: list[str], env_id: str) -> str:
