@@ -4,8 +4,10 @@ succeeds, and why the others fail.
     python -m benchmarks.calibrate_cluttered --episodes 300 --seed 2000 \\
         --out docs/figures/cluttered --doc docs/cluttered.md
 
-Every controller (zero action over the ``potential``, ``spiral``, ``sinusoidal`` and ``gds``
-nominals, and uniform random actions over ``potential``) meets the same ``episodes`` seeded
+Every controller (``CONTROLLERS``: zero action over the ``potential``, ``spiral``,
+``sinusoidal`` and ``gds`` nominals; uniform random actions over ``potential``; the
+``path-steer`` heuristic; and the steering probes, a constant steer across the velocity over
+``potential``) meets the same ``episodes`` seeded
 episodes (one per instance of a vector env reset with ``seed``), run to success or to the time
 limit.  Success rates come with Wilson 95 % intervals.  Every failure is classified from the
 last ``WINDOW`` seconds of its episode:
@@ -36,20 +38,50 @@ from rmp_gym.sim import lyapunov_rose
 from rmp_gym.stats import wilson_interval
 
 ENV_ID = "rmp_gym/ClutteredGoalReaching2D-v0"
-CONTROLLERS = ("potential", "spiral", "sinusoidal", "gds", "random")
+#: the paper's nominals, each with zero action
+NOMINALS = ("potential", "spiral", "sinusoidal", "gds")
+#: the steering probes: ``steer-left-0.3`` is the action ``0.3 · R(+90°) v̂`` over potential
+PROBES = tuple(f"steer-{side}-{m}" for m in ("0.3", "1.0") for side in ("left", "right"))
+CONTROLLERS = NOMINALS + ("random", "path-steer") + PROBES
 WINDOW, REST, FLAT, NEAR = 10.0, 0.01, 1e-4, 0.5
 BEGIN, END = "<!-- calibration: generated -->", "<!-- calibration: end -->"
 
 
+def steer_action(velocity: np.ndarray, magnitude: float) -> np.ndarray:
+    """``magnitude · R(90°) v̂`` per instance, ``(B, 2)`` from velocities ``(B, 2)`` (m/s):
+    a constant steer to the left of the velocity (to the right for a negative magnitude),
+    zero at rest."""
+    speed = np.linalg.norm(velocity, axis=1, keepdims=True)
+    unit = np.divide(velocity, speed, out=np.zeros_like(velocity), where=speed > 0)
+    return magnitude * np.stack([-unit[:, 1], unit[:, 0]], axis=1)
+
+
+def controller(name: str):
+    """``(env keywords, policy)`` of a controller of ``CONTROLLERS``; ``policy(velocity, rng)``
+    gives the actions ``(B, 2)``."""
+    from agents import PATH_STEER
+
+    if name in NOMINALS:
+        return {"nominal": name}, lambda v, rng: np.zeros_like(v)
+    if name == "random":
+        return {"nominal": "potential"}, lambda v, rng: rng.uniform(-1, 1, v.shape)
+    if name == "path-steer":
+        return dict(PATH_STEER[ENV_ID]), lambda v, rng: np.zeros_like(v)
+    if name in PROBES:
+        _, side, m = name.split("-")
+        sign = 1.0 if side == "left" else -1.0
+        return {"nominal": "potential"}, lambda v, rng: steer_action(v, sign * float(m))
+    raise ValueError(f"unknown controller {name!r}; choose from {CONTROLLERS}")
+
+
 def run_controller(name: str, episodes: int, seed: int, env_kwargs: dict) -> dict:
     """One seeded episode per instance; per-episode arrays and the recorded paths."""
-    nominal = "potential" if name == "random" else name
+    kwargs, policy = controller(name)
     env = gym.make_vec(
         ENV_ID,
         num_envs=episodes,
         vectorization_mode="vector_entry_point",
-        nominal=nominal,
-        **env_kwargs,
+        **{**kwargs, **env_kwargs},
     )
     rng = np.random.default_rng(seed)
     _, info = env.reset(seed=seed)
@@ -60,9 +92,9 @@ def run_controller(name: str, episodes: int, seed: int, env_kwargs: dict) -> dic
     success = np.zeros(episodes, dtype=bool)
     end = np.zeros(episodes, dtype=int)
     collisions = rises = 0
-    shape = (episodes, 2)
+    velocity = np.asarray(info["velocity"], dtype=float)
     while live.any():
-        action = rng.uniform(-1, 1, shape) if name == "random" else np.zeros(shape)
+        action = policy(velocity, rng)
         _, _, term, trunc, info = env.step(action.astype(np.float32))
         done = term | trunc
         s = step_info(info, done)
@@ -74,6 +106,7 @@ def run_controller(name: str, episodes: int, seed: int, env_kwargs: dict) -> dic
         path.append(keep)
         values.append(np.where(live, s["lyapunov"], v_prev))
         speed.append(np.where(live, np.linalg.norm(s["velocity"], axis=1), 0.0))
+        velocity = np.asarray(info["velocity"], dtype=float)
         success |= live & s["is_success"]
         end[live & done] = len(path) - 1
         live &= ~done
@@ -197,6 +230,7 @@ def markdown(
     params: dict,
     common_failures: int,
     any_failures: int,
+    probe_oracle: float | None,
 ) -> str:
     lines = [
         BEGIN,
@@ -228,9 +262,17 @@ def markdown(
         ]
     lines += [
         "",
-        f"Episodes that every hand nominal fails: {common_failures}; that at least one fails: "
-        f"{any_failures} (of {rows[0]['episodes']}).",
+        f"Episodes that every paper nominal fails: {common_failures}; that at least one "
+        f"fails: {any_failures} (of {rows[0]['episodes']}).",
         "",
+    ]
+    if probe_oracle is not None:
+        lines += [
+            "The zero action over potential and the four steering probes, the best of them "
+            f"chosen per episode (an oracle): success {probe_oracle:.3f}.",
+            "",
+        ]
+    lines += [
         f"![trapped episodes](figures/cluttered/{figure})",
         "",
         END,
@@ -272,7 +314,7 @@ def main(argv=None):
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         best = max(
-            (r for r in rows if r["controller"] != "random"), key=lambda r: r["success_rate"]
+            (r for r in rows if r["controller"] in NOMINALS), key=lambda r: r["success_rate"]
         )
         figure = trap_figure(runs[best["controller"]], out)
         params = gym.make(ENV_ID).unwrapped.core.params
@@ -291,7 +333,11 @@ def main(argv=None):
                 f"python -m benchmarks.calibrate_cluttered --episodes {args.episodes} "
                 f"--seed {args.seed} --out {args.out} --doc {args.doc}"
             )
-            failed = np.array([~runs[c]["success"] for c in runs if c != "random"])
+            failed = np.array([~runs[c]["success"] for c in NOMINALS if c in runs])
+            probed = [c for c in ("potential",) + PROBES if c in runs]
+            oracle = None
+            if len(probed) == 1 + len(PROBES):
+                oracle = float(np.array([runs[c]["success"] for c in probed]).any(axis=0).mean())
             section = markdown(
                 rows,
                 command,
@@ -299,6 +345,7 @@ def main(argv=None):
                 described,
                 int(failed.all(axis=0).sum()),
                 int(failed.any(axis=0).sum()),
+                oracle,
             )
             write_doc(Path(args.doc), section)
     return rows

@@ -329,3 +329,18 @@ def test_ramming_policy_keeps_the_certificate(target):
         assert not np.any(s["collision"])
         closest = min(closest, float(np.min(s["min_clearance"])))
     assert 0.0 < closest < 0.3
+
+
+def test_the_steering_probe_turns_across_the_velocity_and_rests_at_rest():
+    from benchmarks.calibrate_cluttered import controller, steer_action
+
+    v = np.array([[2.0, 0.0], [0.0, -0.5], [0.0, 0.0]])
+    left = steer_action(v, 0.3)
+    np.testing.assert_allclose(left, [[0.0, 0.3], [0.3, 0.0], [0.0, 0.0]])
+    np.testing.assert_allclose(np.sum(left * v, axis=1), 0.0)
+    kwargs, policy = controller("steer-right-1.0")
+    assert kwargs == {"nominal": "potential"}
+    np.testing.assert_allclose(policy(v[:1], None), [[0.0, -1.0]])
+    assert controller("path-steer")[0]["steer_gain"] > 0
+    with pytest.raises(ValueError, match="unknown controller 'steer-up-1'"):
+        controller("steer-up-1")
