@@ -38,3 +38,15 @@ def test_shipped_agent_is_safe_and_beats_gds(env_id, episodes, least):
             assert agent["success_rate"] > gds["success_rate"]
         else:
             assert agent["mean_time_to_goal"] < gds["mean_time_to_goal"]
+
+
+@pytest.mark.parametrize("env_id", [case[0] for case in CASES])
+def test_every_shipped_baseline_resolves_by_its_controller_name(env_id):
+    """``ppo-residual``, ``cbf-filter`` and the rest load the env's shipped baselines, the
+    decentralized ones (train.marl) included, each unprojected."""
+    from train.evaluate import resolve_controller
+
+    for name in ("ppo-unfiltered", "ppo-residual", "ppo-lagrangian", "cbf-filter"):
+        agent, kwargs, layer = resolve_controller(name, env_id, 0)
+        assert kwargs["projection"] is False and agent.env_id == env_id
+        assert layer == ("cbf-filter" if name == "cbf-filter" else None)

@@ -101,18 +101,21 @@ def resolve_controller(name: str, env_id: str, seed: int):
     if name in BARRIER:
         return scripted("gds"), {"nominal": "gds", "projection": False}, name
     if name in FILTERED:
-        agent = load_agent(pretrained_path(env_id, "residual"), name=name)
+        agent = load_any(pretrained_path(env_id, "residual"), name)
         return agent, dict(agent.env_kwargs), name
     if name in DECENTRALIZED:
         agent = load_decentralized(pretrained_path(env_id, name), name=name)
         return agent, dict(agent.env_kwargs), None
     if name in TRAINED:
-        path = pretrained_path(env_id, TRAINED[name])
-        load = load_decentralized if is_decentralized(path) else load_agent
-        agent = load(path, name=name)
+        agent = load_any(pretrained_path(env_id, TRAINED[name]), name)
     else:
-        agent = load_decentralized(name) if is_decentralized(name) else load_agent(name)
+        agent = load_any(name, name)
     return agent, dict(agent.env_kwargs), None
+
+
+def load_any(path, name: str):
+    """The agent saved in folder ``path``: decentralized (``train.marl``) or not."""
+    return (load_decentralized if is_decentralized(path) else load_agent)(path, name=name)
 
 
 def attach_layer(core, layer: str | None, solver: str):
