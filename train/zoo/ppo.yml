@@ -8,7 +8,7 @@
 # trains the same PPO on the native batched vector env instead (README, "RL Baselines3 Zoo").
 rmp_gym/GoalReaching2D-v0:
   n_envs: 16
-  n_timesteps: !!float 3e5
+  n_timesteps: !!float 9e5
   policy: MlpPolicy
   env_kwargs:
     nominal: potential
