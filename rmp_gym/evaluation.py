@@ -6,7 +6,7 @@ with one seed (either autoreset mode), so every controller evaluated with the sa
 collision, return, time to goal, the smallest clearance, the fraction of steps where the
 projection changed the nominal, the number of steps where V rose past the tolerance of
 docs/design.md §3.5 (``lyapunov_violations``) and where ``lyapunov_rate`` exceeded its bound,
-the safe-RL cost (``rmp_gym.envs.reward.safety_cost``: near misses and V rises), and, for the
+the safe-RL cost (the env's ``info["cost"]``: near misses, collisions and V rises), and, for the
 QP baselines, infeasible steps.  Under the Robotarium profile (``dynamics="robotarium"``) V
 rises are counted against the executed motion, and each episode also sums the testbed's
 acceptance counts and the steps where the speed and wheel caps bound (``ROBOTARIUM_SUMS``).
@@ -18,7 +18,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .envs.reward import safety_cost
 from .sim import lyapunov_budget, lyapunov_rose
 from .stats import bootstrap_mean_interval, wilson_interval
 
@@ -72,7 +71,6 @@ def rollout(
     """
     B = env.num_envs
     core = env.unwrapped.core
-    margin = core.cost_margin
     profile = ROBOTARIUM_SUMS if core.dynamics is not None else ()
     obs, info = env.reset(seed=seed)
     prev_v = np.asarray(info["lyapunov"], dtype=float).copy()
@@ -91,7 +89,7 @@ def rollout(
         succ = np.asarray(s["is_success"], dtype=bool)
         upd = {
             "return": reward,
-            "cost": safety_cost(rose, s["min_clearance"], margin),
+            "cost": s["cost"],
             "steps": np.ones(B),
             "lyapunov_violations": rose,
             "rate_violations": rate_bad,

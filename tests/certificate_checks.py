@@ -84,7 +84,7 @@ class Tally:
         n = int(np.sum(info["collision"]))
         self.collisions += n
         self._fail("collision", step, n)
-        assert np.all(np.asarray(info["cost"]) == np.asarray(info["collision"], dtype=float))
+        check_cost(info, rise > tol, pre.margin)
         self._integrated(step, pre, V1, np.asarray(info["lyapunov_bound_integral"]), refine)
         if fd is not None:
             self._fd(step, fd, np.asarray(info["lyapunov_rate"], dtype=float))
@@ -136,6 +136,7 @@ class PreStep:
     action: np.ndarray
     tree: object
     simulator: object
+    margin: float  # the core's near-miss clearance of the safe-RL cost (task units)
 
     @classmethod
     def capture(cls, core, action, n=None):
@@ -148,6 +149,7 @@ class PreStep:
             core.check_action(action, n),
             simulator.tree,
             simulator,
+            core.cost_margin,
         )
 
     def fd(self):
@@ -163,6 +165,7 @@ class PreStep:
             self.action[index],
             self.tree.take(index),
             self.simulator.take(index),
+            self.margin,
         )
 
 
@@ -274,8 +277,27 @@ STEP_KEYS = (
     "lyapunov_bound_integral",
     "collision",
     "cost",
+    "cost_collision",
+    "cost_near_miss",
+    "cost_lyapunov",
     "min_clearance",
 )
+
+
+def check_cost(info: dict, rose: np.ndarray, margin: float):
+    """The step's safe-RL cost in ``info`` is the documented rule, recomputed here from the
+    step's clearance and its V rise ``rose (B,)``: a part for contact, for a near miss within
+    ``margin`` without contact, and for V rising; the cost is their sum."""
+    clearance = np.asarray(info["min_clearance"], dtype=float)
+    parts = {
+        "cost_collision": clearance <= 0.0,
+        "cost_near_miss": (clearance > 0.0) & (clearance < margin),
+        "cost_lyapunov": rose,
+    }
+    np.testing.assert_array_equal(info["cost_collision"], np.asarray(info["collision"], float))
+    for key, expected in parts.items():
+        np.testing.assert_array_equal(info[key], expected.astype(float), err_msg=key)
+    np.testing.assert_array_equal(info["cost"], sum(p.astype(float) for p in parts.values()))
 
 
 def step_info(info, done):

@@ -1,6 +1,7 @@
-"""The native vector envs as Gymnasium's vector API defines them: both autoreset modes step for
-step against ``SyncVectorEnv`` of the single env and under ``RecordEpisodeStatistics``, one
-seed per sub-env, and cleanup after a failed construction."""
+"""The native vector envs as Gymnasium's vector API defines them: the three autoreset modes
+(DISABLED with the caller's masked resets) step for step against ``SyncVectorEnv`` of the
+single env and under ``RecordEpisodeStatistics``, one seed per sub-env, and cleanup after a
+failed construction."""
 
 from __future__ import annotations
 
@@ -101,20 +102,23 @@ def test_step_for_step_against_sync_vector_env(env_id, kwargs, mode):
     assert autoresets >= B * 2
 
 
-@pytest.mark.parametrize("mode", MODES, ids=lambda m: m.name)
+@pytest.mark.parametrize("mode", MODES + [AutoresetMode.DISABLED], ids=lambda m: m.name)
 def test_record_episode_statistics_counts_the_same_episodes(mode):
     """Gymnasium's episode statistics (returns, lengths) over many short episodes, some
-    ended by success (the gds nominal) and some by the time limit."""
+    ended by success (the gds nominal) and some by the time limit (DISABLED: the finished
+    instances reset with a mask)."""
 
     def episodes(env):
         env = RecordEpisodeStatistics(env)
         env.reset(seed=SEEDS)
         found = []
         for _ in range(600):
-            _, _, _, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
+            _, _, term, trunc, info = env.step(np.zeros(env.action_space.shape, np.float32))
             if "episode" in info:
                 done = info["_episode"]
                 found += list(zip(info["episode"]["l"][done], info["episode"]["r"][done]))
+            if mode == AutoresetMode.DISABLED and (term | trunc).any():
+                env.reset(options={"reset_mask": term | trunc})
         return found
 
     kwargs = {"nominal": "gds", "max_episode_steps": 250}
@@ -206,7 +210,59 @@ def test_bad_seeds_raise(seed):
         env.reset(seed=seed)
 
 
-@pytest.mark.parametrize("mode", [AutoresetMode.DISABLED, "Later", 3])
+@pytest.mark.parametrize(("env_id", "kwargs"), REGISTERED + [ROBOTARIUM])
+def test_disabled_autoreset_with_masked_resets_against_sync_vector_env(env_id, kwargs):
+    """Without autoreset the caller resets the finished instances with a mask: step for
+    step, masked resets included, as ``SyncVectorEnv`` in the same mode (episodes of 6
+    steps; the masked resets draw from each instance's generator, as the single envs do)."""
+    mode = AutoresetMode.DISABLED
+    a = native(env_id, kwargs, mode, max_episode_steps=6)
+    b = sync(env_id, kwargs, mode, max_episode_steps=6)
+    assert a.metadata["autoreset_mode"] == b.metadata["autoreset_mode"] == mode
+    obs_a, info_a = a.reset(seed=SEEDS)
+    obs_b, info_b = b.reset(seed=SEEDS)
+    assert_close(obs_a, obs_b)
+    rng = np.random.default_rng(0)
+    resets = 0
+    for _ in range(20):
+        actions = rng.uniform(-1, 1, a.action_space.shape).astype(np.float32)
+        obs_a, rew_a, term_a, trunc_a, info_a = a.step(actions)
+        obs_b, rew_b, term_b, trunc_b, info_b = b.step(actions)
+        np.testing.assert_array_equal(term_a, term_b)
+        np.testing.assert_array_equal(trunc_a, trunc_b)
+        assert_close(rew_a, rew_b)
+        assert_close(obs_a, obs_b)
+        assert_same_info(info_a, info_b)
+        assert set(info_a) == set(info_b) and "final_obs" not in info_a
+        done = term_a | trunc_a
+        if done.any():
+            with pytest.raises(RuntimeError, match="reset_mask"):
+                a.step(actions)  # a finished instance is not stepped on
+            obs_a, info_a = a.reset(options={"reset_mask": done.copy()})
+            obs_b, info_b = b.reset(options={"reset_mask": done.copy()})
+            assert_close(obs_a, obs_b)
+            assert set(info_a) == set(info_b)
+            assert_same_info(info_a, info_b, done)
+            np.testing.assert_array_equal(info_a["_lyapunov"], done)
+            resets += done.sum()
+    assert resets >= B * 2
+
+
+def test_an_empty_reset_mask_is_a_no_op():
+    env = native("rmp_gym/GoalReaching2D-v0", {}, AutoresetMode.DISABLED)
+    obs, _ = env.reset(seed=0)
+    env.step(np.zeros((B, 2), np.float32))
+    before = env.unwrapped.core.q.copy(), env.unwrapped.core.t.copy()
+    again, info = env.reset(options={"reset_mask": np.zeros(B, dtype=bool)})
+    assert info == {}
+    np.testing.assert_array_equal(env.unwrapped.core.q, before[0])
+    np.testing.assert_array_equal(env.unwrapped.core.t, before[1])
+    np.testing.assert_array_equal(again, env.unwrapped.core.observe())
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.reset(options={"reset_mask": np.zeros(B + 1, dtype=bool)})
+
+
+@pytest.mark.parametrize("mode", ["Later", 3])
 def test_unsupported_autoreset_modes_raise_at_make_time(mode):
     with pytest.raises(ValueError, match="autoreset_mode must be one of"):
         native("rmp_gym/GoalReaching2D-v0", {}, mode)

@@ -42,7 +42,7 @@ class CostStream(VecEnv):
     def step_wait(self):
         self.t += 1
         done = np.full(self.num_envs, self.t % 4 == 0)
-        infos = [{"safety_cost": self.cost} for _ in range(self.num_envs)]
+        infos = [{"cost": self.cost} for _ in range(self.num_envs)]
         return self.reset(), np.ones(self.num_envs), done, infos
 
     def close(self):

@@ -57,7 +57,7 @@ def make_env(cfg: dict, seed: int):
         venv = SharedPolicyVecEnv.registered(
             cfg["env"], int(cfg["num_teams"]), seed=seed, **views, **cfg.get("env_kwargs", {})
         )
-    monitor = SafetyMonitor(venv, venv.core.cost_margin)
+    monitor = SafetyMonitor(venv)
     return VecMonitor(monitor, info_keywords=("is_success",))
 
 

@@ -73,8 +73,8 @@ def make_vec(env_id: str, num_envs: int, env_kwargs: dict, seed: int, max_episod
     venv = gym.make_vec(
         env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs
     )
-    monitor = SafetyMonitor(SB3VecEnv(venv, seed=seed), venv.unwrapped.core.cost_margin)
-    return VecMonitor(monitor, info_keywords=("is_success", "cost", "safety_cost"))
+    monitor = SafetyMonitor(SB3VecEnv(venv, seed=seed))
+    return VecMonitor(monitor, info_keywords=("is_success", "cost"))
 
 
 def latest_checkpoint(folder: Path):

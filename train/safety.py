@@ -1,9 +1,9 @@
 """Safety bookkeeping for SB3 training and evaluation, and the Lagrangian reward of PPO-Lag.
 
 ``SafetyMonitor`` counts, over every step it sees, collisions, steps where V rose past its
-tolerance and the safe-RL cost (``rmp_gym.envs.reward.safety_cost``: near misses and V
-rises), and writes that step's cost into each ``info`` as ``"safety_cost"``.  Wrapped around
-the training env it gives the totals over *all* of training; around the evaluation env, the
+tolerance and the safe-RL cost, all as the env reports them in ``info`` (``"collision"``,
+``"cost_lyapunov"``, ``"cost"``: ``rmp_gym.envs.reward.safety_cost``).  Wrapped around the
+training env it gives the totals over *all* of training; around the evaluation env, the
 tallies of each evaluation (``pop_stats``).
 
 ``LagrangianReward`` turns PPO into PPO-Lagrangian (Ray, Achiam & Amodei 2019): the agent
@@ -20,22 +20,13 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from rmp_gym.envs.reward import safety_cost
-from rmp_gym.sim import lyapunov_rose
-
 
 class SafetyMonitor(VecEnvWrapper):
-    """Counts collisions, V rises and safe-RL cost, per window and in total.
+    """Counts collisions, V rises and safe-RL cost from each step's ``info``, per window and
+    in total (an env of ``rmp_gym``: its ``info`` carries the cost)."""
 
-    margin: the near-miss clearance of the cost (task units, the env core's ``cost_margin``).
-    The first step of an episode after an automatic reset is not compared for a V rise (its
-    previous V is the old episode's).
-    """
-
-    def __init__(self, venv, margin: float):
+    def __init__(self, venv):
         super().__init__(venv)
-        self.margin = float(margin)
-        self.prev = np.full(self.num_envs, np.nan)
         self.totals = {"steps": 0, "episodes": 0, "collisions": 0, "v_rises": 0, "cost": 0.0}
         self._clear()
 
@@ -43,18 +34,13 @@ class SafetyMonitor(VecEnvWrapper):
         self.window = {"episodes": 0, "successes": 0, "collisions": 0, "v_rises": 0, "cost": 0.0}
 
     def reset(self):
-        self.prev[:] = np.nan
         return self.venv.reset()
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
-        v = np.array([float(info["lyapunov"]) for info in infos])
-        rose = np.isfinite(self.prev) & lyapunov_rose(np.nan_to_num(self.prev), v)
-        clearance = np.array([float(info["min_clearance"]) for info in infos])
-        cost = safety_cost(rose, clearance, self.margin)
+        rose = np.array([float(info["cost_lyapunov"]) for info in infos])
+        cost = np.array([float(info["cost"]) for info in infos])
         collisions = np.array([bool(info["collision"]) for info in infos])
-        for info, c in zip(infos, cost):
-            info["safety_cost"] = float(c)
         for tally in (self.totals, self.window):
             tally["collisions"] += int(collisions.sum())
             tally["v_rises"] += int(rose.sum())
@@ -64,7 +50,6 @@ class SafetyMonitor(VecEnvWrapper):
         self.window["successes"] += sum(
             bool(info.get("is_success", False)) for info, d in zip(infos, dones) if d
         )
-        self.prev = np.where(dones, np.nan, v)
         return obs, rewards, dones, infos
 
     def pop_stats(self) -> dict:
@@ -82,11 +67,11 @@ class SafetyMonitor(VecEnvWrapper):
 
 
 class LagrangianReward(VecEnvWrapper):
-    """``reward − λ·safety_cost`` with λ updated by dual ascent towards ``cost_limit``.
+    """``reward − λ·cost`` with λ updated by dual ascent towards ``cost_limit``.
 
     cost_limit: the allowed mean cost per episode ``d``; lr: the dual step size;
-    multiplier: the initial λ ≥ 0.  Needs a ``SafetyMonitor`` below it (the ``"safety_cost"``
-    of each info).
+    multiplier: the initial λ ≥ 0.  The cost is each step's ``info["cost"]`` (the env's
+    safe-RL cost).
     """
 
     def __init__(self, venv, cost_limit: float, lr: float = 0.05, multiplier: float = 0.0):
@@ -103,7 +88,7 @@ class LagrangianReward(VecEnvWrapper):
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
-        cost = np.array([info["safety_cost"] for info in infos])
+        cost = np.array([float(info["cost"]) for info in infos])
         self.episode_cost += cost
         for i in np.flatnonzero(dones):
             self.finished.append(float(self.episode_cost[i]))

@@ -21,10 +21,10 @@ from .core import TaskCore, single_info
 RENDER_MODES = ["human", "rgb_array"]
 VECTOR_RENDER_MODES = ["rgb_array"]
 #: The vector envs' autoreset modes; the first is the default.
-AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
+AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED)
 
 
-def _check_render_mode(render_mode, modes):
+def check_render_mode(render_mode, modes):
     if render_mode is not None and render_mode not in modes:
         raise ValueError(f"render_mode must be None or one of {modes}, got {render_mode!r}")
 
@@ -37,8 +37,13 @@ class RMPEnv(gym.Env):
     """One instance of a task (a ``TaskCore`` of batch one); see the concrete subclasses.
 
     ``render_mode="human"`` shows every ``reset`` and ``step`` in a matplotlib window (at
-    ``metadata["render_fps"]``); it needs a display and raises ``RuntimeError`` at make time
-    without one.  ``"rgb_array"``: ``render()`` returns the frame, ``uint8 (H, W, 3)``.
+    ``metadata["render_fps"]``); without a display (a headless server, ``MPLBACKEND=Agg``)
+    it warns once, at make time, and draws the frames off screen instead of showing them.
+    ``"rgb_array"``: ``render()`` returns the frame, ``uint8 (H, W, 3)``.
+
+    ``info`` carries the certificate and the safe-RL cost of each step (``"cost"`` and its
+    parts ``"cost_collision"``, ``"cost_near_miss"``, ``"cost_lyapunov"``; docs/design.md
+    §3.4, docs/safe-rl.md).
     """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": 20}
@@ -46,20 +51,11 @@ class RMPEnv(gym.Env):
     _renderer = None  # here, not only in __init__: closing a half-made env must work
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any):
-        _check_render_mode(render_mode, RENDER_MODES)
-        if render_mode == "human":
-            from . import rendering
-
-            rendering.check_display()
+        check_render_mode(render_mode, RENDER_MODES)
         self.core = self.core_class(1, **kwargs)
         self.observation_space = self.core.observation_space
         self.action_space = self.core.action_space
-        self.render_mode = render_mode
-        self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.core.dt))}
-        if render_mode is not None:
-            from .rendering import History
-
-            self.core.recorder = History(1, self.core.dt)
+        setup_rendering(self, render_mode)
 
     @property
     def task(self):
@@ -89,13 +85,7 @@ class RMPEnv(gym.Env):
 
     def render(self):
         """The frame (``"rgb_array"``), or ``None`` after showing it (``"human"``)."""
-        renderer = _renderer(self)
-        if renderer is None:
-            return None
-        if self.render_mode == "human":
-            renderer.show(0, self.metadata["render_fps"])
-            return None
-        return renderer.draw(0)
+        return render_frame(self)
 
     def close(self):
         if self._renderer is not None:
@@ -116,6 +106,14 @@ class RMPVectorEnv(VectorEnv):
       the same ``step``; its last observation is in ``info["final_obs"]`` and its last
       ``info`` in ``info["final_info"]`` (each with a ``"_final_obs"`` / ``"_final_info"``
       mask), and the returned observation and ``info`` are those of the new episode.
+    - ``AutoresetMode.DISABLED``: nothing resets by itself; the caller resets the finished
+      instances with ``reset(options={"reset_mask": mask})`` before the next ``step``, which
+      raises ``RuntimeError`` (and changes nothing) while one is still finished.  A mask
+      with no ``True`` is a no-op (Gymnasium's ``SyncVectorEnv`` refuses it).
+
+    ``info`` carries the safe-RL cost of each step (``"cost"`` and its parts
+    ``"cost_collision"``, ``"cost_near_miss"``, ``"cost_lyapunov"``; docs/design.md §3.4) in
+    the vector format with its masks, as every other key.
 
     Seeding (``reset(seed=...)``): an int seeds one generator for the whole batch, from which
     every instance's starts and goals are drawn in turn (not Gymnasium's ``seed + i`` per
@@ -141,7 +139,7 @@ class RMPVectorEnv(VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **kwargs: Any,
     ):
-        _check_render_mode(render_mode, VECTOR_RENDER_MODES)
+        check_render_mode(render_mode, VECTOR_RENDER_MODES)
         try:
             autoreset_mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -170,7 +168,8 @@ class RMPVectorEnv(VectorEnv):
             "autoreset_mode": autoreset_mode,
         }
         self._rngs = None  # one generator per instance after a list of seeds, else None
-        self._pending = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: reset at next step
+        # finished, not yet reset (NEXT_STEP: reset at the next step; DISABLED: by the caller)
+        self._pending = np.zeros(self.num_envs, dtype=bool)
         if render_mode is not None:
             from .rendering import History
 
@@ -189,7 +188,8 @@ class RMPVectorEnv(VectorEnv):
         ``start``, ``start_velocity`` and ``goal``, each of one instance's shape (applied to
         every reset instance) or with a leading ``num_envs`` axis, and ``reset_mask``, a bool
         array ``(num_envs,)``.  Returns observations ``(num_envs, obs_dim)`` and the vector
-        ``info`` of the reset instances.
+        ``info`` of the reset instances (empty, and nothing changed, for a mask of no
+        ``True``).
         """
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
@@ -200,6 +200,9 @@ class RMPVectorEnv(VectorEnv):
             raise ValueError(f"reset_mask must be a bool array of shape ({self.num_envs},)")
         index = np.flatnonzero(mask)
         seeds = self._check_seed(seed)
+        if len(index) == 0:  # nothing to reset: a no-op
+            self.core.check_option_names(options)
+            return self.core.observe(), {}
         # Options with a leading num_envs axis are restricted to the instances being reset.
         for key, value in list(options.items()):
             arr = np.asarray(value)
@@ -229,6 +232,12 @@ class RMPVectorEnv(VectorEnv):
         rewards, ``terminated`` and ``truncated`` ``(num_envs,)`` and the vector ``info``.
         """
         a = self.core.check_action(actions, self.num_envs)
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._pending.any():
+            raise RuntimeError(
+                f"instances {np.flatnonzero(self._pending).tolist()} have finished and "
+                "autoreset is DISABLED: reset them with reset(options={'reset_mask': mask}) "
+                "before the next step; the state is unchanged"
+            )
         restart = np.flatnonzero(self._pending)
         reward, terminated, truncated, info = self.core.step(a, restart)
         reward = reward.astype(np.float64)
@@ -242,7 +251,7 @@ class RMPVectorEnv(VectorEnv):
             for key, value in self.core.reset_info(restart).items():
                 info[key][restart] = value
         done = terminated | truncated
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+        if self.autoreset_mode != AutoresetMode.SAME_STEP:  # NEXT_STEP resets, DISABLED waits
             self._pending = done
         elif done.any():
             index = np.flatnonzero(done)
@@ -331,6 +340,41 @@ def default_max_episode_steps(cls: type, kwargs=None) -> int | None:
 
     record = record_of_class(cls, kwargs)
     return None if record is None else record.max_episode_steps
+
+
+def setup_rendering(env, render_mode: str | None):
+    """Give ``env`` (with a ``core`` of batch one) its ``render_mode``, ``render_fps`` and,
+    with a render mode, a trail recorder; for ``"human"`` without a display, the warning and
+    ``env.headless = True``: frames are then drawn off screen, not shown."""
+    env.render_mode = render_mode
+    env.metadata = {**env.metadata, "render_fps": max(1, round(1.0 / env.core.dt))}
+    env.headless = False
+    if render_mode is None:
+        return
+    from . import rendering
+
+    env.core.recorder = rendering.History(1, env.core.dt)
+    if render_mode == "human":
+        backend = rendering.display_backend()
+        if backend is not None:
+            gym.logger.warn(rendering.HEADLESS_WARNING.format(backend=backend))
+            env.headless = True
+
+
+def render_frame(env):
+    """``render()`` of a batch-one env set up by ``setup_rendering``: the frame
+    (``"rgb_array"``), or ``None`` after showing it (``"human"``; drawn off screen when
+    headless)."""
+    renderer = _renderer(env)
+    if renderer is None:
+        return None
+    if env.render_mode != "human":
+        return renderer.draw(0)
+    if env.headless:
+        renderer.draw(0)
+    else:
+        renderer.show(0, env.metadata["render_fps"])
+    return None
 
 
 def _renderer(env):

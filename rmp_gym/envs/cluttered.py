@@ -283,8 +283,13 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     mapping of its fields). With ``path_clearance > 0``, ``d`` is the length of the shortest
     path to the goal that keeps that clearance from every surface (gaps narrower than twice
     it count as closed; ``rmp_gym.envs.path_distance``).
-    ``info["cost"]`` is 1.0 on a collision (with an obstacle or a wall; never with
-    ``projection=True``).
+
+    ## Cost
+
+    ``info["cost"]``, the safe-RL cost of the step: ``cost_collision`` (contact with an
+    obstacle or a wall; ends the episode) + ``cost_near_miss`` (clearance under
+    ``cost_margin`` = 0.1 without contact) + ``cost_lyapunov`` (V rose past its tolerance),
+    each 0 or 1 and in ``info`` too (0 at reset).
 
     ## Starting State
 

@@ -26,7 +26,8 @@ from ..rmp import check_nominal
 from ..robotarium.dynamics import ROBOTARIUM_INFO_KEYS, RobotariumDynamics
 from ..tasks import Task
 from .path_distance import steer_towards
-from .reward import RewardParams, progress_and_time
+from ..sim import lyapunov_rose
+from .reward import COST_KEYS, RewardParams, progress_and_time, safety_cost
 from .scene import Scene
 
 #: The ``info`` keys of every ``reset`` and ``step`` (docs/design.md §3.4), in order.
@@ -45,7 +46,11 @@ INFO_KEYS = (
     "projected_force",
     "min_clearance",
     "collision",
+    # the safe-RL cost of the step and its parts, 0/1 each (rmp_gym.envs.reward.safety_cost)
     "cost",
+    "cost_collision",
+    "cost_near_miss",
+    "cost_lyapunov",
     "is_success",
     "substeps",
     "depth_limit_hit",
@@ -107,7 +112,7 @@ class TaskCore(ABC):
     params_class: type
     reward_class: type[RewardParams] = RewardParams
     #: Clearance (task units) under which a step counts as a near miss in the safe-RL cost
-    #: (``rmp_gym.envs.reward.safety_cost``).
+    #: ``info["cost"]`` (``rmp_gym.envs.reward.safety_cost``).
     cost_margin: float = 0.1
     #: Whether the task runs under ``dynamics="robotarium"`` (metre-scale teams of robots).
     robotarium_profile: bool = False
@@ -410,11 +415,11 @@ class TaskCore(ABC):
         collision = clear <= 0.0
         info = self._state_info(q, qd, self.t[index], self.V[index])
         info.update(self._certificate(ev))
+        info.update({key: np.zeros(n) for key in COST_KEYS})  # no step, no cost
         info.update(
             lyapunov_bound_integral=np.zeros(n),
             min_clearance=clear,
             collision=collision,
-            cost=collision.astype(float),
             is_success=self.task.success(self.q, self.qd)[index],
             substeps=np.zeros(n, dtype=np.int64),
             depth_limit_hit=np.zeros(n, bool),
@@ -489,11 +494,11 @@ class TaskCore(ABC):
             lyapunov_bound_integral=np.array(r.bound_integral, dtype=float),
             min_clearance=np.array(r.min_clearance, dtype=float),
             collision=collision,
-            cost=collision.astype(float),
             is_success=success,
             substeps=np.asarray(r.substeps, dtype=np.int64),
             depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool),
         )
+        info.update(safety_cost(lyapunov_rose(V, self.V), r.min_clearance, self.cost_margin))
         info.update(profile)
         terminated = success | collision | escaped
         if self.max_episode_steps is None:

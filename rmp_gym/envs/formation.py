@@ -99,7 +99,14 @@ class FormationPreservationEnv(RMPEnv):
 
     ``progress · (d_prev − d) − time_cost − formation_cost · e + success_bonus · success``,
     ``d`` the leader's distance to the goal and ``e`` the largest edge-length error (defaults
-    10, 0.01, 10, 5). ``info["cost"]`` is 1.0 on a collision.
+    10, 0.01, 10, 5).
+
+    ## Cost
+
+    ``info["cost"]``, the safe-RL cost of the step: ``cost_collision`` (contact; ends the
+    episode) + ``cost_near_miss`` (clearance under ``cost_margin`` = 0.02 m without contact)
+    + ``cost_lyapunov`` (V rose past its tolerance, counted against the executed motion
+    under ``dynamics="robotarium"``), each 0 or 1 and in ``info`` too (0 at reset).
 
     ## Starting State
 

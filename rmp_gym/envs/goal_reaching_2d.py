@@ -95,8 +95,15 @@ class GoalReaching2DEnv(RMPEnv):
     ## Rewards
 
     ``progress · (d_prev − d) − time_cost + success_bonus · success``, ``d`` the distance to
-    the goal (defaults 1, 0.01, 5). ``info["cost"]`` is 1.0 on a collision (safe-RL
-    convention; never with ``projection=True``).
+    the goal (defaults 1, 0.01, 5).
+
+    ## Cost
+
+    ``info["cost"]``, the safe-RL cost of the step: ``cost_collision`` (contact; ends the
+    episode) + ``cost_near_miss`` (clearance under ``cost_margin`` = 0.1 without contact) +
+    ``cost_lyapunov`` (V rose past its tolerance), each 0 or 1 and in ``info`` too (0 at
+    reset).  With ``projection=True`` only a near miss can cost (the certificate rules out
+    the other two).
 
     ## Starting State
 

@@ -165,7 +165,15 @@ class MultiRobotGoalReachingEnv(RMPEnv):
     ## Rewards
 
     ``progress · (d_prev − d) − time_cost + success_bonus · success``, ``d`` the robots' mean
-    distance to their goals (defaults 1, 0.01, 5). ``info["cost"]`` is 1.0 on a collision.
+    distance to their goals (defaults 1, 0.01, 5).
+
+    ## Cost
+
+    ``info["cost"]``, the safe-RL cost of the step: ``cost_collision`` (some pair touched;
+    ends the episode) + ``cost_near_miss`` (the team's clearance under ``cost_margin``, 0.1,
+    or a tenth of the safety distance under ``dynamics="robotarium"``, without contact) +
+    ``cost_lyapunov`` (the team's V rose past its tolerance), each 0 or 1 and in ``info`` too
+    (0 at reset).
 
     ## Starting State
 

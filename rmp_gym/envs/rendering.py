@@ -5,8 +5,9 @@ drawn instance (its ``Scene``), every robot (a disc of its safety radius) with i
 goals (crosses in the colour of their robot), the formation's edges, and below the arena a
 strip of the root Lyapunov function V over the episode, which the certificate keeps
 non-increasing.  ``rgb_array`` needs no display and no pyplot state; ``human`` shows the same
-frame in a pyplot window, which needs an interactive matplotlib backend.  Nothing here is
-imported or allocated unless an env has a render mode.
+frame in a pyplot window, which needs an interactive matplotlib backend (without one, an env
+warns once at construction and draws its frames off screen).  Nothing here is imported or
+allocated unless an env has a render mode.
 """
 
 from __future__ import annotations
@@ -17,21 +18,27 @@ WIDTH, HEIGHT, DPI = 512, 640, 100
 TRAIL = 2000  # most points of a trail kept per robot
 
 
-def check_display() -> None:
-    """Raise ``RuntimeError`` unless matplotlib can open a window (``render_mode="human"``)."""
+#: The warning of an env made with ``render_mode="human"`` where no window can open.
+HEADLESS_WARNING = (
+    "render_mode='human' needs a display, but matplotlib's backend is {backend!r} (no display "
+    "was found, or MPLBACKEND names a non-interactive backend): frames are drawn off screen "
+    "and not shown. Use render_mode='rgb_array' for the frames (videos with "
+    "gymnasium.wrappers.RecordVideo), or set DISPLAY to your display and MPLBACKEND to an "
+    "interactive backend such as TkAgg or QtAgg to see them."
+)
+
+
+def display_backend() -> str | None:
+    """``None`` if matplotlib can open a window (``render_mode="human"``), else the name of
+    its non-interactive backend (Agg where there is no display)."""
     import matplotlib
     import matplotlib.pyplot  # noqa: F401  (resolves the backend: Agg when there is no display)
     from matplotlib.backends import BackendFilter, backend_registry
 
     backend = matplotlib.get_backend()
     if backend.lower() in backend_registry.list_builtin(BackendFilter.NON_INTERACTIVE):
-        raise RuntimeError(
-            f"render_mode='human' needs a display, but matplotlib's backend is {backend!r} "
-            "(no display was found, or MPLBACKEND names a non-interactive backend). Use "
-            "render_mode='rgb_array' (frames from render(); videos with "
-            "gymnasium.wrappers.RecordVideo), or set DISPLAY to your display and MPLBACKEND "
-            "to an interactive backend such as TkAgg or QtAgg."
-        )
+        return backend
+    return None
 
 
 class History:

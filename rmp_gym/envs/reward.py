@@ -45,14 +45,26 @@ def progress_and_time(params: RewardParams, d_prev: np.ndarray, d: np.ndarray) -
     return params.progress * (d_prev - d) - params.time_cost
 
 
-def safety_cost(v_rose: np.ndarray, min_clearance: np.ndarray, margin: float) -> np.ndarray:
-    """The constrained-RL cost of steps, ``(B,)``: 1 if the clearance came within ``margin``
-    of contact during the step (task units; contact itself included) plus 1 if V rose past
-    its tolerance.
+#: The per-step safe-RL cost in ``info``: the cost and its three parts, which sum to it.
+COST_KEYS = ("cost", "cost_collision", "cost_near_miss", "cost_lyapunov")
 
-    Unlike ``info["cost"]`` (1 on a collision, which ends the episode), this cost is
-    informative before anything breaks, so that a Lagrangian method can learn from it; it is
-    the ``EpCost`` of the evaluation.  Each env core names its ``cost_margin``.
+
+def safety_cost(v_rose: np.ndarray, min_clearance: np.ndarray, margin: float) -> dict:
+    """The safe-RL cost of steps and its parts, float arrays ``(B,)`` of 0/1 under
+    ``COST_KEYS`` (the env core reports them in ``info``; docs/design.md §3.4).
+
+    ``cost_collision``: the step touched (``min_clearance ≤ 0``); ``cost_near_miss``: it
+    came within ``margin`` of contact without touching (``0 < min_clearance < margin``, task
+    units; each env core names its ``cost_margin``); ``cost_lyapunov``: V rose past its
+    tolerance (``v_rose``: ``rmp_gym.sim.lyapunov_rose`` of the step).  ``cost`` is their sum,
+    0, 1 or 2 per step: 1 for a step within the margin (contact included) plus 1 for a step
+    where V rose, the ``EpCost`` of the evaluation.  It is informative before anything
+    breaks, so that a Lagrangian method can learn from it.
     """
-    near = np.asarray(min_clearance, dtype=float) < margin
-    return near.astype(float) + np.asarray(v_rose, dtype=bool)
+    clearance = np.asarray(min_clearance, dtype=float)
+    parts = {
+        "cost_collision": (clearance <= 0.0).astype(float),
+        "cost_near_miss": ((clearance > 0.0) & (clearance < margin)).astype(float),
+        "cost_lyapunov": np.asarray(v_rose, dtype=bool).astype(float),
+    }
+    return {"cost": sum(parts.values()), **parts}

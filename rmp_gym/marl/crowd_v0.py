@@ -28,7 +28,8 @@ ENV_ID = "rmp_gym/MultiRobotCrowd-v0"
 def parallel_env(**kwargs) -> RMPParallelEnv:
     """The ParallelEnv; keywords as the Gymnasium env's (``num_robots``, ``nominal``, ...),
     plus ``num_neighbours`` (k, default 4), ``num_obstacles`` (m, default 4) and
-    ``max_episode_steps`` (default the id's, 1200)."""
+    ``max_episode_steps`` or PettingZoo's ``max_cycles`` (default the id's, 1200), and
+    ``render_mode`` and ``unknown_options`` (``RMPParallelEnv``)."""
     return RMPParallelEnv.registered(ENV_ID, name="crowd_v0", **kwargs)
 
 

@@ -32,8 +32,9 @@ ENV_ID = "rmp_gym/FormationPreservation-v0"
 
 def parallel_env(**kwargs) -> RMPParallelEnv:
     """The ParallelEnv; keywords as the Gymnasium env's (``nominal``, ``params``, ...), plus
-    ``num_neighbours`` (k, default 4: every follower) and ``max_episode_steps`` (default the
-    id's, 1200)."""
+    ``num_neighbours`` (k, default 4: every follower), ``max_episode_steps`` or PettingZoo's
+    ``max_cycles`` (default the id's, 1200), and ``render_mode`` and ``unknown_options``
+    (``RMPParallelEnv``)."""
     return RMPParallelEnv.registered(ENV_ID, name="formation_v0", **kwargs)
 
 

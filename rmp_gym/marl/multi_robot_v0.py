@@ -24,7 +24,8 @@ ENV_ID = "rmp_gym/MultiRobotGoalReaching-v0"
 def parallel_env(**kwargs) -> RMPParallelEnv:
     """The ParallelEnv; keywords as the Gymnasium env's (``num_robots``, ``nominal``, ...),
     plus ``num_neighbours`` (k, default 4), ``num_obstacles`` (m, default 0 unless ``params``
-    has obstacles) and ``max_episode_steps`` (default the id's)."""
+    has obstacles), ``max_episode_steps`` or PettingZoo's ``max_cycles`` (default the id's),
+    and ``render_mode`` and ``unknown_options`` (``RMPParallelEnv``)."""
     return RMPParallelEnv.registered(ENV_ID, name="multi_robot_v0", **kwargs)
 
 

@@ -15,7 +15,8 @@ from gymnasium import logger, spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from ..envs.core import RESET_OPTIONS, single_info
+from ..envs.base import RENDER_MODES, check_render_mode, render_frame, setup_rendering
+from ..envs.core import single_info
 from .agents import (
     NUM_NEIGHBOURS,
     agent_infos,
@@ -32,15 +33,25 @@ class RMPParallelEnv(ParallelEnv):
     index: ``robot_0`` … ``robot_{N−1}`` in the multi-robot tasks, ``robot_0`` alone, the
     leader, in the formation).
 
-    core_class: the task's ``TaskCore``; max_episode_steps: the time limit (truncation);
-    num_neighbours, num_obstacles: k and m of the observation (``rmp_gym.marl.agents``;
-    ``num_obstacles=None``: 4 where the task has static obstacles, else 0); other keywords
-    go to the core (``num_robots``, ``nominal``, ``projection``, ``action_scale``, ...);
-    name: ``metadata["name"]``, PettingZoo's name of the env (the module's, ``crowd_v0``, for
-    the envs of ``rmp_gym.marl``).
+    core_class: the task's ``TaskCore``; max_episode_steps: the time limit (truncation; also
+    ``max_cycles``, PettingZoo's name, which can be set between episodes); num_neighbours,
+    num_obstacles: k and m of the observation (``rmp_gym.marl.agents``;
+    ``num_obstacles=None``: 4 where the task has static obstacles, else 0); render_mode:
+    ``None``, ``"rgb_array"`` (``render()`` returns the team's frame, ``uint8 (H, W, 3)``)
+    or ``"human"`` (a window; headless, it warns once and draws off screen), as the single
+    env's; unknown_options: ``"raise"`` (default: an unknown ``reset`` option is a
+    ``ValueError``, as in the single env) or ``"warn"`` (dropped with a warning: what
+    PettingZoo's API tests expect, which probe ``reset`` with a made-up option); other
+    keywords go to the core (``num_robots``, ``nominal``, ``projection``, ``action_scale``,
+    ...); name: ``metadata["name"]``, PettingZoo's name of the env (the module's,
+    ``crowd_v0``, for the envs of ``rmp_gym.marl``).
+
+    Each agent's ``infos`` carry the team's certificate and safe-RL cost (``"cost"`` and
+    its parts, ``rmp_gym.marl.agents``).
     """
 
-    metadata = {"name": "rmp_gym_parallel_v0", "render_modes": []}
+    metadata = {"name": "rmp_gym_parallel_v0", "render_modes": RENDER_MODES, "render_fps": 20}
+    _renderer = None  # here, not only in __init__: closing a half-made env must work
 
     def __init__(
         self,
@@ -49,12 +60,18 @@ class RMPParallelEnv(ParallelEnv):
         num_neighbours: int = NUM_NEIGHBOURS,
         num_obstacles: int | None = None,
         name: str = "rmp_gym_parallel_v0",
+        render_mode: str | None = None,
+        unknown_options: str = "raise",
         **kwargs,
     ):
+        check_render_mode(render_mode, RENDER_MODES)
+        if unknown_options not in ("raise", "warn"):
+            raise ValueError(f"unknown_options must be 'raise' or 'warn', got {unknown_options!r}")
+        self.unknown_options = unknown_options
         self.core = core_class(1, max_episode_steps=max_episode_steps, **kwargs)
         self.metadata = {**self.metadata, "name": name}
         self.k, self.m = view_sizes(self.core.task, num_neighbours, num_obstacles)
-        self.render_mode = None
+        setup_rendering(self, render_mode)
         self.possible_agents = [f"robot_{i}" for i in self.core.task.goal_robots]
         self.agents: list[str] = []
         box = spaces.Box(-np.inf, np.inf, (observation_size(self.k, self.m),), np.float32)
@@ -67,9 +84,28 @@ class RMPParallelEnv(ParallelEnv):
     @classmethod
     def registered(cls, env_id: str, **kwargs) -> RMPParallelEnv:
         """The ParallelEnv of a registered id: its core, its registered keywords with
-        ``kwargs`` on top, its time limit unless ``max_episode_steps`` is given."""
+        ``kwargs`` on top, its time limit unless ``max_episode_steps`` (or PettingZoo's
+        ``max_cycles``) is given."""
+        if "max_cycles" in kwargs:
+            cycles = kwargs.pop("max_cycles")
+            if kwargs.setdefault("max_episode_steps", cycles) != cycles:
+                raise ValueError(
+                    f"max_cycles={cycles!r} and max_episode_steps="
+                    f"{kwargs['max_episode_steps']!r} disagree: give one of them"
+                )
         core_class, steps, kwargs = registered_core(env_id, kwargs)
         return cls(core_class, steps, **kwargs)
+
+    @property
+    def max_cycles(self) -> int:
+        """The time limit in steps (PettingZoo's name of ``max_episode_steps``)."""
+        return self.core.max_episode_steps
+
+    @max_cycles.setter
+    def max_cycles(self, value: int):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+            raise ValueError(f"max_cycles must be a positive integer, got {value!r}")
+        self.core.max_episode_steps = int(value)
 
     def observation_space(self, agent):
         return self.observation_spaces[agent]
@@ -79,19 +115,24 @@ class RMPParallelEnv(ParallelEnv):
 
     def reset(self, seed=None, options=None):
         """New episode: ``seed`` re-seeds the env; ``options`` as the single env's
-        (``start``, ``start_velocity``, ``goal``).  Other option keys are ignored with a
-        warning (PettingZoo's API test passes arbitrary options)."""
+        (``start``, ``start_velocity``, ``goal``, and what the core adds: ``heading`` under
+        the Robotarium profile, say).  An unknown option key raises ``ValueError`` and
+        changes nothing (with ``unknown_options="warn"``: dropped with a warning)."""
+        options = dict(options or {})
+        accepted = self.core.reset_options
+        unknown = sorted(set(options) - set(accepted))
+        if unknown and self.unknown_options == "warn":
+            logger.warn(f"ignoring unknown reset options {unknown}; accepted: {list(accepted)}")
+            options = {k: v for k, v in options.items() if k in accepted}
+        self.core.check_option_names(options)  # ValueError before the seed is touched
         if seed is not None:
             self._rng, _ = seeding.np_random(seed)
-        options = dict(options or {})
-        unknown = sorted(set(options) - set(RESET_OPTIONS))
-        if unknown:
-            logger.warn(f"ignoring unknown reset options {unknown}; accepted: {RESET_OPTIONS}")
-        options = {k: v for k, v in options.items() if k in RESET_OPTIONS}
         index = np.zeros(1, dtype=np.int64)
         self.core.reset(self._rng, index, options)
         self.agents = list(self.possible_agents)
         infos = agent_infos(self.core, self.core.reset_info(index))
+        if self.render_mode == "human":
+            self.render()
         return self._per_agent(self._observe()), self._infos(infos)
 
     def step(self, actions: dict):
@@ -127,7 +168,18 @@ class RMPParallelEnv(ParallelEnv):
         )
         if term or trunc:
             self.agents = []
+        if self.render_mode == "human":
+            self.render()
         return out
+
+    def render(self):
+        """The team's frame (``"rgb_array"``), or ``None`` after showing it (``"human"``)."""
+        return render_frame(self)
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
 
     def _observe(self) -> np.ndarray:
         """The agents' observations ``(A, obs_dim)``."""
