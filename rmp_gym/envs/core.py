@@ -24,9 +24,9 @@ from gymnasium import spaces
 from ..observations import time_features
 from ..rmp import check_nominal
 from ..robotarium.dynamics import ROBOTARIUM_INFO_KEYS, RobotariumDynamics
+from ..sim import lyapunov_rose
 from ..tasks import Task
 from .path_distance import steer_towards
-from ..sim import lyapunov_rose
 from .reward import COST_KEYS, RewardParams, progress_and_time, safety_cost
 from .scene import Scene
 
