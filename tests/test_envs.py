@@ -3,6 +3,7 @@ determinism, single env ≡ vector env of one, reset options and bad input (docs
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import warnings
@@ -140,16 +141,39 @@ def test_info_matches_the_state_and_the_task():
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
-def test_gymnasium_checker_passes(env_id, kwargs, headless_human):
+def test_gymnasium_checker_passes(env_id, kwargs, headless):
+    """On a machine without a display: every declared render mode, ``"human"`` included,
+    is made, reset and rendered by the checker."""
     env = gym.make(env_id, **kwargs)
     with warnings.catch_warnings():
         # the observation bounds are honestly infinite where the quantity is unbounded
         warnings.filterwarnings("ignore", message=".*Box observation space .*infinity")
+        warnings.filterwarnings("ignore", message=".*needs a display")  # the fallback's
         check_env(env.unwrapped)
 
 
+def test_gymnasium_checker_passes_on_a_headless_machine():
+    """A fresh interpreter with ``MPLBACKEND=Agg`` and no display, as on a CI server, runs
+    Gymnasium's checker on every registered id with nothing patched."""
+    code = (
+        "import warnings, gymnasium as gym, rmp_gym\n"
+        "from gymnasium.utils.env_checker import check_env\n"
+        "from rmp_gym.registry import ENVS\n"
+        "warnings.simplefilter('ignore')\n"
+        "for r in ENVS.values():\n"
+        "    check_env(gym.make(r.id, **r.test_kwargs).unwrapped)\n"
+        "print('checked', len(ENVS))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["MPLBACKEND"] = "Agg"
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == f"checked {len(RECORDS)}"
+
+
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
-def test_sb3_checker_passes(env_id, kwargs, headless_human):
+def test_sb3_checker_passes(env_id, kwargs, headless):
     """Needs the ``train`` extra (stable-baselines3); skipped with ``[test]`` alone."""
     env_checker = pytest.importorskip("stable_baselines3.common.env_checker")
     env = gym.make(env_id, **kwargs)

@@ -3,6 +3,8 @@ videos through gymnasium.wrappers.RecordVideo."""
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -81,25 +83,42 @@ def test_record_video_writes_a_file(tmp_path):
     assert videos and videos[0].stat().st_size > 1000
 
 
-def test_human_mode_without_a_display_names_the_fix(monkeypatch):
-    import matplotlib
+def test_human_mode_without_a_display_warns_once_and_draws_off_screen(headless, monkeypatch):
+    """No display: one warning (naming the fixes) at make time, none per step; every reset
+    and step still draws the frame, off screen, and no window is opened or waited on."""
+    import matplotlib.pyplot as plt
 
-    monkeypatch.delenv("DISPLAY", raising=False)
-    backend = matplotlib.get_backend()
-    matplotlib.use("agg")  # what matplotlib falls back to without a display
-    try:
-        with pytest.raises(RuntimeError, match="render_mode='rgb_array'.*DISPLAY.*MPLBACKEND"):
-            gym.make("rmp_gym/GoalReaching2D-v0", render_mode="human")
-    finally:
-        matplotlib.use(backend)
+    def no_pause(interval):
+        raise AssertionError("plt.pause called without a display")
+
+    monkeypatch.setattr(plt, "pause", no_pause)
+    figures = set(plt.get_fignums())
+    with pytest.warns(UserWarning, match="render_mode='rgb_array'.*DISPLAY.*MPLBACKEND") as w:
+        env = gym.make("rmp_gym/GoalReaching2D-v0", render_mode="human")
+    assert len([x for x in w if "needs a display" in str(x.message)]) == 1
+    twin = gym.make("rmp_gym/GoalReaching2D-v0", render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.reset(seed=0)
+        twin.reset(seed=0)
+        for _ in range(3):
+            action = env.action_space.sample()
+            env.step(action)
+            twin.step(action)
+        assert env.render() is None
+    renderer = env.unwrapped._renderer
+    assert renderer is not None and renderer.window is None
+    np.testing.assert_array_equal(np.asarray(renderer.canvas.buffer_rgba())[..., :3], twin.render())
+    assert set(plt.get_fignums()) == figures
+    env.close()
 
 
-def test_human_mode_shows_every_step_in_a_window(headless_human):
+def test_human_mode_shows_every_step_in_a_window(desktop_human):
     """With the display check passed (as on a desktop), every reset and step draws the
     rgb_array frame into one pyplot window, paced at render_fps; close() closes it."""
     import matplotlib.pyplot as plt
 
-    pauses = headless_human
+    pauses = desktop_human
     env = gym.make("rmp_gym/GoalReaching2D-v0", render_mode="human")
     twin = gym.make("rmp_gym/GoalReaching2D-v0", render_mode="rgb_array")
     env.reset(seed=0)

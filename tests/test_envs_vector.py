@@ -117,14 +117,18 @@ def test_record_episode_statistics_counts_the_same_episodes(mode):
             if "episode" in info:
                 done = info["_episode"]
                 found += list(zip(info["episode"]["l"][done], info["episode"]["r"][done]))
-            if mode == AutoresetMode.DISABLED and (term | trunc).any():
+            if env.metadata["autoreset_mode"] == AutoresetMode.DISABLED and (term | trunc).any():
                 env.reset(options={"reset_mask": term | trunc})
         return found
 
     kwargs = {"nominal": "gds", "max_episode_steps": 250}
     env_id = "rmp_gym/GoalReaching2D-v0"
     ours = episodes(native(env_id, {}, mode, **kwargs))
-    theirs = episodes(sync(env_id, {}, mode, **kwargs))
+    # the same episodes in any mode; under DISABLED, SyncVectorEnv's reset pops "reset_mask"
+    # from the caller's options, so that RecordEpisodeStatistics above it restarts every
+    # sub-env's statistics (Gymnasium 1.4): compare with its SAME_STEP episodes instead
+    theirs_mode = AutoresetMode.SAME_STEP if mode == AutoresetMode.DISABLED else mode
+    theirs = episodes(sync(env_id, {}, theirs_mode, **kwargs))
     assert len(ours) == len(theirs) >= 6
     lengths = [length for length, _ in ours]
     assert lengths == [length for length, _ in theirs]

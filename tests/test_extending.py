@@ -109,13 +109,14 @@ def toy_id():
     return toy_env.register().id
 
 
-def test_toy_env_registers_in_one_call_and_passes_the_checkers(toy_id, headless_human):
+def test_toy_env_registers_in_one_call_and_passes_the_checkers(toy_id, headless):
     from rmp_gym.registry import ENVS
 
     assert ENVS[toy_id] is toy_env.RECORD and gym.spec(toy_id).max_episode_steps == 200
     env = gym.make(toy_id)
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*Box observation space .*infinity")
+        warnings.filterwarnings("ignore", message=".*needs a display")  # headless fallback
         check_env(env.unwrapped)
     sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
     sb3.check_env(env.unwrapped, warn=False)

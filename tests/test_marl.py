@@ -1,5 +1,6 @@
-"""The multi-agent API (``multi_robot_v0``, ``crowd_v0``, ``formation_v0``): PettingZoo's API
-and seed tests, a fixed-size observation for any team size (the crowd's pillars in it), the
+"""The multi-agent API (``multi_robot_v0``, ``crowd_v0``, ``formation_v0``): PettingZoo's own
+tests (API on both forms, seeds on both, max_cycles, render), reset options, a fixed-size
+observation for any team size (the crowd's pillars in it), the
 team certificate under random and adversarial per-agent actions, the ParallelEnv and the
 batched SB3 form step for step, and bad input."""
 
@@ -13,7 +14,14 @@ import pytest
 
 pytest.importorskip("pettingzoo")
 
-from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
+from pettingzoo.test import (  # noqa: E402
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+    seed_test,
+)
 
 from rmp_gym.marl import crowd_v0, formation_v0, multi_robot_v0  # noqa: E402
 from rmp_gym.marl.agents import OBSTACLE_SIZE, obstacle_discs  # noqa: E402
@@ -40,11 +48,71 @@ def test_each_module_names_its_env_in_the_metadata():
 
 
 @pytest.mark.parametrize("name", MODULES)
-def test_pettingzoo_api_and_seed_tests_pass(name):
+def test_pettingzoo_test_suite_passes(name, headless):
+    """Every test of ``pettingzoo.test`` that applies, on the parallel and the AEC form.
+    The API tests probe ``reset`` with a made-up option, which the envs reject by default:
+    they run with ``unknown_options="warn"``.  ``max_cycles_test`` makes the default size
+    itself (10 robots, 8 in the crowd) for 4 cycles; the render test makes ``"human"``,
+    which headless draws off screen."""
+    module, base = MODULES[name]
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the API test passes an unknown reset option
-        parallel_api_test(small(name), num_cycles=60)
-        parallel_seed_test(lambda: small(name), num_cycles=60)
+        warnings.simplefilter("ignore")  # infinite observation bounds; the probe; headless
+        parallel_api_test(small(name, unknown_options="warn"), num_cycles=30)
+        api_test(module.env(unknown_options="warn", **base), num_cycles=30)
+        parallel_seed_test(lambda: small(name), num_cycles=30)
+        seed_test(lambda: module.env(**base), num_cycles=30)
+        max_cycles_test(module)
+        render_test(lambda render_mode=None: module.env(render_mode=render_mode, **base))
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_unknown_reset_options_are_rejected_as_in_the_single_env(name):
+    env = small(name)
+    env.reset(seed=0)
+    state = env.core.q.copy(), env.core.task.goal.copy(), list(env.agents)
+    with pytest.raises(ValueError, match=r"unknown reset options \['speed'\]"):
+        env.reset(seed=1, options={"speed": 1.0})
+    np.testing.assert_array_equal(env.core.q, state[0])
+    np.testing.assert_array_equal(env.core.task.goal, state[1])
+    assert env.agents == state[2]
+    with pytest.warns(UserWarning, match="ignoring unknown reset options"):
+        small(name, unknown_options="warn").reset(seed=0, options={"speed": 1.0})
+    with pytest.raises(ValueError, match="unknown_options"):
+        small(name, unknown_options="ignore")
+
+
+def test_max_cycles_is_the_time_limit():
+    env = small("multi_robot_v0", max_cycles=3)
+    assert env.max_cycles == env.core.max_episode_steps == 3
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, terms, truncs, _ = env.step({a: np.zeros(2) for a in env.agents})
+    assert all(truncs.values()) and not any(terms.values()) and env.agents == []
+    env.max_cycles = 5  # as parallel_api_test sets it
+    assert env.core.max_episode_steps == 5
+    assert small("multi_robot_v0", max_cycles=7, max_episode_steps=7).max_cycles == 7
+    with pytest.raises(ValueError, match="disagree"):
+        small("multi_robot_v0", max_cycles=3, max_episode_steps=4)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="max_cycles"):
+            env.max_cycles = bad
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_rgb_array_frames_of_the_team(name):
+    env = small(name, render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3
+    for _ in range(5):
+        env.step({a: env.action_space(a).sample() for a in env.agents})
+    frame = env.render()
+    assert frame.shape == first.shape and not np.array_equal(frame, first)
+    assert env.metadata["render_fps"] == round(1 / env.core.dt)
+    env.close()
+    assert env._renderer is None
+    with pytest.raises(ValueError, match="render_mode"):
+        small(name, render_mode="ansi")
 
 
 @pytest.mark.parametrize(
