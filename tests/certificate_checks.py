@@ -66,9 +66,11 @@ class Tally:
         if count:
             self.first.setdefault(check, step)
 
-    def add(self, step, pre, info, fd=None, refine=True):
+    def add(self, step, pre, info, fd=None, refine=True, cost=True):
         """Account for one step: ``pre`` the ``PreStep`` record, ``info`` the step's own info
-        arrays (batched), ``fd`` the start state's ``fd_lyapunov_rate`` result or ``None``."""
+        arrays (batched), ``fd`` the start state's ``fd_lyapunov_rate`` result or ``None``;
+        ``cost``: also assert that the step's safe-RL cost is the rule (``check_cost``) for
+        the V in ``info``."""
         V0, V1 = pre.V, np.asarray(info["lyapunov"], dtype=float)
         tol = TOL * np.maximum(1.0, np.abs(V0))
         rise = V1 - V0
@@ -84,7 +86,8 @@ class Tally:
         n = int(np.sum(info["collision"]))
         self.collisions += n
         self._fail("collision", step, n)
-        check_cost(info, rise > tol, pre.margin)
+        if cost:
+            check_cost(info, rise > tol, pre.margin)
         self._integrated(step, pre, V1, np.asarray(info["lyapunov_bound_integral"]), refine)
         if fd is not None:
             self._fd(step, fd, np.asarray(info["lyapunov_rate"], dtype=float))

@@ -15,6 +15,7 @@ from certificate_checks import (
     PreStep,
     Tally,
     assert_certified,
+    check_cost,
     corner_policy,
     extreme_policy,
     pump_policy,
@@ -27,6 +28,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import rmp_gym  # noqa: F401
+from rmp_gym.sim import lyapunov_rose
 
 ENVS = [
     ("rmp_gym/GoalReaching2D-v0", {}),
@@ -198,8 +200,9 @@ def test_robotarium_profile_virtual_step_is_certified(env_id, kwargs):
         fd = pre.fd()
         _, _, term, trunc, info = env.step(action)
         info = {key: np.atleast_1d(value) for key, value in info.items()}
+        check_cost(info, lyapunov_rose(pre.V, info["lyapunov"]), core.cost_margin)  # executed
         info["lyapunov"] = info["robotarium_virtual_lyapunov"]
-        tally.add(k, pre, info, fd)
+        tally.add(k, pre, info, fd, cost=False)
         if term or trunc:
             env.reset()
     assert_certified(tally)

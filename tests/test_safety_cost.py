@@ -207,3 +207,16 @@ def test_parallel_episode_cost_per_agent():
             assert episode["c"] > 0
             episodes += 1
             env.reset()
+
+
+def test_the_safe_rl_page_runs():
+    """Every Python block of docs/safe-rl.md runs as written (each in a fresh namespace)."""
+    pytest.importorskip("pettingzoo")
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "safe-rl.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) == 5
+    for block in blocks:
+        exec(compile(block, "docs/safe-rl.md", "exec"), {"__name__": "__main__"})
