@@ -228,7 +228,7 @@ def test_disabled_autoreset_with_masked_resets_against_sync_vector_env(env_id, k
     assert_close(obs_a, obs_b)
     rng = np.random.default_rng(0)
     resets = 0
-    for _ in range(20):
+    for k in range(20):
         actions = rng.uniform(-1, 1, a.action_space.shape).astype(np.float32)
         obs_a, rew_a, term_a, trunc_a, info_a = a.step(actions)
         obs_b, rew_b, term_b, trunc_b, info_b = b.step(actions)
@@ -242,6 +242,9 @@ def test_disabled_autoreset_with_masked_resets_against_sync_vector_env(env_id, k
         if done.any():
             with pytest.raises(RuntimeError, match="reset_mask"):
                 a.step(actions)  # a finished instance is not stepped on
+        if k == 1:  # one instance restarts mid-episode: the episodes end at different steps
+            done = np.arange(B) == 1
+        if done.any():
             obs_a, info_a = a.reset(options={"reset_mask": done.copy()})
             obs_b, info_b = b.reset(options={"reset_mask": done.copy()})
             assert_close(obs_a, obs_b)

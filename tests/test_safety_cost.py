@@ -67,6 +67,28 @@ def test_unprojected_random_policy_costs_and_projected_does_not(env_id, kwargs):
         assert certified == dict.fromkeys(certified, 0.0)
 
 
+@pytest.mark.parametrize("projection", [False, True])
+def test_a_robot_thrown_at_the_obstacle_costs_its_near_misses(projection):
+    """Started 0.5 from the 2D obstacle's surface at 4 units/s towards it: the steps that
+    come within the 0.1 margin cost a near miss, with the projection on too (it certifies V
+    and contact, not a margin); the rule holds at every step."""
+    env = gym.make("rmp_gym/GoalReaching2D-v0", projection=projection)
+    margin = env.unwrapped.core.cost_margin
+    options = {"start": [1.5, 0.0], "start_velocity": [-4.0, 0.0], "goal": [-3.0, 3.0]}
+    _, info = env.reset(seed=0, options=options)
+    near = []
+    for _ in range(10):
+        v_before = info["lyapunov"]
+        _, _, term, _, info = env.step(np.array([-1.0, 0.0], np.float32))
+        batched = {k: np.atleast_1d(np.asarray(v)) for k, v in info.items()}
+        check_cost(batched, np.atleast_1d(lyapunov_rose(v_before, info["lyapunov"])), margin)
+        near.append(info["cost_near_miss"])
+        if projection:
+            assert info["cost"] == info["cost_near_miss"]
+        assert not term
+    assert 1 <= sum(near) <= 4 and near[0] == 0.0
+
+
 def single_episodes(env_id, kwargs, policy, steps, seed):
     """Episode statistics of ``RecordEpisodeCost`` over ``steps`` steps, and per episode
     the test's own sums of the step infos."""
