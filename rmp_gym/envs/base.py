@@ -15,7 +15,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .core import TaskCore, single_info
+from .core import TaskCore, check_keywords, single_info
 
 #: Render modes of the single env (``"human"``: a matplotlib window) and of the vector env.
 RENDER_MODES = ["human", "rgb_array"]
@@ -47,6 +47,7 @@ class RMPEnv(gym.Env):
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any):
         _check_render_mode(render_mode, RENDER_MODES)
+        check_keywords(self.core_class, kwargs, _env_name(type(self), kwargs), ["render_mode"])
         if render_mode == "human":
             from . import rendering
 
@@ -142,6 +143,7 @@ class RMPVectorEnv(VectorEnv):
         **kwargs: Any,
     ):
         _check_render_mode(render_mode, VECTOR_RENDER_MODES)
+        check_keywords(self.core_class, kwargs, _env_name(type(self), kwargs), VECTOR_KEYWORDS)
         try:
             autoreset_mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -188,8 +190,8 @@ class RMPVectorEnv(VectorEnv):
         (one generator per instance; see the class docstring) or ``None``; options: may hold
         ``start``, ``start_velocity`` and ``goal``, each of one instance's shape (applied to
         every reset instance) or with a leading ``num_envs`` axis, and ``reset_mask``, a bool
-        array ``(num_envs,)``.  Returns observations ``(num_envs, obs_dim)`` and the vector
-        ``info`` of the reset instances.
+        array ``(num_envs,)`` (all ``False``: nothing changes, the info is empty).  Returns
+        observations ``(num_envs, obs_dim)`` and the vector ``info`` of the reset instances.
         """
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
@@ -200,6 +202,9 @@ class RMPVectorEnv(VectorEnv):
             raise ValueError(f"reset_mask must be a bool array of shape ({self.num_envs},)")
         index = np.flatnonzero(mask)
         seeds = self._check_seed(seed)
+        if len(index) == 0:  # nothing to reset: a no-op (the option names are still checked)
+            self.core.check_option_names(options)
+            return self.core.observe(), {}
         # Options with a leading num_envs axis are restricted to the instances being reset.
         for key, value in list(options.items()):
             arr = np.asarray(value)
@@ -323,6 +328,18 @@ class RMPVectorEnv(VectorEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+#: The keywords a vector env takes itself (the others go to its core).
+VECTOR_KEYWORDS = ("num_envs", "max_episode_steps", "render_mode", "autoreset_mode")
+
+
+def _env_name(cls: type, kwargs) -> str:
+    """The id of the registry record of ``cls`` (its class name without one)."""
+    from ..registry import record_of_class
+
+    record = record_of_class(cls, kwargs)
+    return cls.__name__ if record is None else record.id
 
 
 def default_max_episode_steps(cls: type, kwargs=None) -> int | None:

@@ -188,6 +188,16 @@ class ClutteredCore(TaskCore):
             return (self.task.num_obstacles, 3)
         return super().option_shape(key)
 
+    def candidate_tree(self, index, goal, obstacles=None):
+        """As ``TaskCore.candidate_tree``, with the obstacles ``(n, K, 3)`` of the candidate
+        layouts (the env's are left as they are)."""
+        saved = self.task.obstacles[index].copy()
+        try:
+            self.task.obstacles[index] = obstacles
+            return super().candidate_tree(index, goal)
+        finally:
+            self.task.obstacles[index] = saved
+
     def reset(self, rng, index, options):
         """As ``TaskCore.reset``, with a new obstacle layout per reset instance: sampled to
         keep clear of a given start and goal, or ``options["obstacles"]`` (``(K, 3)`` rows
@@ -226,6 +236,7 @@ class ClutteredCore(TaskCore):
         q, qd, goal = self.apply_options(options, n, q, qd, goal)
         self.task.check_start(q, qd, layout)
         self.task.check_goal(goal, layout)
+        self.check_state(index, q, qd, goal, options, obstacles=layout)
         self.task.set_layout(layout, index)
         self.commit(index, q, qd, goal)
         if self.path_distance is not None:

@@ -13,6 +13,7 @@ Subclasses (one per task, in the env modules) define the observation (``observat
 
 from __future__ import annotations
 
+import inspect
 import numbers
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
@@ -62,6 +63,41 @@ RESET_OPTIONS = ("start", "start_velocity", "goal")
 #: The ``dynamics`` keyword: the ideal double integrators (the default) or the Robotarium
 #: profile (``rmp_gym.robotarium.dynamics``; docs/design.md §3.7).
 DYNAMICS = ("double_integrator", "robotarium")
+
+
+def real_array(name: str, value, shape) -> np.ndarray:
+    """``value`` as a float array if it holds real numbers (bool, int or float dtype), else
+    ``ValueError`` naming ``name`` and the expected ``shape`` (complex values would lose their
+    imaginary part, objects such as ``None`` are not numbers)."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):  # ragged sequences
+        arr = None
+    if arr is None or arr.dtype.kind not in "biuf":
+        kind = "not an array" if arr is None else f"dtype {arr.dtype}"
+        raise ValueError(f"{name} must be an array of real numbers of shape {shape}, got {kind}")
+    return arr.astype(float)
+
+
+def check_keywords(core_class: type, kwargs: Mapping, env: str, extra=()) -> None:
+    """``ValueError`` naming ``env`` and listing the accepted keywords if ``kwargs`` holds
+    one that neither ``core_class`` (its ``__init__`` and those it passes ``**kwargs`` to)
+    nor the env class itself (``extra``) takes."""
+    accepted = set(extra)
+    for cls in core_class.__mro__:
+        init = vars(cls).get("__init__")
+        if init is None:
+            continue
+        params = inspect.signature(init).parameters.values()
+        accepted |= {p.name for p in params if p.kind is p.KEYWORD_ONLY}
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    unknown = sorted(set(kwargs) - accepted)
+    if unknown:
+        raise ValueError(
+            f"{env}: unknown keyword argument{'s' if len(unknown) > 1 else ''} {unknown}; "
+            f"accepted: {sorted(accepted)}"
+        )
 
 
 def positive_number(name: str, value, *, zero: bool = False) -> float:
@@ -161,6 +197,7 @@ class TaskCore(ABC):
         )
         self.params = params
         self.batch = self.task.batch
+        self.task.check_feasible()
         self.num_robots, self.num_goals = self.task.num_robots, self.task.num_goals
         self.dt = params.control.dt
         # A fixed goal, checked now so that a goal inside an obstacle fails at make time.
@@ -280,10 +317,7 @@ class TaskCore(ABC):
 
     def _one_per_instance(self, name, value, shape, n) -> np.ndarray:
         """``value`` of shape ``shape`` (broadcast) or ``(n, *shape)`` as float ``(n, *shape)``."""
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be an array of numbers of shape {shape}") from None
+        arr = real_array(name, value, shape)
         if arr.shape == shape:
             arr = np.broadcast_to(arr, (n, *shape))
         elif arr.shape != (n, *shape):
@@ -297,17 +331,13 @@ class TaskCore(ABC):
     def check_action(self, action, n: int | None) -> np.ndarray:
         """Validate an action (``n=None``: one instance) and return it clipped, ``(B, G, 2)``.
 
-        Accepted shapes: ``(2G,)`` or ``(G, 2)`` per instance, with a leading ``n`` for a batch.
-        Non-finite entries or another shape raise ``ValueError``; nothing is changed.
+        Accepted shapes: ``(2G,)`` or ``(G, 2)`` per instance, with a leading ``n`` for a batch;
+        accepted dtypes: bool, integer and float.  Non-finite entries, another shape or
+        another dtype (complex, object) raise ``ValueError``; nothing is changed.
         """
         G = self.num_goals
         lead = () if n is None else (n,)
-        try:
-            a = np.asarray(action, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"action must be an array of numbers of shape {lead + (2 * G,)}, got {action!r}"
-            ) from None
+        a = real_array("action", action, lead + (2 * G,))
         if a.shape not in (lead + (2 * G,), lead + (G, 2)):
             raise ValueError(f"action must have shape {lead + (2 * G,)}, got {a.shape}")
         if not np.isfinite(a).all():
@@ -342,6 +372,7 @@ class TaskCore(ABC):
                 heading = self._draw(rng, self.dynamics.sample_heading, n)
         self.task.check_start(q, qd)
         self.task.check_goal(goal)
+        self.check_state(index, q, qd, goal, options)
         self.commit(index, q, qd, goal, heading)
 
     def check_option_names(self, options: dict | None) -> dict:
@@ -372,6 +403,38 @@ class TaskCore(ABC):
         elif self.fixed_goal is not None:
             goal = np.broadcast_to(self.fixed_goal, (n, *self.goal_shape))
         return q, qd, np.asarray(goal, dtype=float).reshape(n, self.num_goals, 2)
+
+    def check_state(self, index: np.ndarray, q, qd, goal, options: Mapping, **layout):
+        """``ValueError`` naming the reset ``options`` given unless the tree is defined at the
+        starts ``q, qd (n, 2N)`` with goals ``goal (n, G, 2)`` in instances ``index``: every
+        coordinate and speed below ``ESCAPE``, V finite, the root metric nonsingular and the
+        resolved acceleration finite.  Nothing changes (``layout``: per-instance map
+        parameters of the candidate episodes, e.g. obstacles, see ``candidate_tree``)."""
+        given = [k for k in ("start", "start_velocity", "goal", *layout) if k in options]
+        named = f"reset options {given}" if given else "the sampled start"
+        if not ((np.abs(q) < ESCAPE).all() and (np.abs(qd) < ESCAPE).all()):
+            raise ValueError(f"{named}: positions and velocities must be below {ESCAPE:g}")
+        tree = self.candidate_tree(index, goal, **layout)
+        with np.errstate(all="ignore"):
+            V = tree.lyapunov(q, qd)
+            try:
+                ev = tree.evaluate(q, qd, 0.0, {"goal": np.zeros(goal.shape)})
+            except ValueError as error:  # SingularMetricError: resolve undefined there
+                raise ValueError(
+                    f"{named}: the start is outside the tree's domain ({error})"
+                ) from None
+        if not (np.isfinite(V).all() and np.isfinite(ev.a).all()):
+            raise ValueError(f"{named}: V or the acceleration is not finite at the start")
+
+    def candidate_tree(self, index: np.ndarray, goal):
+        """The task's tree restricted to instances ``index`` with goals ``goal (n, G, 2)``
+        (a copy: the env's goals are left as they are)."""
+        saved = self.task.goal[index].copy()
+        try:
+            self.task.goal[index] = goal
+            return self.task.tree.take(np.asarray(index))
+        finally:
+            self.task.goal[index] = saved
 
     def commit(self, index: np.ndarray, q, qd, goal, heading=None):
         """Start the checked episodes ``q, qd (n, 2N)``, ``goal (n, G, 2)`` (and, under the

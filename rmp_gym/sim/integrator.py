@@ -47,7 +47,8 @@ class StepResult:
     lyapunov_before, lyapunov_after (B,): V at the start and the end;
     start (TreeEval): the tree at the start state under the applied controller (its ``vdot``
     and ``bound`` are the certificate at that state); substeps (B,): RK4 substeps used;
-    depth_limit_hit (B,): a substep failed step control even at the depth limit;
+    depth_limit_hit (B,): a substep failed step control even at the depth limit (under
+    step control: the fallback replaced it); stopped (B,): the fallback's stop was used;
     min_clearance (B,): the smallest clearance over the period (``inf`` if the task has none);
     bound_integral (B,): ``∫ bound dt`` over the period (V units, ≤ 0), the certified rate
     ``bound`` of every RK4 stage combined with the RK4 weights ``h/6·(1, 2, 2, 1)`` over every
@@ -67,6 +68,7 @@ class StepResult:
     depth_limit_hit: np.ndarray
     min_clearance: np.ndarray
     bound_integral: np.ndarray
+    stopped: np.ndarray
 
 
 class Simulator:
@@ -171,16 +173,16 @@ class Simulator:
         if V0 is None:
             V0 = tree.lyapunov(q, qd)
         budget = self.tol * np.maximum(1.0, np.abs(V0))
-        q1, qd1, V1, clear, substeps, hit, bound = self._integrate(
+        q1, qd1, V1, clear, substeps, hit, bound, stopped = self._integrate(
             tree, clearance, q, qd, V0, t, self.dt, 0, acts, budget, (start.a, start.bound)
         )
-        return StepResult(q1, qd1, t + self.dt, V0, V1, start, substeps, hit, clear, bound)
+        return StepResult(q1, qd1, t + self.dt, V0, V1, start, substeps, hit, clear, bound, stopped)
 
     def _integrate(self, tree, clearance, q, qd, V, t, h, depth, acts, budget, stage0=None):
         """Advance every instance of this (sub)batch by ``h`` seconds, halving where needed.
 
-        Returns ``(q, qd, V, min_clearance, substeps, depth_limit_hit, bound_integral)``
-        after ``h``; ``stage0`` is ``(a, bound)`` at the start if already known.
+        Returns ``(q, qd, V, min_clearance, substeps, depth_limit_hit, bound_integral,
+        stopped)`` after ``h``; ``stage0`` is ``(a, bound)`` at the start if already known.
         """
         q1, qd1, bound, V1, lost, clear = _substep(tree, clearance, q, qd, t, h, acts, stage0)
         # where resolve was undefined at some stage (a robot all but touching another, which
@@ -191,8 +193,23 @@ class Simulator:
         if self.lyapunov_control:
             ok &= V1 <= V + budget * (h / self.dt)
         substeps = np.ones(len(q), dtype=int)
+        stopped = np.zeros(len(q), dtype=bool)
+        fail = np.flatnonzero(~ok & ~lost)  # a lost instance stays put: V unchanged
+        if depth == self.max_depth and self.lyapunov_control and len(fail):
+            sub_acts = {k: v[fail] for k, v in acts.items()}
+            q1[fail], qd1[fail], V1[fail], clear[fail], bound[fail], stopped[fail] = self._fallback(
+                tree.take(fail),
+                _take(clearance, fail),
+                q[fail],
+                qd[fail],
+                V[fail],
+                t[fail],
+                h,
+                sub_acts,
+                budget[fail],
+            )
         if depth == self.max_depth or ok.all():
-            return q1, qd1, V1, clear, substeps, ~ok, bound
+            return q1, qd1, V1, clear, substeps, ~ok, bound, stopped
         hit = np.zeros(len(q), dtype=bool)
         bad = np.flatnonzero(~ok)
         sub, sub_acts = (
@@ -209,7 +226,29 @@ class Simulator:
         substeps[bad] = first[4] + second[4]
         hit[bad] = first[5] | second[5]
         bound[bad] = first[6] + second[6]
-        return q1, qd1, V1, clear, substeps, hit, bound
+        stopped[bad] = first[7] | second[7]
+        return q1, qd1, V1, clear, substeps, hit, bound, stopped
+
+    def _fallback(self, tree, clearance, q, qd, V, t, h, acts, budget):
+        """The certified replacement of a substep of ``h`` s that failed step control at the
+        depth limit, for the m instances of ``tree`` at ``q, qd (m, n)``, ``V (m,)``.
+
+        Returns ``(q1, qd1, V1, min_clearance, bound_integral, stopped)``: the substep with
+        every action zeroed where that passes step control, else a stop ``(q, 0)`` (bound 0,
+        the clearance of ``q``, which step control accepted; ``V(q, 0) ≤ V(q, q̇)``, the
+        kinetic terms being ≥ 0).
+        """
+        zero = {k: np.zeros_like(v) for k, v in acts.items()}
+        q1, qd1, bound, V1, lost, clear = _substep(tree, clearance, q, qd, t, h, zero, None)
+        clear[lost] = 0.0
+        stopped = ~((clear > 0.0) & np.isfinite(V1) & (V1 <= V + budget * (h / self.dt)))
+        stop = np.flatnonzero(stopped)
+        if len(stop):
+            at, rest = q[stop], np.zeros_like(qd[stop])
+            q1[stop], qd1[stop], bound[stop] = at, rest, 0.0
+            V1[stop] = tree.take(stop).lyapunov(at, rest)
+            clear[stop] = _path_clearance(_take(clearance, stop), at, rest, at, rest, h)
+        return q1, qd1, V1, clear, bound, stopped
 
     @staticmethod
     def _rk4(tree, q, qd, t, h, acts, stage0=None):

@@ -20,14 +20,30 @@ import numpy as np
 from ..rmp import ClfLeaf, GoalAttractor, GoalAttractorParams, Node, RMPTree, check_nominal
 from ..sim import Simulator, StepResult
 
+#: The largest action stiffness accepted, ``κ = action_scale · dt / (v_ref · 2^max_depth)``:
+#: the gated action turns a robot's velocity at up to ``action_scale / v_ref`` rad/s (times
+#: ``√2`` at a corner action), so ``κ`` is the turn it imposes over the finest substep step
+#: control may take.  Measured (``python -m benchmarks.stiffness``, docs/design.md §3.6): no
+#: env hit the depth limit up to κ = 0.2 in 400 adversarial steps, the 2D env first did at
+#: κ ≈ 0.4; beyond, step control needs the fallback on most steps.
+MAX_ACTION_STIFFNESS = 0.2
+
+
+def max_action_scale(dt: float, v_ref: float, max_depth: int) -> float:
+    """The largest ``action_scale`` (task units/s²) that step control resolves at period
+    ``dt`` (s), gate speed ``v_ref`` (task units/s) and ``max_depth`` halvings:
+    ``MAX_ACTION_STIFFNESS · v_ref · 2^max_depth / dt``."""
+    return MAX_ACTION_STIFFNESS * v_ref * 2.0**max_depth / dt
+
 
 @dataclass(frozen=True)
 class ControlParams:
     """How the goal leaf is controlled.
 
     dt: control period (s); action_scale: acceleration per unit action above ``v_ref``
-    (task units/s²); v_ref: speed scale of the action gate (task units/s); max_depth: step
-    control's most halvings of one period.
+    (task units/s², at most ``max_action_scale(dt, v_ref, max_depth)``: ``ValueError``
+    beyond); v_ref: speed scale of the action gate (task units/s); max_depth: step control's
+    most halvings of one period (an integer in ``[0, 16]``).
     """
 
     dt: float = 0.05
@@ -40,6 +56,21 @@ class ControlParams:
             value = getattr(self, key)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{key} must be a positive number, got {value!r}")
+        depth = self.max_depth
+        if (
+            isinstance(depth, bool)
+            or not isinstance(depth, int | np.integer)
+            or not 0 <= depth <= 16
+        ):
+            raise ValueError(f"max_depth must be an integer in [0, 16], got {depth!r}")
+        bound = max_action_scale(self.dt, self.v_ref, self.max_depth)
+        if self.action_scale > bound:
+            raise ValueError(
+                f"action_scale must be at most {bound:.4g} at dt = {self.dt:g} s, v_ref = "
+                f"{self.v_ref:g} and max_depth = {self.max_depth} (MAX_ACTION_STIFFNESS · v_ref "
+                f"· 2^max_depth / dt: beyond it step control cannot resolve the action), got "
+                f"{self.action_scale!r}"
+            )
 
 
 def pairwise_distances(points: np.ndarray, pairs: np.ndarray) -> np.ndarray:
@@ -177,6 +208,11 @@ class Task(ABC):
             raise ValueError("goal must be finite")
         self.check_goal(goals.reshape(-1, self.num_goals, 2))
         self.goal[index] = goals
+
+    def check_feasible(self):
+        """Raise ``ValueError`` stating the feasible range where the task's parameters leave
+        ``sample`` no room (robots on a ring, obstacles in an arena); feasible by default."""
+        return None
 
     def check_goal(self, goals: np.ndarray):
         """Raise ``ValueError`` for goals ``(n, G, 2)`` no robot may reach (inside an

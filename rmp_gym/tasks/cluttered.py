@@ -12,7 +12,7 @@ and goals are such that the straight segment between them crosses an obstacle.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -117,8 +117,30 @@ class ClutteredGoalReaching2D(Task):
         # the layout before the first reset: one fixed draw that keeps clear of the goal
         self.obstacles = np.empty((int(batch), self.num_obstacles, 3))
         goal = np.asarray(self.params.goal, dtype=float)[None, None]
-        self.obstacles[:] = self.sample_layouts(np.random.default_rng(0), 1, goal)
+        try:
+            self.obstacles[:] = self.sample_layouts(np.random.default_rng(0), 1, goal)
+        except RuntimeError:
+            raise ValueError(self._crowded_message()) from None
         super().__init__(batch, **kwargs)
+
+    def _crowded_message(self) -> str:
+        """Why the obstacles do not fit, with the most that do (bisection over K, each
+        placement drawn with a fixed generator)."""
+        p, low, high = self.params, 0, self.num_obstacles
+        while high - low > 1:
+            mid = (low + high) // 2
+            probe = object.__new__(type(self))
+            probe.params, probe.num_obstacles = replace(p, num_obstacles=mid), mid
+            try:
+                probe.sample_layouts(np.random.default_rng(0), 1, np.zeros((1, 0, 2)))
+                low = mid
+            except RuntimeError:
+                high = mid
+        return (
+            f"num_obstacles={self.num_obstacles} do not fit in the arena (±{p.arena:g}, radii "
+            f"{p.radius_range}, {p.obstacle_gap:g} apart): feasible num_obstacles with these "
+            f"parameters: 1 to {low}"
+        )
 
     # -- the tree -------------------------------------------------------------------------
     def default_goal(self):

@@ -12,7 +12,7 @@ is the hard preset of ``rmp_gym/MultiRobotCrowd-v0`` (docs/crowd.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -34,6 +34,9 @@ from .base import (
     rejection_sample,
 )
 
+#: Candidate episodes of a feasibility probe (``check_feasible``), and the smallest fraction of
+#: them that ``sample`` must keep for the parameters to count as feasible.
+PROBE_DRAWS, MIN_ACCEPTANCE = 1000, 0.02
 #: The start layouts of ``LayoutMix``, in the order of its probabilities.
 LAYOUTS = ("antipodal", "symmetric", "permutation")
 
@@ -245,19 +248,46 @@ class MultiRobotGoalReaching(RobotTeamTask):
 
         Returns ``(n, 2N)`` starts, zero ``(n, 2N)`` velocities and ``(n, N, 2)`` goals.
         """
-        p, N = self.params, self.num_robots
-
-        def accept(start, goal):
-            sep = p.safety_distance + p.sample_margin
-            ok = pairwise_distances(start, self.pairs).min(axis=1) > sep
-            if p.obstacles:
-                ok &= np.minimum(self.obstacle_clearance(start), self.obstacle_clearance(goal)) > (
-                    p.sample_margin
-                )
-            return ok
-
-        start, goal = rejection_sample(rng, n, self._draw, accept)
+        N = self.num_robots
+        start, goal = rejection_sample(rng, n, self._draw, self._acceptable)
         return start.reshape(n, 2 * N), np.zeros((n, 2 * N)), goal
+
+    def _acceptable(self, start, goal) -> np.ndarray:
+        """Whether drawn starts and goals ``(m, N, 2)`` are kept, ``(m,)``: every pair
+        ``safety_distance + sample_margin`` apart, every robot ``sample_margin`` clear of
+        the obstacles at its start and goal."""
+        p = self.params
+        ok = pairwise_distances(start, self.pairs).min(axis=1) > p.safety_distance + p.sample_margin
+        if p.obstacles:
+            clear = np.minimum(self.obstacle_clearance(start), self.obstacle_clearance(goal))
+            ok &= clear > p.sample_margin
+        return ok
+
+    def acceptance(self, draws: int = PROBE_DRAWS) -> float:
+        """The fraction of ``draws`` candidate episodes (a fixed generator) that ``sample``
+        keeps."""
+        return float(np.mean(self._acceptable(*self._draw(np.random.default_rng(0), draws))))
+
+    def check_feasible(self):
+        """``ValueError`` unless ``sample`` keeps at least ``MIN_ACCEPTANCE`` of its draws
+        (then a reset fails with probability below ``(1 − MIN_ACCEPTANCE)^1000 ≈ 2·10⁻⁹``),
+        stating the team sizes that fit."""
+        if self.acceptance() >= MIN_ACCEPTANCE:
+            return
+        p, N = self.params, self.num_robots
+        fits = [
+            m
+            for m in range(2, N)
+            if MultiRobotGoalReaching(1, replace(p, num_robots=m), nominal=None).acceptance()
+            >= MIN_ACCEPTANCE
+        ]
+        room = f"2 to {fits[-1]}" if fits else "none"
+        raise ValueError(
+            f"num_robots={N} does not fit on the ring of radius {p.ring_radius:g}: fewer than "
+            f"{MIN_ACCEPTANCE:.0%} of random starts keep every pair {p.safety_distance:g} + "
+            f"{p.sample_margin:g} apart and clear of the obstacles; feasible num_robots with "
+            f"these parameters: {room}"
+        )
 
     def _draw(self, rng: np.random.Generator, m: int):
         """``m`` candidate ``(starts, goals)``, each ``(m, N, 2)``: the layout of each
