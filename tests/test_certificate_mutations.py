@@ -14,10 +14,23 @@ checks.  The rollouts start near the goals with every robot moving (``start="nea
 the goal metric's curvature ξ vanishes beyond a few σ of a goal and the pair distances of a
 formation at rest do not change, so far from the goals several of these bugs change nothing
 at all.  ``"none"`` plants nothing: the same rollouts pass.
+
+Each bug is planted on two paths: in the numpy reference (``"numpy"``: the classes
+monkeypatched, rollouts inside ``fused.numpy_path()``) and in the compiled kernels that the
+shipped envs run (``"compiled"``: a mutated copy of ``rmp_gym/rmp/_kernels.py``,
+``kernel_mutants``).  ``"none"`` on the compiled path runs the shipped kernels themselves, so
+a bug edited into ``_kernels.py`` fails here as well.  The compiled path runs the envs whose
+trees cover every kernel (goal CLF blocks, circle, pair, circles and wall distances) in two
+compilations of the copy: the 2D and 4-robot trees share one, the cluttered tree needs the
+other.
 """
 
 from __future__ import annotations
 
+from contextlib import nullcontext
+
+import gymnasium as gym
+import kernel_mutants
 import numpy as np
 import pytest
 from certificate_checks import random_policy, run_single, run_vector
@@ -120,29 +133,67 @@ BUGS = {
 }
 
 
-def rollout(monkeypatch, bug, env, kind):
+#: The envs the kernel mutants run in (see the module docstring).
+COMPILED_ENVS = ("2d", "multi4", "cluttered")
+compiled = pytest.mark.skipif(not fused.ENABLED, reason="numba off: no compiled path")
+
+
+def planted(monkeypatch, bug, path):
+    """The context in which the envs built run with ``bug`` planted on ``path``."""
+    if path == "compiled":
+        return nullcontext() if bug == "none" else kernel_mutants.planted(bug)
     for target, name, value in BUGS[bug]():
         monkeypatch.setattr(target, name, value)
+    return fused.numpy_path()
+
+
+def rollout(monkeypatch, bug, env, kind, path):
     env_id, kwargs = ENVS[env]
     run = run_single if kind == "single" else run_vector
     extra = {} if kind == "single" else {"num_envs": 4}
-    # The bugs are planted in the numpy code, the reference, so the rollouts run it (the
-    # compiled path is held to it to 1e-12 by tests/test_compiled.py, and the correct
-    # compiled core passes these checks in tests/test_envs_guarantee.py).
-    with np.errstate(all="ignore"), fused.numpy_path():  # a broken core overflows near contact
+    with np.errstate(all="ignore"), planted(monkeypatch, bug, path):  # a broken core overflows
         return run(env_id, kwargs, random_policy, WITHIN, start="near_goal", stop=CHECKS, **extra)
 
 
+CASES = [(env, "numpy") for env in ENVS] + [
+    pytest.param(env, "compiled", marks=compiled) for env in COMPILED_ENVS
+]
+
+
 @pytest.mark.parametrize("kind", ["single", "vector"])
-@pytest.mark.parametrize("env", list(ENVS))
+@pytest.mark.parametrize(("env", "path"), CASES)
 @pytest.mark.parametrize("bug", list(BUGS))
-def test_planted_bug_fails_the_certificate_checks(monkeypatch, bug, env, kind):
-    tally = rollout(monkeypatch, bug, env, kind)
+def test_planted_bug_fails_the_certificate_checks(monkeypatch, bug, env, path, kind):
+    tally = rollout(monkeypatch, bug, env, kind, path)
     if bug == "none":
         assert not tally.failed(CHECKS), tally.first
         assert tally.steps == WITHIN * (1 if kind == "single" else 4)
         return
     assert tally.failed(CHECKS), (
-        f"{bug} in {env} ({kind}) passed the certificate checks for {WITHIN} steps: "
+        f"{bug} in {env} ({kind}, {path}) passed the certificate checks for {WITHIN} steps: "
         f"integrated excess ≤ {tally.max_excess:g}, FD ≤ {tally.max_fd_ratio:g} × tolerance"
     )
+
+
+def trajectory(env_id, kwargs, steps=10):
+    """Positions, velocities and V ``(steps, 2, ·)`` of a seeded 2-instance vector env under
+    seeded random actions."""
+    env = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
+    env.reset(seed=0)
+    rng, out = np.random.default_rng(0), []
+    for _ in range(steps):
+        _, _, _, _, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        state = [info[k].reshape(2, -1) for k in ("position", "velocity", "lyapunov")]
+        out.append(np.concatenate(state, axis=1))
+    return np.array(out)
+
+
+@compiled
+@pytest.mark.parametrize("env", COMPILED_ENVS)
+def test_the_unmutated_copy_is_the_shipped_kernels(env):
+    """The mutated copy with no bug selected steps every env bit for bit as the shipped
+    kernels do: the planted bugs are the only difference."""
+    env_id, kwargs = ENVS[env]
+    with kernel_mutants.planted("none"):
+        copy = trajectory(env_id, kwargs)
+    np.testing.assert_array_equal(copy, trajectory(env_id, kwargs))

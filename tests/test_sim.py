@@ -65,12 +65,35 @@ def test_coarse_step_is_subdivided_and_v_does_not_rise():
     assert r.substeps[0] > 1
     assert not r.depth_limit_hit[0]
     assert r.lyapunov_after[0] <= r.lyapunov_before[0] + 1e-9 * max(1, abs(r.lyapunov_before[0]))
-    # the same period as a single RK4 step does raise V, and says so
-    coarse = Simulator(task.tree, 2.0, task.clearance, max_depth=0)
-    r0 = coarse.step(q0[None], qd0[None], 0.0, {"goal": action})
+    # the same period as a single RK4 step does raise V ...
+    raw = Simulator(task.tree, 2.0, task.clearance, max_depth=0, lyapunov_control=False)
+    r0 = raw.step(q0[None], qd0[None], 0.0, {"goal": action})
     assert r0.substeps[0] == 1
     assert r0.lyapunov_after[0] > r0.lyapunov_before[0] + 1.0
-    assert r0.depth_limit_hit[0]
+    # ... and step control at that depth limit replaces it by its certified fallback, and
+    # says so: the period with the action zeroed, which keeps V here
+    coarse = Simulator(task.tree, 2.0, task.clearance, max_depth=0)
+    r1 = coarse.step(q0[None], qd0[None], 0.0, {"goal": action})
+    assert r1.depth_limit_hit[0] and not r1.stopped[0]
+    assert r1.lyapunov_after[0] <= r1.lyapunov_before[0]
+    zero = raw.step(q0[None], qd0[None], 0.0, {"goal": 0 * action})
+    np.testing.assert_array_equal(r1.q, zero.q)
+    np.testing.assert_array_equal(r1.qd, zero.qd)
+
+
+def test_the_fallback_stops_where_even_a_zero_action_raises_v():
+    """dt = 10 s in one RK4 step: with or without the action V rises, so the fallback keeps
+    the position and zeroes the velocity; V falls to the potential there."""
+    task = task_2d(dt=10.0, nominal="potential")
+    q0, qd0 = task.reference_start()
+    sim = Simulator(task.tree, 10.0, task.clearance, max_depth=0)
+    r = sim.step(q0[None], qd0[None], 0.0, {"goal": np.ones((1, 1, 2))})
+    assert r.depth_limit_hit[0] and r.stopped[0]
+    np.testing.assert_array_equal(r.q[0], q0)
+    np.testing.assert_array_equal(r.qd[0], 0.0)
+    np.testing.assert_allclose(r.lyapunov_after, task.tree.lyapunov(q0[None], 0 * qd0[None]))
+    assert r.lyapunov_after[0] < r.lyapunov_before[0]
+    assert r.bound_integral[0] == 0.0 and r.min_clearance[0] == task.clearance(q0[None])[0]
 
 
 def test_depth_limit_is_reported_per_instance():
