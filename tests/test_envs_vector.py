@@ -1,6 +1,8 @@
 """The native vector envs as Gymnasium's vector API defines them: both autoreset modes step for
 step against ``SyncVectorEnv`` of the single env and under ``RecordEpisodeStatistics``, one
-seed per sub-env, and cleanup after a failed construction."""
+seed per sub-env, and cleanup after a failed construction.  Every native step also passes the
+single env's certificate checks (``certificate_checks``: V, the rate bound, the integrated
+rate check, the finite-difference rate identity, no collision)."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ import sys
 import gymnasium as gym
 import numpy as np
 import pytest
+from certificate_checks import STEP_KEYS, PreStep, Tally, assert_certified, step_info
 from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers.vector import RecordEpisodeStatistics
 from registry_cases import REGISTERED
@@ -79,9 +82,14 @@ def test_step_for_step_against_sync_vector_env(env_id, kwargs, mode):
     assert_same_info(info_a, info_b)
     rng = np.random.default_rng(0)
     autoresets = 0
-    for _ in range(20):
+    tally, certified = Tally(), kwargs.get("dynamics") != "robotarium"  # §3.7: not there
+    for k in range(20):
         actions = rng.uniform(-1, 1, a.action_space.shape).astype(np.float32)
+        pre = PreStep.capture(a.unwrapped.core, actions, B)
+        fd = pre.fd()
         obs_a, rew_a, term_a, trunc_a, info_a = a.step(actions)
+        if certified:
+            certify(tally, k, pre, fd, info_a, term_a | trunc_a, mode)
         obs_b, rew_b, term_b, trunc_b, info_b = b.step(actions)
         np.testing.assert_array_equal(term_a, term_b)
         np.testing.assert_array_equal(trunc_a, trunc_b)
@@ -99,6 +107,22 @@ def test_step_for_step_against_sync_vector_env(env_id, kwargs, mode):
         if mode == AutoresetMode.NEXT_STEP:
             autoresets += np.sum(rew_a == 0.0)
     assert autoresets >= B * 2
+    if certified:
+        assert_certified(tally)
+        assert tally.steps >= 20 * B - autoresets
+
+
+def certify(tally, k, pre, fd, info, done, mode):
+    """Add step ``k`` of the native env to ``tally``: the instances that stepped their own
+    dynamics (under ``NEXT_STEP`` a resetting step does not; its reward is 0 and its time 0)."""
+    if mode == AutoresetMode.SAME_STEP:
+        tally.add(k, pre, step_info(info, done), fd)
+        return
+    live = np.flatnonzero(np.asarray(info["time"]) > 0.0)
+    if not len(live):
+        return
+    own = {key: np.asarray(info[key])[live] for key in STEP_KEYS}
+    tally.add(k, pre.take(live), own, tuple(x[live] for x in fd))
 
 
 @pytest.mark.parametrize("mode", MODES, ids=lambda m: m.name)
@@ -222,7 +246,7 @@ def test_a_failed_construction_leaves_nothing_to_clean_up(monkeypatch):
     from close() (Gymnasium < 1.4 called it from __del__) and nothing 'ignored in __del__'."""
     unraisable = []
     monkeypatch.setattr(sys, "unraisablehook", unraisable.append)
-    with pytest.raises(TypeError, match="unexpected keyword"):
+    with pytest.raises(ValueError, match=r"rmp_gym/GoalReaching2D-v0: unknown keyword.*'foo'"):
         gym.make_vec(
             "rmp_gym/GoalReaching2D-v0", num_envs=2, vectorization_mode="vector_entry_point", foo=1
         )
@@ -232,7 +256,7 @@ def test_a_failed_construction_leaves_nothing_to_clean_up(monkeypatch):
     env.close()
     env = gym.make("rmp_gym/GoalReaching2D-v0").unwrapped
     half = type(env).__new__(type(env))
-    with pytest.raises(TypeError, match="unexpected keyword"):
+    with pytest.raises(ValueError, match="unknown keyword"):
         half.__init__(foo=1)
     half.close()
     del env, half

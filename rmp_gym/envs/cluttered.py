@@ -306,8 +306,10 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     ``"obstacles"`` ``(K, 3)`` (rows ``x, y, radius``: a fixed layout), ``"start"`` ``(2,)``
     (zero velocity unless ``"start_velocity"`` ``(2,)`` is given) and ``"goal"`` ``(2,)``; a
     sampled layout keeps clear of a given start and goal. A layout that overlaps the start or
-    goal, a non-positive radius, a wrong shape or a non-finite value raises ``ValueError`` and
-    changes nothing.
+    goal, a non-positive radius, a wrong shape, a non-finite value, a position or speed of
+    10⁶ or more, or a start where the tree is undefined raises ``ValueError`` and changes
+    nothing. ``num_obstacles`` that do not fit in the arena raise ``ValueError`` at
+    construction, stating how many do.
 
     ## Episode End
 
@@ -334,7 +336,8 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
       (world-frame) action before it is clipped (``TaskCore``; along the path field where
       ``path_clearance > 0``, else straight at the goal).
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
-    - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5).
+    - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5),
+      at most ``0.2 · v_ref · 2^max_depth / dt`` (``rmp_gym.tasks.base.max_action_scale``: 1024 at the default ``dt``), beyond which ``ValueError``: step control could not resolve it.
     - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
     - ``dt``: control period in seconds (default 0.05).
     - ``goal``: a fixed goal ``(2,)`` for every episode (layouts keep clear of it).

@@ -104,7 +104,9 @@ class GoalReaching2DEnv(RMPEnv):
     ``[-5, 5]²`` at least 0.5 from the obstacle's surface and at least 3 apart, velocity uniform
     in ``[-1, 1]²``. ``reset(options=...)`` may set ``"start"`` ``(2,)``, ``"start_velocity"``
     ``(2,)`` (zero when only ``"start"`` is given) and ``"goal"`` ``(2,)``; a start inside the
-    obstacle or a non-finite value raises ``ValueError``. The RMPflow example's start is
+    obstacle, a non-finite value, a position or speed of 10⁶ or more, or a start where the
+    tree is undefined (V not finite, a singular metric) raises ``ValueError`` naming the
+    option, and the previous episode goes on unchanged. The RMPflow example's start is
     ``start=(2.5, -3.2), start_velocity=(-1, 1), goal=(-3, 3)``.
 
     ## Episode End
@@ -118,7 +120,8 @@ class GoalReaching2DEnv(RMPEnv):
 
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"`` (with
       a zero action ``"gds"`` reproduces RMPflow-GDS exactly).
-    - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5).
+    - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5),
+      at most ``0.2 · v_ref · 2^max_depth / dt`` (``rmp_gym.tasks.base.max_action_scale``: 1024 at the default ``dt``), beyond which ``ValueError``: step control could not resolve it.
     - ``projection``: ``True`` (default) applies the CLF projection; ``False`` is the
       unfiltered baseline, whose certificate fields then show the violations.
     - ``dt``: control period in seconds (default 0.05).

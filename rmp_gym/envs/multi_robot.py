@@ -184,10 +184,12 @@ class MultiRobotGoalReachingEnv(RMPEnv):
 
     ## Arguments
 
-    - ``num_robots``: N ≥ 2 (default 10).
+    - ``num_robots``: N ≥ 2 (default 10); where the ring's radius is fixed (a preset) a team
+      that the start sampler cannot place raises ``ValueError`` at construction, stating the
+      sizes that fit (2 to 20 for ``"crowd"``).
     - ``num_neighbors``: k, the nearest robots each robot observes (default ``min(4, N − 1)``).
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
-    - ``action_scale``: acceleration authority per unit action (default 5).
+    - ``action_scale``: acceleration authority per unit action (default 5), at most ``0.2 · v_ref · 2^max_depth / dt`` (``rmp_gym.tasks.base.max_action_scale``: 1024 at the default ``dt``), beyond which ``ValueError``: step control could not resolve it.
     - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
     - ``dt``: control period in seconds (default 0.05).
     - ``goal``: fixed goals ``(N, 2)`` for every episode (default: the antipodes).
