@@ -337,7 +337,9 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
       ``path_clearance > 0``, else straight at the goal).
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
     - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5),
-      at most ``0.2 · v_ref · 2^max_depth / dt`` (``rmp_gym.tasks.base.max_action_scale``: 1024 at the default ``dt``), beyond which ``ValueError``: step control could not resolve it.
+      at most ``0.2 · v_ref · 2^max_depth / dt``
+      (1024 at the default ``dt``;
+      ``ValueError`` beyond it: step control could not resolve it, docs/design.md §3.6).
     - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
     - ``dt``: control period in seconds (default 0.05).
     - ``goal``: a fixed goal ``(2,)`` for every episode (layouts keep clear of it).

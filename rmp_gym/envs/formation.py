@@ -120,7 +120,9 @@ class FormationPreservationEnv(RMPEnv):
 
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
     - ``action_scale``: acceleration authority per unit action above ``v_ref = 0.1`` m/s
-      (default 0.5 m/s²), at most ``0.2 · v_ref · 2^max_depth / dt`` (``rmp_gym.tasks.base.max_action_scale``: 155 m/s² at the default ``dt``), beyond which ``ValueError``: step control could not resolve it.
+      (default 0.5 m/s²), at most ``0.2 · v_ref · 2^max_depth / dt``
+      (155 m/s² at the default ``dt``;
+      ``ValueError`` beyond it: step control could not resolve it, docs/design.md §3.6).
     - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
     - ``dt``: control period in seconds (default 0.033).
     - ``goal``: a fixed leader goal ``(2,)`` for every episode (default: random).

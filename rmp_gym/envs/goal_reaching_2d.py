@@ -121,7 +121,9 @@ class GoalReaching2DEnv(RMPEnv):
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"`` (with
       a zero action ``"gds"`` reproduces RMPflow-GDS exactly).
     - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5),
-      at most ``0.2 · v_ref · 2^max_depth / dt`` (``rmp_gym.tasks.base.max_action_scale``: 1024 at the default ``dt``), beyond which ``ValueError``: step control could not resolve it.
+      at most ``0.2 · v_ref · 2^max_depth / dt``
+      (1024 at the default ``dt``;
+      ``ValueError`` beyond it: step control could not resolve it, docs/design.md §3.6).
     - ``projection``: ``True`` (default) applies the CLF projection; ``False`` is the
       unfiltered baseline, whose certificate fields then show the violations.
     - ``dt``: control period in seconds (default 0.05).

@@ -189,7 +189,10 @@ class MultiRobotGoalReachingEnv(RMPEnv):
       sizes that fit (2 to 20 for ``"crowd"``).
     - ``num_neighbors``: k, the nearest robots each robot observes (default ``min(4, N − 1)``).
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
-    - ``action_scale``: acceleration authority per unit action (default 5), at most ``0.2 · v_ref · 2^max_depth / dt`` (``rmp_gym.tasks.base.max_action_scale``: 1024 at the default ``dt``), beyond which ``ValueError``: step control could not resolve it.
+    - ``action_scale``: acceleration authority per unit action (default 5),
+      at most ``0.2 · v_ref · 2^max_depth / dt``
+      (1024 at the default ``dt``;
+      ``ValueError`` beyond it: step control could not resolve it, docs/design.md §3.6).
     - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
     - ``dt``: control period in seconds (default 0.05).
     - ``goal``: fixed goals ``(N, 2)`` for every episode (default: the antipodes).
