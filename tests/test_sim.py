@@ -289,9 +289,19 @@ def test_undefined_resolve_is_held_and_reported_not_raised():
     np.testing.assert_allclose(out[0], [1.0, 1.0])
     assert np.isnan(out[1]).all()
 
-    sim = Simulator(singular, 0.05, lambda x: np.linalg.norm(x, axis=1) - 1.0, max_depth=2)
+    def clearance(x):
+        return np.linalg.norm(x, axis=1) - 1.0
+
+    sim = Simulator(singular, 0.05, clearance, max_depth=2, lyapunov_control=False)
     r = sim.step(q, qd, 0.0)
     np.testing.assert_array_equal(r.q, q)
     np.testing.assert_array_equal(r.qd, qd)
     assert r.depth_limit_hit.all() and np.all(r.min_clearance == 0.0)
     np.testing.assert_array_equal(r.bound_integral, 0.0)  # no dynamics, no certified decrease
+    # under step control the depth limit's fallback stops them where they are, clear of contact
+    r = Simulator(singular, 0.05, clearance, max_depth=2).step(q, qd, 0.0)
+    np.testing.assert_array_equal(r.q, q)
+    np.testing.assert_array_equal(r.qd, 0.0)
+    assert r.depth_limit_hit.all() and r.stopped.all()
+    np.testing.assert_array_equal(r.min_clearance, clearance(q))
+    assert np.all(r.lyapunov_after <= r.lyapunov_before)

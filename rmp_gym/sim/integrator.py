@@ -186,15 +186,16 @@ class Simulator:
         """
         q1, qd1, bound, V1, lost, clear = _substep(tree, clearance, q, qd, t, h, acts, stage0)
         # where resolve was undefined at some stage (a robot all but touching another, which
-        # only an uncertified controller reaches) the substep fails: the instance stays put,
-        # in contact (clearance 0), and is halved or, at the depth limit, reported
+        # only an uncertified controller or a stage of a far too long substep reaches) the
+        # substep fails: the instance stays put, in contact (clearance 0), and is halved or,
+        # at the depth limit, replaced by the fallback (without step control: reported)
         clear[lost] = 0.0
         ok = (clear > 0.0) & np.isfinite(V1)
         if self.lyapunov_control:
             ok &= V1 <= V + budget * (h / self.dt)
         substeps = np.ones(len(q), dtype=int)
         stopped = np.zeros(len(q), dtype=bool)
-        fail = np.flatnonzero(~ok & ~lost)  # a lost instance stays put: V unchanged
+        fail = np.flatnonzero(~ok)
         if depth == self.max_depth and self.lyapunov_control and len(fail):
             sub_acts = {k: v[fail] for k, v in acts.items()}
             q1[fail], qd1[fail], V1[fail], clear[fail], bound[fail], stopped[fail] = self._fallback(
