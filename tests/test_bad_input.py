@@ -12,6 +12,7 @@ import pytest
 from certificate_checks import POLICIES, PreStep, Tally
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from registry_cases import REGISTERED
 
 import rmp_gym  # noqa: F401  (registers the environments)
 from rmp_gym.tasks.base import max_action_scale
@@ -165,3 +166,90 @@ def test_invalid_actions_raise_and_leave_the_env_untouched(env_id, action):
         env.step(full.astype(np.asarray(action).dtype))
     for a, b in zip(before, snapshot(core)):
         np.testing.assert_array_equal(a, b)
+
+
+# -- the issue's reproductions ------------------------------------------------------------
+@pytest.mark.parametrize(("env_id", "kwargs"), REGISTERED)
+def test_action_scale_beyond_its_bound_raises_at_construction(env_id, kwargs):
+    """``action_scale = 1e4`` (which raised V in the audit) and just past the bound raise,
+    stating the bound; the bound itself builds."""
+    c = gym.make(env_id, **kwargs).unwrapped.core.params.control
+    bound = max_action_scale(c.dt, c.v_ref, c.max_depth)
+    assert bound < 1e4
+    for scale in (1e4, 1.001 * bound):
+        with pytest.raises(ValueError, match=f"action_scale must be at most {bound:.4g}"):
+            gym.make(env_id, **kwargs, action_scale=scale)
+    assert gym.make(env_id, **kwargs, action_scale=bound).unwrapped.core.params.control
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"start_velocity": (1e150, 1e150)}, "below 1e"),
+        ({"start_velocity": (1e10, 1e10)}, "below 1e"),
+        ({"start": (np.nan, 0.0)}, "finite"),
+        ({"goal": (1 + 1j, 0.0)}, "real numbers"),
+    ],
+)
+def test_a_failed_reset_leaves_the_previous_episode_stepping(options, message):
+    env = gym.make("rmp_gym/GoalReaching2D-v0")
+    env.reset(seed=0)
+    env.step(np.zeros(2, np.float32))
+    core = env.unwrapped.core
+    before = snapshot(core)
+    with pytest.raises(ValueError, match=f"{list(options)[0]}.*{message}|{message}"):
+        env.reset(options=options)
+    for a, b in zip(before, snapshot(core)):
+        np.testing.assert_array_equal(a, b)
+    for _ in range(3):
+        _, _, _, _, info = env.step(np.ones(2, np.float32))
+    assert np.isfinite(info["position"]).all() and np.isfinite(info["lyapunov"])
+    assert info["time"] == pytest.approx(4 * core.dt)
+
+
+def test_a_start_where_the_metric_is_singular_raises_before_anything_changes():
+    """Two robots 1e-13 clear of each other: the collision leaf's metric overwhelms the rest
+    and the root metric is singular to round-off."""
+    env = gym.make("rmp_gym/MultiRobotGoalReaching-v0", num_robots=3)
+    env.reset(seed=0)
+    core = env.unwrapped.core
+    start = core.q.reshape(3, 2).copy()
+    start[1] = start[0] + [1.0 + 1e-13, 0.0]
+    before = snapshot(core)
+    with pytest.raises(ValueError, match=r"\['start'\].*outside the tree's domain"):
+        env.reset(options={"start": start})
+    for a, b in zip(before, snapshot(core)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_an_all_false_reset_mask_is_a_no_op():
+    env = gym.make_vec("rmp_gym/ClutteredGoalReaching2D-v0", num_envs=3, num_obstacles=3)
+    env.reset(seed=0)
+    core = env.unwrapped.core
+    before = snapshot(core) + [core.task.obstacles.copy()]
+    obs, info = env.reset(seed=5, options={"reset_mask": np.zeros(3, bool)})
+    assert info == {} and obs.shape == (3, *env.single_observation_space.shape)
+    for a, b in zip(before, snapshot(core) + [core.task.obstacles]):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"reset_mask": np.zeros(3, bool), "strat": (0, 0)})
+
+
+def test_a_crowd_the_ring_cannot_hold_raises_at_construction_with_the_range():
+    with pytest.raises(ValueError, match="num_robots=40 .* 2 to 20"):
+        gym.make("rmp_gym/MultiRobotCrowd-v0", num_robots=40)
+    env = gym.make("rmp_gym/MultiRobotCrowd-v0", num_robots=20)
+    for seed in range(5):
+        env.reset(seed=seed)
+
+
+def test_obstacles_the_arena_cannot_hold_raise_at_construction_with_the_range():
+    with pytest.raises(ValueError, match="num_obstacles=40 do not fit .* 1 to 1[0-9]"):
+        gym.make("rmp_gym/ClutteredGoalReaching2D-v0", num_obstacles=40)
+
+
+def test_an_unknown_keyword_names_the_env_and_the_accepted_ones():
+    with pytest.raises(ValueError, match=r"rmp_gym/GoalReaching2D-v0: .*\['nomnal'\].*'nominal'"):
+        gym.make("rmp_gym/GoalReaching2D-v0", nomnal="gds")
+    with pytest.raises(ValueError, match=r"MultiRobotCrowd-v0: .*'num_neighbors', 'num_robots'"):
+        gym.make_vec("rmp_gym/MultiRobotCrowd-v0", num_envs=2, num_robot=4)
