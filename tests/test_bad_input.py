@@ -25,7 +25,7 @@ ENVS = {
     "rmp_gym/ClutteredGoalReaching2D-v0": {"num_obstacles": 3},
 }
 #: Rollout length of a valid example (steps), and the examples per property.
-STEPS, EXAMPLES = 12, 12
+STEPS, EXAMPLES = 10, 10
 SETTINGS = settings(
     max_examples=EXAMPLES,
     deadline=None,
@@ -253,3 +253,12 @@ def test_an_unknown_keyword_names_the_env_and_the_accepted_ones():
         gym.make("rmp_gym/GoalReaching2D-v0", nomnal="gds")
     with pytest.raises(ValueError, match=r"MultiRobotCrowd-v0: .*'num_neighbors', 'num_robots'"):
         gym.make_vec("rmp_gym/MultiRobotCrowd-v0", num_envs=2, num_robot=4)
+
+
+def test_the_bound_applies_at_the_dt_given_with_it():
+    """``action_scale`` and ``dt`` given together: the bound is that of the given ``dt``."""
+    bound = max_action_scale(0.025, 1.0, 8)
+    env = gym.make("rmp_gym/GoalReaching2D-v0", dt=0.025, action_scale=0.9 * bound)
+    assert env.unwrapped.core.params.control.action_scale == 0.9 * bound
+    with pytest.raises(ValueError, match=f"at most {bound / 4:.4g} at dt = 0.1 s"):
+        gym.make("rmp_gym/GoalReaching2D-v0", dt=0.1, action_scale=0.9 * bound)

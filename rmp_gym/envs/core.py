@@ -175,12 +175,12 @@ class TaskCore(ABC):
         if not isinstance(projection, bool | np.bool_):
             raise ValueError(f"projection must be True or False, got {projection!r}")
         params = self.make_params(params)
-        control = params.control
+        control = {}  # replaced together: the action_scale bound depends on dt
         if action_scale is not None:
-            control = replace(control, action_scale=positive_number("action_scale", action_scale))
+            control["action_scale"] = positive_number("action_scale", action_scale)
         if dt is not None:
-            control = replace(control, dt=positive_number("dt", dt))
-        params = replace(params, control=control)
+            control["dt"] = positive_number("dt", dt)
+        params = replace(params, control=replace(params.control, **control))
         if max_episode_steps is not None:
             if (
                 isinstance(max_episode_steps, bool)
