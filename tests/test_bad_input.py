@@ -262,3 +262,17 @@ def test_the_bound_applies_at_the_dt_given_with_it():
     assert env.unwrapped.core.params.control.action_scale == 0.9 * bound
     with pytest.raises(ValueError, match=f"at most {bound / 4:.4g} at dt = 0.1 s"):
         gym.make("rmp_gym/GoalReaching2D-v0", dt=0.1, action_scale=0.9 * bound)
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), REGISTERED)
+def test_a_failed_reset_draws_nothing(env_id, kwargs):
+    """After a reset that raised, the next reset draws the episode an env that never saw the
+    failed one draws: the generator was put back."""
+    envs = [gym.make(env_id, **kwargs) for _ in range(2)]
+    for env in envs:
+        env.reset(seed=3)
+    bad = np.full(envs[0].unwrapped.core.option_shape("start_velocity"), 1e9)
+    with pytest.raises(ValueError, match="start_velocity"):
+        envs[0].reset(options={"start_velocity": bad})
+    a, b = (env.reset()[1]["position"] for env in envs)
+    np.testing.assert_array_equal(a, b)

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..tasks import ClutteredGoalReaching2D, ClutteredParams
 from .base import RMPEnv, RMPVectorEnv
-from .core import RESET_OPTIONS, TaskCore, positive_number
+from .core import RESET_OPTIONS, TaskCore, keeps_generators, positive_number
 from .path_distance import PathDistance
 from .reward import progress_and_time
 from .scene import Scene
@@ -198,6 +198,7 @@ class ClutteredCore(TaskCore):
         finally:
             self.task.obstacles[index] = saved
 
+    @keeps_generators
     def reset(self, rng, index, options):
         """As ``TaskCore.reset``, with a new obstacle layout per reset instance: sampled to
         keep clear of a given start and goal, or ``options["obstacles"]`` (``(K, 3)`` rows

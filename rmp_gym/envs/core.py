@@ -13,6 +13,7 @@ Subclasses (one per task, in the env modules) define the observation (``observat
 
 from __future__ import annotations
 
+import functools
 import inspect
 import numbers
 from abc import ABC, abstractmethod
@@ -98,6 +99,25 @@ def check_keywords(core_class: type, kwargs: Mapping, env: str, extra=()) -> Non
             f"{env}: unknown keyword argument{'s' if len(unknown) > 1 else ''} {unknown}; "
             f"accepted: {sorted(accepted)}"
         )
+
+
+def keeps_generators(reset):
+    """Decorate a core's ``reset(rng, index, options)`` so that, when it raises, the
+    generators of ``rng`` (one, or a sequence) are put back where they were: a failed reset
+    draws nothing, and the next one draws what it would have drawn."""
+
+    @functools.wraps(reset)
+    def wrapper(self, rng, index, options):
+        generators = [rng] if isinstance(rng, np.random.Generator) else list(rng)
+        states = [g.bit_generator.state for g in generators]
+        try:
+            return reset(self, rng, index, options)
+        except BaseException:
+            for g, state in zip(generators, states):
+                g.bit_generator.state = state
+            raise
+
+    return wrapper
 
 
 def positive_number(name: str, value, *, zero: bool = False) -> float:
@@ -345,6 +365,7 @@ class TaskCore(ABC):
         return np.clip(a, -1.0, 1.0).reshape(self.batch, G, 2)
 
     # -- reset ----------------------------------------------------------------------------
+    @keeps_generators
     def reset(self, rng, index: np.ndarray, options: dict | None):
         """Start new episodes in instances ``index`` (int array ``(n,)``): sample starts and
         goals from ``rng``, then apply ``options`` (``start``, ``start_velocity``, ``goal``;
@@ -355,7 +376,8 @@ class TaskCore(ABC):
         turn, in one call of ``task.sample``), or a sequence of ``n`` generators, one per
         instance, each drawing that instance's episode as a batch of one would (a single env
         with that generator draws the same episode).  Everything is validated before anything
-        changes: a bad option raises ``ValueError`` and leaves every instance as it was.
+        changes: a bad option raises ``ValueError`` and leaves every instance, and ``rng``, as
+        it was (``check_state``; ``keeps_generators``).
         """
         options = self.check_option_names(options)
         n = len(index)
