@@ -15,7 +15,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .core import TaskCore, single_info
+from .core import TaskCore, check_keywords, single_info
 
 #: Render modes of the single env (``"human"``: a matplotlib window) and of the vector env.
 RENDER_MODES = ["human", "rgb_array"]
@@ -52,6 +52,7 @@ class RMPEnv(gym.Env):
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any):
         check_render_mode(render_mode, RENDER_MODES)
+        check_keywords(self.core_class, kwargs, _env_name(type(self), kwargs), ["render_mode"])
         self.core = self.core_class(1, **kwargs)
         self.observation_space = self.core.observation_space
         self.action_space = self.core.action_space
@@ -140,6 +141,7 @@ class RMPVectorEnv(VectorEnv):
         **kwargs: Any,
     ):
         check_render_mode(render_mode, VECTOR_RENDER_MODES)
+        check_keywords(self.core_class, kwargs, _env_name(type(self), kwargs), VECTOR_KEYWORDS)
         try:
             autoreset_mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -332,6 +334,18 @@ class RMPVectorEnv(VectorEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+#: The keywords a vector env takes itself (the others go to its core).
+VECTOR_KEYWORDS = ("num_envs", "max_episode_steps", "render_mode", "autoreset_mode")
+
+
+def _env_name(cls: type, kwargs) -> str:
+    """The id of the registry record of ``cls`` (its class name without one)."""
+    from ..registry import record_of_class
+
+    record = record_of_class(cls, kwargs)
+    return cls.__name__ if record is None else record.id
 
 
 def default_max_episode_steps(cls: type, kwargs=None) -> int | None:

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..tasks import ClutteredGoalReaching2D, ClutteredParams
 from .base import RMPEnv, RMPVectorEnv
-from .core import RESET_OPTIONS, TaskCore, positive_number
+from .core import RESET_OPTIONS, TaskCore, keeps_generators, positive_number
 from .path_distance import PathDistance
 from .reward import progress_and_time
 from .scene import Scene
@@ -188,6 +188,17 @@ class ClutteredCore(TaskCore):
             return (self.task.num_obstacles, 3)
         return super().option_shape(key)
 
+    def candidate_tree(self, index, goal, obstacles=None):
+        """As ``TaskCore.candidate_tree``, with the obstacles ``(n, K, 3)`` of the candidate
+        layouts (the env's are left as they are)."""
+        saved = self.task.obstacles[index].copy()
+        try:
+            self.task.obstacles[index] = obstacles
+            return super().candidate_tree(index, goal)
+        finally:
+            self.task.obstacles[index] = saved
+
+    @keeps_generators
     def reset(self, rng, index, options):
         """As ``TaskCore.reset``, with a new obstacle layout per reset instance: sampled to
         keep clear of a given start and goal, or ``options["obstacles"]`` (``(K, 3)`` rows
@@ -226,6 +237,7 @@ class ClutteredCore(TaskCore):
         q, qd, goal = self.apply_options(options, n, q, qd, goal)
         self.task.check_start(q, qd, layout)
         self.task.check_goal(goal, layout)
+        self.check_state(index, q, qd, goal, options, obstacles=layout)
         self.task.set_layout(layout, index)
         self.commit(index, q, qd, goal)
         if self.path_distance is not None:
@@ -300,8 +312,10 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     ``"obstacles"`` ``(K, 3)`` (rows ``x, y, radius``: a fixed layout), ``"start"`` ``(2,)``
     (zero velocity unless ``"start_velocity"`` ``(2,)`` is given) and ``"goal"`` ``(2,)``; a
     sampled layout keeps clear of a given start and goal. A layout that overlaps the start or
-    goal, a non-positive radius, a wrong shape or a non-finite value raises ``ValueError`` and
-    changes nothing.
+    goal, a non-positive radius, a wrong shape, a non-finite value, a position or speed of
+    10⁶ or more, or a start where the tree is undefined raises ``ValueError`` and changes
+    nothing. ``num_obstacles`` that do not fit in the arena raise ``ValueError`` at
+    construction, stating how many do.
 
     ## Episode End
 
@@ -328,7 +342,10 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
       (world-frame) action before it is clipped (``TaskCore``; along the path field where
       ``path_clearance > 0``, else straight at the goal).
     - ``nominal``: ``"potential"`` (default), ``"spiral"``, ``"sinusoidal"`` or ``"gds"``.
-    - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5).
+    - ``action_scale``: acceleration authority per unit action above ``v_ref`` (default 5),
+      at most ``0.2 · v_ref · 2^max_depth / dt``
+      (1024 at the default ``dt``;
+      ``ValueError`` beyond it: step control could not resolve it, docs/design.md §3.6).
     - ``projection``: ``True`` (default); ``False`` is the unfiltered baseline.
     - ``dt``: control period in seconds (default 0.05).
     - ``goal``: a fixed goal ``(2,)`` for every episode (layouts keep clear of it).
