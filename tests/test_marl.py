@@ -477,3 +477,22 @@ def test_a_config_with_team_sizes_trains_on_every_size(tmp_path):
     assert venv.num_envs == 2 * 3 + 2 * 4
     folder = marl.train(cfg, seed=0, out=tmp_path / "mixed")
     assert '"kind": "decentralized"' in (folder / "agent.json").read_text()
+
+
+@pytest.mark.parametrize(
+    "module", [multi_robot_v0, crowd_v0, formation_v0], ids=lambda m: m.__name__
+)
+def test_misspelt_keyword_names_the_env_and_the_valid_keywords(module):
+    """As the Gymnasium envs: a ValueError naming the module and listing what is accepted."""
+    name = module.__name__.rsplit(".", 1)[-1]
+    with pytest.raises(
+        ValueError, match=rf"{name}: unknown keyword argument \['nomnal'\].*'nominal'"
+    ):
+        module.parallel_env(nomnal="gds")
+
+
+def test_shared_policy_vec_env_rejects_a_misspelt_keyword():
+    from rmp_gym.marl.sb3 import SharedPolicyVecEnv
+
+    with pytest.raises(ValueError, match=r"unknown keyword argument \['num_robot'\]"):
+        SharedPolicyVecEnv.registered("rmp_gym/MultiRobotGoalReaching-v0", 2, num_robot=4)

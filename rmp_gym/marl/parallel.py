@@ -16,7 +16,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from ..envs.base import RENDER_MODES, check_render_mode, render_frame, setup_rendering
-from ..envs.core import single_info
+from ..envs.core import check_keywords, single_info
 from .agents import (
     NUM_NEIGHBOURS,
     agent_infos,
@@ -68,6 +68,7 @@ class RMPParallelEnv(ParallelEnv):
         if unknown_options not in ("raise", "warn"):
             raise ValueError(f"unknown_options must be 'raise' or 'warn', got {unknown_options!r}")
         self.unknown_options = unknown_options
+        check_keywords(core_class, kwargs, name)
         self.core = core_class(1, max_episode_steps=max_episode_steps, **kwargs)
         self.metadata = {**self.metadata, "name": name}
         self.k, self.m = view_sizes(self.core.task, num_neighbours, num_obstacles)

@@ -20,7 +20,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from ..envs.core import single_info
+from ..envs.core import check_keywords, single_info
 from .agents import (
     NUM_NEIGHBOURS,
     agent_infos,
@@ -68,6 +68,7 @@ class SharedPolicyVecEnv(_OneBatchVecEnv):
         seed: int | None = None,
         **kwargs,
     ):
+        check_keywords(core_class, kwargs, type(self).__name__)
         self.core = core_class(num_teams, max_episode_steps=max_episode_steps, **kwargs)
         self.k, self.m = view_sizes(self.core.task, num_neighbours, num_obstacles)
         self.teams, self.per_team = self.core.batch, len(self.core.task.goal_robots)
