@@ -78,3 +78,108 @@ def iqm_interval(
     tail = 50 * (1 - confidence)
     low, high = np.percentile(resampled, [tail, 100 - tail])
     return iqm(np.concatenate(groups)), (float(low), float(high))
+
+
+def mcnemar_exact(a, b) -> dict:
+    """McNemar's exact test of paired binary outcomes (success of two controllers on the same
+    episodes).
+
+    a, b: ``(n,)`` arrays of outcomes (truthy = success), entry ``i`` of both on episode ``i``.
+    Only the discordant pairs carry information: ``a_only`` (A succeeds, B fails) and
+    ``b_only``; under the null hypothesis each discordant pair falls either way with
+    probability 1/2, so the two-sided p-value is that of a binomial test of ``a_only`` out of
+    ``a_only + b_only`` at 1/2: ``min(1, 2·P[X ≤ min(a_only, b_only)])``, 1 with no discordant
+    pair.
+    """
+    x, y = _paired(a, b)
+    x, y = x.astype(bool), y.astype(bool)
+    a_only, b_only = int(np.sum(x & ~y)), int(np.sum(~x & y))
+    n = a_only + b_only
+    p = 1.0 if n == 0 else min(1.0, 2.0 * float(_stats.binom.cdf(min(a_only, b_only), n, 0.5)))
+    return {"n": len(x), "a_only": a_only, "b_only": b_only, "p_value": p}
+
+
+def signed_rank_null_counts(n: int) -> np.ndarray:
+    """Counts of the ``2**n`` sign patterns of ranks ``1..n`` by their sum of positive ranks:
+    entry ``t`` is how many give ``T+ = t``, ``t = 0 .. n(n+1)/2`` (the exact null distribution
+    of the Wilcoxon signed-rank statistic, times ``2**n``)."""
+    counts = np.zeros(n * (n + 1) // 2 + 1)
+    counts[0] = 1.0
+    for rank in range(1, n + 1):
+        counts[rank:] = counts[rank:] + counts[:-rank].copy()
+    return counts
+
+
+#: Largest number of non-zero differences for which the signed-rank test is exact.
+EXACT_SIGNED_RANK_MAX = 50
+
+
+def wilcoxon_signed_rank(a, b) -> dict:
+    """Wilcoxon's signed-rank test of paired values ``a - b`` (time to goal of two controllers
+    on the episodes both solve), two-sided.
+
+    a, b: ``(n,)`` arrays, entry ``i`` of both on episode ``i``.  Zero differences are dropped
+    (Wilcoxon's rule); the differences' absolute values are ranked (ties share their mean
+    rank); the statistic is ``T+``, the sum of the ranks of positive differences.  The p-value
+    is exact (``signed_rank_null_counts``) for at most ``EXACT_SIGNED_RANK_MAX`` non-zero
+    differences without ties, else the normal approximation with the tie-corrected variance
+    ``n(n+1)(2n+1)/24 - Σ(t³-t)/48`` and no continuity correction.  Also the median
+    difference.  ``p_value`` is ``None`` for no non-zero difference.
+    """
+    x, y = _paired(a, b)
+    d = x.astype(float) - y.astype(float)
+    if not np.all(np.isfinite(d)):
+        raise ValueError("wilcoxon_signed_rank needs finite paired values")
+    out = {"n": len(d), "median_difference": float(np.median(d)) if len(d) else None}
+    d = d[d != 0]
+    m = len(d)
+    out["nonzero"] = m
+    if m == 0:
+        return {**out, "statistic": None, "p_value": None, "method": None}
+    ranks = _stats.rankdata(np.abs(d))
+    t_plus = float(ranks[d > 0].sum())
+    _, ties = np.unique(np.abs(d), return_counts=True)
+    if m <= EXACT_SIGNED_RANK_MAX and np.all(ties == 1):
+        counts = signed_rank_null_counts(m)
+        low = min(t_plus, m * (m + 1) / 2 - t_plus)
+        p = min(1.0, 2.0 * counts[: int(low) + 1].sum() / 2.0**m)
+        method = "exact"
+    else:
+        mean = m * (m + 1) / 4
+        var = m * (m + 1) * (2 * m + 1) / 24 - np.sum(ties**3 - ties) / 48
+        z = (t_plus - mean) / np.sqrt(var) if var > 0 else 0.0
+        p = float(min(1.0, 2.0 * _stats.norm.sf(abs(z))))
+        method = "normal"
+    return {**out, "statistic": t_plus, "p_value": float(p), "method": method}
+
+
+def paired_comparison(success_a, success_b, time_a, time_b) -> dict:
+    """Controller A against B on the same episodes: McNemar's exact test of success and the
+    signed-rank test of time to goal (s) on the episodes both solve.
+
+    success_a, success_b: ``(n,)`` outcomes; time_a, time_b: ``(n,)`` times to goal, NaN where
+    the episode was not solved.  ``time``: the signed-rank result with ``both_solved`` and the
+    mean difference A − B (s) with its paired bootstrap interval (``None`` when no episode is
+    solved by both).
+    """
+    sa, sb = _paired(success_a, success_b)
+    ta, tb = _paired(time_a, time_b)
+    if len(ta) != len(sa):
+        raise ValueError(f"success and time arrays differ in length: {len(sa)} and {len(ta)}")
+    both = sa.astype(bool) & sb.astype(bool) & np.isfinite(ta) & np.isfinite(tb)
+    diff = ta[both] - tb[both]
+    time = wilcoxon_signed_rank(ta[both], tb[both])
+    time["both_solved"] = int(both.sum())
+    time["mean_difference"] = float(diff.mean()) if len(diff) else None
+    time["mean_difference_ci"] = bootstrap_mean_interval(diff)
+    return {"success": mcnemar_exact(sa, sb), "time_to_goal": time}
+
+
+def _paired(a, b) -> tuple[np.ndarray, np.ndarray]:
+    """``a, b`` as 1-D arrays of one length (``ValueError`` otherwise)."""
+    x, y = np.asarray(a), np.asarray(b)
+    if x.ndim != 1 or x.shape != y.shape:
+        raise ValueError(
+            f"paired samples need two 1-D arrays of one length, got {x.shape}, {y.shape}"
+        )
+    return x, y

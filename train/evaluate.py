@@ -23,11 +23,18 @@ Every controller meets the same starts: one episode per environment of a vector 
 ``episodes`` environments reset with ``seed``.  ``--dynamics robotarium`` runs every
 controller under the Robotarium profile and adds the testbed's acceptance counts and the
 cap rates to the table (``ROBOTARIUM_COLUMNS``).
+
+``--paired A,B`` (repeatable; both among ``--controllers``) compares two controllers on the
+same episodes: McNemar's exact test of success and Wilcoxon's signed-rank test of time to goal
+on the episodes both solve (``rmp_gym.stats.paired_comparison``).  Each row keeps its
+per-episode outcomes and a digest of each episode's start (``row["per_episode"]``); a pair
+whose starts differ is refused.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 from pathlib import Path
 
@@ -41,6 +48,7 @@ from rmp_gym.evaluation import rollout, summarize
 from rmp_gym.qp import QP_SOLVERS
 from rmp_gym.qp_clf import QP_CONTROLLERS, attach_qp_controller
 from rmp_gym.robotarium.barrier import attach_uni_barrier
+from rmp_gym.stats import paired_comparison
 
 SCRIPTED = ("gds", "potential", "spiral", "sinusoidal", "random")
 #: shipped trained agents: controller name → training variant (``train.ppo.VARIANTS``)
@@ -87,6 +95,8 @@ ROBOTARIUM_COLUMNS = (
     "robotarium_speed_cap_rate",
     "robotarium_wheel_cap_rate",
 )
+#: per-episode metrics each row keeps (``row["per_episode"]``) for the paired tests
+PER_EPISODE = ("success", "time_to_goal", "collision", "cost")
 
 
 def resolve_controller(name: str, env_id: str, seed: int):
@@ -152,6 +162,7 @@ def evaluate_controller(
     env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point", **kwargs)
     agent.check_env(env)  # a trained agent only in the env it was trained on
     qp = attach_layer(env.unwrapped.core, layer, solver)
+    starts = start_digests(env, seed)
     space = env.single_action_space
     certified = bool(kwargs.get("projection", True)) and qp is None
     # an uncertified controller may fling robots off (the episode then ends as diverged and
@@ -163,7 +174,87 @@ def evaluate_controller(
     env.close()
     row = {"controller": name, "env": env_id, "projection": certified}
     row.update(summarize(metrics))
+    row["per_episode"] = per_episode(metrics, starts)
     return row
+
+
+def start_digests(env, seed: int) -> list[str]:
+    """One digest per environment of the episode that ``env.reset(seed=seed)`` starts: its
+    start positions and velocities, goals and, where the task has one, obstacle layout; two
+    controllers meet the same episodes exactly when their digests agree."""
+    env.reset(seed=seed)
+    core = env.unwrapped.core
+    q, qd, _ = core.start_state
+    parts = [q, qd, core.task.goal] + [getattr(core.task, "obstacles", np.zeros((len(q), 0)))]
+    return [
+        hashlib.sha1(
+            b"".join(np.ascontiguousarray(p[i], float).tobytes() for p in parts)
+        ).hexdigest()[:16]
+        for i in range(len(q))
+    ]
+
+
+def per_episode(metrics: dict, starts: list[str]) -> dict:
+    """The ``PER_EPISODE`` metrics as lists (``None`` where not finite, e.g. the time to goal
+    of an unsolved episode) and the start digests."""
+    out = {key: [float(v) if np.isfinite(v) else None for v in metrics[key]] for key in PER_EPISODE}
+    out["start"] = list(starts)
+    return out
+
+
+def paired_rows(rows: list[dict], pairs: list[tuple[str, str]]) -> list[dict]:
+    """McNemar's exact test of success and the signed-rank test of time to goal for each pair
+    ``(A, B)`` of controller names among ``rows`` (``rmp_gym.stats.paired_comparison``);
+    ``ValueError`` for a name not evaluated or for two rows whose episodes' starts differ."""
+    by_name = {r["controller"]: r for r in rows}
+    out = []
+    for a, b in pairs:
+        missing = [n for n in (a, b) if n not in by_name]
+        if missing:
+            raise ValueError(f"--paired names {missing}, not among the evaluated controllers")
+        ea, eb = by_name[a]["per_episode"], by_name[b]["per_episode"]
+        if ea["start"] != eb["start"]:
+            raise ValueError(f"{a} and {b} did not play the same episodes: starts differ")
+
+        def times(e):
+            return np.array([np.nan if t is None else t for t in e["time_to_goal"]])
+
+        test = paired_comparison(ea["success"], eb["success"], times(ea), times(eb))
+        out.append({"a": a, "b": b, **test})
+    return out
+
+
+def paired_table(comparisons: list[dict]) -> str:
+    """The paired tests as a markdown table: discordant successes and McNemar's exact p; the
+    episodes both solve, the mean difference of time to goal A − B (s) with its paired
+    bootstrap interval and the signed-rank p."""
+    head = (
+        "| A | B | episodes | A only solves | B only solves | McNemar p | both solve "
+        "| time A − B (s) | signed-rank p |"
+    )
+    lines = [head, "|" + "---|" * 9]
+    for c in comparisons:
+        s, t = c["success"], c["time_to_goal"]
+        ci = t["mean_difference_ci"]
+        diff = "–" if ci is None else f"{t['mean_difference']:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]"
+        p_time = "–" if t["p_value"] is None else f"{t['p_value']:.3g}"
+        lines.append(
+            f"| {c['a']} | {c['b']} | {s['n']} | {s['a_only']} | {s['b_only']} "
+            f"| {s['p_value']:.3g} | {t['both_solved']} | {diff} | {p_time} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def parse_pairs(specs: list[str] | None) -> list[tuple[str, str]]:
+    """``["A,B", ...]`` as ``[(A, B), ...]``; ``ValueError`` for a spec that is not two
+    different names."""
+    pairs = []
+    for spec in specs or []:
+        names = [n.strip() for n in spec.split(",")]
+        if len(names) != 2 or not all(names) or names[0] == names[1]:
+            raise ValueError(f"--paired takes two different controller names A,B, got {spec!r}")
+        pairs.append((names[0], names[1]))
+    return pairs
 
 
 def markdown_table(rows: list[dict], columns: tuple = COLUMNS) -> str:
@@ -206,14 +297,28 @@ def main(argv=None):
         choices=("double_integrator", "robotarium"),
         help="the envs' dynamics (default: the env's own, the double integrator)",
     )
+    ap.add_argument(
+        "--paired",
+        action="append",
+        metavar="A,B",
+        help="paired tests of controller A against B on the same episodes (repeatable)",
+    )
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
+    try:
+        pairs = parse_pairs(args.paired)
+    except ValueError as err:
+        ap.error(str(err))
     extra = {} if args.num_robots is None else {"num_robots": args.num_robots}
     if args.dynamics is not None:
         extra["dynamics"] = args.dynamics
+    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    unknown = sorted({n for pair in pairs for n in pair} - set(names))
+    if unknown:
+        ap.error(f"--paired names {unknown}, not among --controllers")
     rows = []
-    for name in [c.strip() for c in args.controllers.split(",") if c.strip()]:
+    for name in names:
         row = evaluate_controller(name, args.env, args.episodes, args.seed, extra, args.qp_solver)
         print(
             f"{name:>15}: success {row['success_rate']:.2f}  collisions "
@@ -221,9 +326,12 @@ def main(argv=None):
             flush=True,
         )
         rows.append(row)
+    comparisons = paired_rows(rows, pairs)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps({"results": rows}, indent=2))
+    Path(args.json).write_text(json.dumps({"results": rows, "paired": comparisons}, indent=2))
     table = markdown_table(rows)
+    if comparisons:
+        table += "\n" + paired_table(comparisons)
     if args.dynamics == "robotarium":
         table += "\n" + markdown_table(rows, ROBOTARIUM_COLUMNS)
     if args.md:
