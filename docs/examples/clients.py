@@ -70,6 +70,7 @@ def skrl_ppo(
     agent = cost_ppo(env, rollouts=128)
     before = torch.nn.utils.parameters_to_vector(agent.policy.parameters()).detach().clone()
     trainer_cfg = {"timesteps": timesteps, "headless": True, "disable_progressbar": True}
+    trainer_cfg["close_environment_at_exit"] = False  # closed below
     SequentialTrainer(env=env, agents=agent, cfg=trainer_cfg).train()
     env.close()
     after = torch.nn.utils.parameters_to_vector(agent.policy.parameters()).detach()

@@ -64,13 +64,15 @@ def lagrangian(
     sigma = 0.3 * (env.action_space.high - env.action_space.low) / 2
     lam, history = 0.0, {"lambda": [], "cost": [], "return": []}
     for it in range(iterations):
-        runs = [episode(env, weights, sigma, rng, seed + it * episodes + k) for k in range(episodes)]
+        runs = [
+            episode(env, weights, sigma, rng, seed + it * episodes + k) for k in range(episodes)
+        ]
         rets, costs, scores = (np.array(x) for x in zip(*runs))
         lam = max(0.0, lam + lr_lambda * (costs.mean() - cost_limit))
         penalized = rets - lam * costs
         advantage = (penalized - penalized.mean()) / (penalized.std() + 1e-8)
         weights = weights + lr * np.tensordot(advantage, scores, axes=1) / episodes
-        history["lambda"].append(lam)
+        history["lambda"].append(float(lam))
         history["cost"].append(float(costs.mean()))
         history["return"].append(float(rets.mean()))
     env.close()
