@@ -8,7 +8,7 @@
   ``info["cost"]`` in ``record_transition`` (the step that ended an episode reports its cost
   in ``info["final_info"]``, as Gymnasium's ``SAME_STEP`` mode puts it).
 
-    .venv/bin/python docs/examples/clients.py   # needs the clients extra: pip install -e ".[clients]"
+    .venv/bin/python docs/examples/clients.py   # with the clients extra
 """
 
 from __future__ import annotations
