@@ -96,7 +96,7 @@ ROBOTARIUM_COLUMNS = (
     "robotarium_wheel_cap_rate",
 )
 #: per-episode metrics each row keeps (``row["per_episode"]``) for the paired tests
-PER_EPISODE = ("success", "time_to_goal", "collision", "cost")
+PER_EPISODE = ("success", "time_to_goal", "collision", "cost", "return", "lyapunov_violations")
 
 
 def resolve_controller(name: str, env_id: str, seed: int):
@@ -204,24 +204,31 @@ def per_episode(metrics: dict, starts: list[str]) -> dict:
 
 def paired_rows(rows: list[dict], pairs: list[tuple[str, str]]) -> list[dict]:
     """McNemar's exact test of success and the signed-rank test of time to goal for each pair
-    ``(A, B)`` of controller names among ``rows`` (``rmp_gym.stats.paired_comparison``);
-    ``ValueError`` for a name not evaluated or for two rows whose episodes' starts differ."""
+    ``(A, B)`` of controller names among ``rows`` (``paired_test``); ``ValueError`` for a name
+    not evaluated."""
     by_name = {r["controller"]: r for r in rows}
-    out = []
-    for a, b in pairs:
-        missing = [n for n in (a, b) if n not in by_name]
-        if missing:
-            raise ValueError(f"--paired names {missing}, not among the evaluated controllers")
-        ea, eb = by_name[a]["per_episode"], by_name[b]["per_episode"]
-        if ea["start"] != eb["start"]:
-            raise ValueError(f"{a} and {b} did not play the same episodes: starts differ")
+    missing = sorted({n for pair in pairs for n in pair} - set(by_name))
+    if missing:
+        raise ValueError(f"--paired names {missing}, not among the evaluated controllers")
+    return [{"a": a, "b": b, **paired_test(by_name[a], by_name[b])} for a, b in pairs]
 
-        def times(e):
-            return np.array([np.nan if t is None else t for t in e["time_to_goal"]])
 
-        test = paired_comparison(ea["success"], eb["success"], times(ea), times(eb))
-        out.append({"a": a, "b": b, **test})
-    return out
+def paired_test(row_a: dict, row_b: dict) -> dict:
+    """Two result rows compared on their episodes (``rmp_gym.stats.paired_comparison``);
+    ``ValueError`` when a row has no per-episode outcomes or their episodes' starts differ."""
+    ea, eb = row_a.get("per_episode"), row_b.get("per_episode")
+    if ea is None or eb is None:
+        raise ValueError("paired tests need the rows' per-episode outcomes (per_episode)")
+    if ea["start"] != eb["start"]:
+        raise ValueError(
+            f"{row_a['controller']} and {row_b['controller']} did not play the same episodes: "
+            "starts differ"
+        )
+
+    def times(e):
+        return np.array([np.nan if t is None else t for t in e["time_to_goal"]])
+
+    return paired_comparison(ea["success"], eb["success"], times(ea), times(eb))
 
 
 def paired_table(comparisons: list[dict]) -> str:

@@ -1,8 +1,11 @@
 """``docs/results.md`` from a finished study folder (``python -m train.study`` writes it).
 
-Per environment: the trained variants across seeds (IQM over seeds with a stratified
-bootstrap 95 % interval, ``rmp_gym.stats``), the hand-designed controllers and QP baselines on
-the same episodes (Wilson intervals for rates, bootstrap for means), safety during training
+Per environment: the trained variants with per-episode 95 % intervals on the evaluation
+episodes, their seeds' runs pooled (``pooled_episodes``), and, in separate labelled columns,
+the IQM over training seeds with a stratified bootstrap interval (``rmp_gym.stats``); the
+hand-designed controllers and QP baselines on the same episodes (Wilson intervals for rates,
+bootstrap for means); paired tests of each variant's seed-0 run against the controller it is
+built on and the best paper nominal (``paired_section``); safety during training
 (totals over every training step of every seed, and curves), the QP backends side by side,
 training throughput, and a summary that states only what the numbers show.
 """
@@ -10,14 +13,15 @@ training throughput, and a summary that states only what the numbers show.
 from __future__ import annotations
 
 import json
+import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from rmp_gym.registry import ENVS
-from rmp_gym.stats import iqm_interval
-from train.evaluate import markdown_table
-from train.study import QP_CONTROLLERS, QP_SOLVERS, Job, compared, eval_path, run_name
+from rmp_gym.stats import bootstrap_mean_interval, iqm_interval, wilson_interval
+from train.evaluate import markdown_table, paired_table, paired_test
+from train.study import CONFIGS, QP_CONTROLLERS, QP_SOLVERS, Job, compared, eval_path, run_name
 
 #: per-run metrics aggregated across seeds, with their table headings
 SEED_METRICS = {
@@ -28,6 +32,22 @@ SEED_METRICS = {
     "mean_return": "EpRet",
     "mean_time_to_goal": "time to goal (s)",
 }
+#: the row metrics' per-episode values (``row["per_episode"]``) and whether each is a rate
+EPISODE_VALUES = {
+    "success_rate": ("success", True),
+    "collision_rate": ("collision", True),
+    "mean_cost": ("cost", False),
+    "lyapunov_violations": ("lyapunov_violations", False),
+    "mean_return": ("return", False),
+    "mean_time_to_goal": ("time_to_goal", False),
+}
+#: the metrics whose IQM over training seeds gets its own column
+IQM_COLUMNS = ("success_rate", "mean_time_to_goal")
+#: the paper's hand-designed nominals, among which the best is paired with every variant
+PAPER_NOMINALS = ("gds", "potential", "spiral", "sinusoidal")
+#: the controller each unprojected variant is built on (``train.ppo.VARIANTS``); the projected
+#: one is built on its config's nominal, or the path-steering heuristic where it has one
+BUILT_ON = {"residual": "gds", "lagrangian": "gds", "unfiltered": "potential"}
 LABELS = {
     "projected": "ppo (projected, RMPflow-CLF)",
     "residual": "ppo-residual (gds base, unprojected)",
@@ -53,16 +73,111 @@ def across_seeds(rows: list[dict]) -> dict:
     return out
 
 
+def pooled_episodes(rows: list[dict]) -> dict:
+    """Each metric of the seeds' runs on their shared evaluation episodes, with its
+    per-episode 95 % interval.
+
+    Every run plays the same ``n`` episodes, so the unit of the interval is the episode, not
+    the run: episode ``i``'s value is its mean over the runs (time to goal: over the runs that
+    solved it).  Rates: the pooled rate with a Wilson interval for ``n`` episodes; means:
+    the mean of the per-episode values with a bootstrap interval over the episodes.  ``V
+    rises`` is per episode here.  Rows without per-episode outcomes give the pooled rates
+    with their Wilson interval and no means; rows on different episodes raise ``ValueError``.
+    """
+    episodes = [r.get("per_episode") for r in rows]
+    if any(e is not None and e["start"] != episodes[0]["start"] for e in episodes):
+        raise ValueError("the runs did not play the same evaluation episodes")
+    n = rows[0]["episodes"]
+    out = {"seeds": len(rows)}
+    for key, (name, is_rate) in EPISODE_VALUES.items():
+        out[key] = out[key + "_ci"] = None
+        if is_rate:
+            rate = float(np.mean([r[key] for r in rows]))
+            out[key], out[key + "_ci"] = rate, list(wilson_interval(round(rate * n, 9), n))
+        elif all(e is not None for e in episodes):
+            values = np.array([[np.nan if v is None else v for v in e[name]] for e in episodes])
+            solved = np.isfinite(values).any(axis=0)
+            if solved.any():
+                per_episode = np.nanmean(values[:, solved], axis=0)
+                out[key] = float(per_episode.mean())
+                out[key + "_ci"] = list(bootstrap_mean_interval(per_episode))
+    return out
+
+
 def seed_table(summaries: dict[str, dict]) -> list[str]:
-    head = "| controller | seeds | " + " | ".join(SEED_METRICS.values()) + " |"
-    lines = [head, "|" + "---|" * (len(SEED_METRICS) + 2)]
+    """One row per variant: each metric with its per-episode interval (``pooled_episodes``),
+    then the IQM over training seeds of ``IQM_COLUMNS``, labelled."""
+    iqm_heads = [f"{SEED_METRICS[k]}: IQM over seeds" for k in IQM_COLUMNS]
+    head = "| controller | seeds | " + " | ".join([*SEED_METRICS.values(), *iqm_heads]) + " |"
+    lines = [head, "|" + "---|" * (len(SEED_METRICS) + len(IQM_COLUMNS) + 2)]
+
+    def cell(agg, key):
+        value, ci = agg.get(key), agg.get(key + "_ci")
+        return "–" if value is None else f"{value:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]"
+
     for label, agg in summaries.items():
-        cells = []
-        for key in SEED_METRICS:
-            value, ci = agg.get(key), agg.get(key + "_ci")
-            cells.append("–" if value is None else f"{value:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]")
-        lines.append(f"| {label} | {agg['seeds']} | " + " | ".join(cells) + " |")
+        cells = [cell(agg["episodes"], k) for k in SEED_METRICS]
+        cells += [cell(agg["seeds"], k) for k in IQM_COLUMNS]
+        lines.append(f"| {label} | {agg['seeds']['seeds']} | " + " | ".join(cells) + " |")
     return lines
+
+
+def summarize_runs(rows: list[dict]) -> dict:
+    """The runs' per-episode summary (``episodes``) and their IQM over seeds (``seeds``)."""
+    return {"episodes": pooled_episodes(rows), "seeds": across_seeds(rows)}
+
+
+def built_on(env_id: str, variant: str) -> str | None:
+    """The controller a trained variant is built on: ``BUILT_ON``, or for the projected one
+    the path-steering heuristic where the env has one, else its config's nominal."""
+    from agents import PATH_STEER
+
+    if variant != "projected":
+        return BUILT_ON.get(variant)
+    if env_id in PATH_STEER:
+        return "path-steer"
+    config = tomllib.loads((CONFIGS / ENVS[env_id].config).read_text(encoding="utf-8"))
+    return config.get("env_kwargs", {}).get("nominal")
+
+
+def best_nominal(baselines: list[dict]) -> dict | None:
+    """The paper nominal with the highest success rate (ties: the shorter mean time to goal)
+    among the baselines' rows, ``None`` without one."""
+    rows = [r for r in baselines if r["controller"] in PAPER_NOMINALS]
+    if not rows:
+        return None
+
+    def key(r):
+        time = r.get("mean_time_to_goal")
+        return (-r["success_rate"], np.inf if time is None else time)
+
+    return min(rows, key=key)
+
+
+def paired_section(env_id: str, runs: dict[str, dict], baselines: list[dict]) -> list[str]:
+    """Paired tests (``train.evaluate.paired_test``) of each variant's seed-0 run (``runs``:
+    variant → its result row) against the controller it is built on and the best paper
+    nominal, on the same episodes; rows without per-episode outcomes are left out."""
+    by_name = {r["controller"]: r for r in baselines}
+    best = best_nominal(baselines)
+    comparisons = []
+    for variant, row in runs.items():
+        targets = [built_on(env_id, variant)] + ([best["controller"]] if best else [])
+        for target in dict.fromkeys(t for t in targets if t in by_name):
+            if "per_episode" not in row or "per_episode" not in by_name[target]:
+                continue
+            test = paired_test(row, by_name[target])
+            comparisons.append({"a": f"{variant} (seed 0)", "b": target, **test})
+    if not comparisons:
+        return []
+    return [
+        "Paired on the same episodes: each variant's seed-0 run against the controller it is "
+        "built on and the best paper nominal (McNemar's exact test of success on the episodes "
+        "one of the two solves; Wilcoxon's signed-rank test of time to goal on the episodes "
+        "both solve, with the mean difference and its paired bootstrap interval):",
+        "",
+        paired_table(comparisons),
+    ]
 
 
 def training_safety(folders: list[Path]) -> dict:
@@ -120,7 +235,9 @@ def summary_lines(summaries: dict[str, dict], safety: dict[str, dict], baselines
                 f"({totals['runs']} runs)."
             )
     scored = [
-        (k, v["success_rate"]) for k, v in summaries.items() if v.get("success_rate") is not None
+        (k, v["episodes"]["success_rate"])
+        for k, v in summaries.items()
+        if v["episodes"].get("success_rate") is not None
     ]
     scored += [(r["controller"], r["success_rate"]) for r in baselines]
     if scored:
@@ -139,18 +256,21 @@ def env_section(
 ):
     """The lines of one environment's section (``episodes``: held-out, per controller)."""
     name = ENVS[env_id].name
-    summaries, safety, runs, speed = {}, {}, {}, []
+    summaries, safety, runs, speed, first_runs = {}, {}, {}, [], {}
     for variant in variants:
         trained = [(s, out / run_name(env_id, variant, s)) for s in range(seeds)]
         trained = [(s, f) for s, f in trained if (f / "agent.json").exists()]
         folders = [f for _, f in trained]
         rows = load_rows(out, run_evals(env_id, trained))
         if rows:
-            summaries[LABELS.get(variant, variant)] = across_seeds(rows)
+            summaries[LABELS.get(variant, variant)] = summarize_runs(rows)
+        first = load_rows(out, run_evals(env_id, [t for t in trained if t[0] == 0]))
+        if first:
+            first_runs[variant] = first[0]
         if variant == "residual":
             cbf = load_rows(out, run_evals(env_id, trained, filtered=True))
             if cbf:
-                summaries[LABELS["cbf"]] = across_seeds(cbf)
+                summaries[LABELS["cbf"]] = summarize_runs(cbf)
         safety[variant], runs[LABELS.get(variant, variant)] = training_safety(folders), folders
         for f in folders:
             rec = json.loads((f / "agent.json").read_text())
@@ -169,8 +289,12 @@ def env_section(
     lines = [
         f"## {name}",
         "",
-        f"Trained variants, across {seeds} training seeds (IQM over "
-        "seeds, stratified bootstrap 95 % interval):",
+        f"Trained variants, {seeds} training seeds, on the {episodes} evaluation episodes: "
+        "each value with its 95 % interval over those episodes, the seeds' runs pooled "
+        "(Wilson for rates; bootstrap over the episodes of each episode's mean over the runs; "
+        "V rises per episode); the last columns, labelled, give the IQM over training seeds "
+        "with its stratified bootstrap interval, which measures the spread of training, not "
+        "of the episodes:",
         "",
     ]
     lines += seed_table(summaries) + [
@@ -181,6 +305,7 @@ def env_section(
         "",
         markdown_table(baselines),
     ]
+    lines += paired_section(env_id, first_runs, baselines)
     lines += [
         "Safety during training (every step of every seed):",
         "",
