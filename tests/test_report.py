@@ -109,3 +109,33 @@ def test_paired_section_pairs_each_variant_with_its_base_and_the_best_nominal():
     ref = mcnemar_exact([1, 1, 1, 1], [1, 0, 0, 1])
     assert first[2:6] == ["4", "2", "0", f"{ref['p_value']:.3g}"]
     assert report.paired_section("rmp_gym/GoalReaching2D-v0", {}, baselines) == []
+
+
+def test_env_section_end_to_end(tmp_path):
+    """A study folder whose 'trained' seed-0 run is a stand-in (the spiral nominal's row) and
+    whose baselines are two paper nominals, each evaluated on the same 3 episodes: the
+    section's variant row carries its per-episode interval and the paired tests name the
+    variant's base (potential) and the best nominal."""
+    import json
+
+    from train.evaluate import evaluate_controller
+    from train.study import Job, eval_path, run_name
+
+    env_id, seed, episodes = "rmp_gym/GoalReaching2D-v0", 11, 3
+    run = tmp_path / run_name(env_id, "projected", 0)
+    run.mkdir()
+    (run / "agent.json").write_text("{}")
+    jobs = [(Job("eval", env_id, run.name, 0), "spiral")]
+    jobs += [(Job("eval", env_id, c, 0), c) for c in ("potential", "sinusoidal")]
+    rows = {}
+    for job, name in jobs:
+        rows[name] = {**evaluate_controller(name, env_id, episodes, seed), "controller": job.name}
+        eval_path(tmp_path, job).parent.mkdir(exist_ok=True)
+        eval_path(tmp_path, job).write_text(json.dumps(rows[name]))
+    text = "\n".join(report.env_section(tmp_path, tmp_path, env_id, ["projected"], 1, episodes))
+    k = round(rows["spiral"]["success_rate"] * episodes)
+    lo, hi = wilson_interval(k, episodes)
+    assert f"| ppo (projected, RMPflow-CLF) | 1 | {k / episodes:.3g} [{lo:.3g}, {hi:.3g}] |" in text
+    best = report.best_nominal([rows["potential"], rows["sinusoidal"]])["controller"]
+    for target in {"potential", best}:
+        assert f"| projected (seed 0) | {target} | {episodes} |" in text

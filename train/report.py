@@ -407,13 +407,15 @@ def write_results(out: Path, doc: Path, envs: list[str], variants: list[str], ar
         f"```bash\n{command}\n```",
         "",
         "Within an environment every controller meets the same held-out episodes (seed "
-        f"{args.eval_seed}; how many: in each section). Rates carry Wilson intervals and "
-        "means bootstrap intervals over "
-        "episodes; across training seeds, the interquartile mean with a stratified bootstrap "
-        "interval. EpCost is the safe-RL cost per episode: 1 per step whose clearance came "
-        "within the env's near-miss margin plus 1 per step where V rose past "
-        "1e-9·max(1, |V|) (`rmp_gym.envs.reward.safety_cost`), which PPO-Lagrangian "
-        "constrains.",
+        f"{args.eval_seed}; how many: in each section; a paired test refuses two rows whose "
+        "starts differ). Every value carries its 95 % interval over those episodes (Wilson "
+        "for rates, bootstrap for means); the interquartile mean over training seeds, with "
+        "a stratified bootstrap interval, has its own labelled columns. Paired tests compare "
+        "each learned variant with the controller it is built on and the best paper nominal "
+        "on the same episodes. EpCost is the safe-RL cost per episode, the sum of the env's "
+        '`info["cost"]`: 1 per step whose clearance came within the env\'s near-miss '
+        "margin (contact included) plus 1 per step where V rose past 1e-9·max(1, |V|) "
+        "(`rmp_gym.envs.reward.safety_cost`), which PPO-Lagrangian constrains.",
         "",
     ]
     for env_id in envs:
