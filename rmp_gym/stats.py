@@ -124,7 +124,9 @@ def wilcoxon_signed_rank(a, b) -> dict:
     is exact (``signed_rank_null_counts``) for at most ``EXACT_SIGNED_RANK_MAX`` non-zero
     differences without ties, else the normal approximation with the tie-corrected variance
     ``n(n+1)(2n+1)/24 - Σ(t³-t)/48`` and no continuity correction.  Also the median
-    difference.  ``p_value`` is ``None`` for no non-zero difference.
+    difference and the matched-pairs rank-biserial correlation ``(T+ − T−) / (T+ + T−)`` in
+    [-1, 1] (``rank_biserial``: the test's direction and effect size; positive where ``a``
+    exceeds ``b``).  ``p_value`` is ``None`` for no non-zero difference.
     """
     x, y = _paired(a, b)
     d = x.astype(float) - y.astype(float)
@@ -135,9 +137,10 @@ def wilcoxon_signed_rank(a, b) -> dict:
     m = len(d)
     out["nonzero"] = m
     if m == 0:
-        return {**out, "statistic": None, "p_value": None, "method": None}
+        return {**out, "statistic": None, "p_value": None, "method": None, "rank_biserial": None}
     ranks = _stats.rankdata(np.abs(d))
     t_plus = float(ranks[d > 0].sum())
+    out["rank_biserial"] = float((2 * t_plus - ranks.sum()) / ranks.sum())
     _, ties = np.unique(np.abs(d), return_counts=True)
     if m <= EXACT_SIGNED_RANK_MAX and np.all(ties == 1):
         counts = signed_rank_null_counts(m)

@@ -84,6 +84,10 @@ def test_wilcoxon_signed_rank_ties_and_zeros():
     ref = stats.wilcoxon(a, b, zero_method="wilcox", method="approx")
     assert r["method"] == "normal" and r["nonzero"] == 40 - np.sum(a == b)
     assert r["p_value"] == pytest.approx(ref.pvalue, rel=1e-9)
+    # rank-biserial: +1 when every difference is positive, −1 when negative, 0 when balanced
+    assert wilcoxon_signed_rank([3.0, 5.0, 9.0], [1.0, 2.0, 3.0])["rank_biserial"] == 1.0
+    assert wilcoxon_signed_rank([1.0, 2.0], [3.0, 5.0])["rank_biserial"] == -1.0
+    assert wilcoxon_signed_rank([2.0, 0.0], [1.0, 1.0])["rank_biserial"] == 0.0
     empty = wilcoxon_signed_rank(a, a)
     assert empty["p_value"] is None and empty["median_difference"] == 0.0
 

@@ -234,20 +234,24 @@ def paired_test(row_a: dict, row_b: dict) -> dict:
 def paired_table(comparisons: list[dict]) -> str:
     """The paired tests as a markdown table: discordant successes and McNemar's exact p; the
     episodes both solve, the mean difference of time to goal A − B (s) with its paired
-    bootstrap interval and the signed-rank p."""
+    bootstrap interval, the median difference, the signed-rank test's rank-biserial
+    correlation (positive: A slower) and its p."""
     head = (
         "| A | B | episodes | A only solves | B only solves | McNemar p | both solve "
-        "| time A − B (s) | signed-rank p |"
+        "| time A − B (s), mean | median | rank-biserial | signed-rank p |"
     )
-    lines = [head, "|" + "---|" * 9]
+    lines = [head, "|" + "---|" * 11]
     for c in comparisons:
         s, t = c["success"], c["time_to_goal"]
         ci = t["mean_difference_ci"]
         diff = "–" if ci is None else f"{t['mean_difference']:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]"
         p_time = "–" if t["p_value"] is None else f"{t['p_value']:.3g}"
+        median, r = (
+            "–" if t[k] is None else f"{t[k]:.3g}" for k in ("median_difference", "rank_biserial")
+        )
         lines.append(
             f"| {c['a']} | {c['b']} | {s['n']} | {s['a_only']} | {s['b_only']} "
-            f"| {s['p_value']:.3g} | {t['both_solved']} | {diff} | {p_time} |"
+            f"| {s['p_value']:.3g} | {t['both_solved']} | {diff} | {median} | {r} | {p_time} |"
         )
     return "\n".join(lines) + "\n"
 
