@@ -125,7 +125,7 @@ def attach_layer(core, layer: str | None, solver: str):
         return None
     task = core.task
     if layer in BARRIER:
-        return attach_uni_barrier(core, solver=solver)
+        return attach_uni_barrier(core)  # always the testbed's own computation
     if layer in FILTERED:
         return attach_cbf_filter(task, solver=solver)
     return attach_qp_controller(task, layer, solver=solver)

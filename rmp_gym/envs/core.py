@@ -23,7 +23,7 @@ from gymnasium import spaces
 
 from ..observations import time_features
 from ..rmp import check_nominal
-from ..robotarium.dynamics import ROBOTARIUM_INFO_KEYS, RobotariumDynamics
+from ..robotarium.dynamics import ROBOTARIUM_INFO_KEYS, RobotariumDynamics, with_arena
 from ..tasks import Task
 from .path_distance import steer_towards
 from .reward import RewardParams, progress_and_time
@@ -139,6 +139,8 @@ class TaskCore(ABC):
         if not isinstance(projection, bool | np.bool_):
             raise ValueError(f"projection must be True or False, got {projection!r}")
         params = self.make_params(params)
+        if dynamics == "robotarium":  # the arena's walls join the tree (docs/design.md §3.7)
+            params = with_arena(params)
         control = params.control
         if action_scale is not None:
             control = replace(control, action_scale=positive_number("action_scale", action_scale))

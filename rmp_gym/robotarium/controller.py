@@ -27,15 +27,15 @@ from ..observations import formation_observation, multi_robot_observation
 from ..rmp import check_nominal
 from ..tasks import FormationParams, FormationPreservation, MultiRobotGoalReaching
 from ..tasks.multi_robot import robotarium_params
-from .checks import outside_arena
-from .dynamics import velocity_command
+from .dynamics import arena_walls, velocity_command, with_arena
 from .kinematics import RobotariumParams, heading, look_ahead_point, pose_from_point
 from .policy import MlpPolicy
 
 FORMATION_ID = "rmp_gym/FormationPreservation-v0"
 MULTI_ROBOT_ID = "rmp_gym/MultiRobotGoalReaching-v0"
-#: The formation's start poses keep every robot this far inside the arena (m).
-ARENA_MARGIN = 0.1
+#: The formation's start keeps every look-ahead point this far inside the walls (m): more
+#: than the testbed's start-up drive may leave a point off its place (5 cm and 0.2 rad).
+START_MARGIN = 0.1
 #: Environment keyword arguments that do not change the controller.
 IGNORED_KWARGS = ("reward", "render_mode", "max_episode_steps", "dynamics")
 
@@ -64,6 +64,7 @@ def build_task(env_id: str, env_kwargs: dict | None = None):
         raise ValueError(
             f"no Robotarium profile for {env_id!r}; use {FORMATION_ID} or {MULTI_ROBOT_ID}"
         )
+    params = with_arena(params)
     if kw:
         raise ValueError(f"unknown environment keyword arguments {sorted(kw)}")
     control = params.control
@@ -92,21 +93,21 @@ def formation_start(task, params: RobotariumParams | None = None) -> tuple[np.nd
     """Start poses ``(N, 3)`` of the formation on the testbed, and the pentagon's turn
     (whole degrees) from the task's reference start: the leader at the second goal, every
     robot facing the first goal, the pentagon turned about the leader by the smallest angle
-    that keeps every pose ``ARENA_MARGIN`` inside the arena (the reference start's far
-    vertex is outside it)."""
+    that keeps every look-ahead point ``START_MARGIN`` inside the walls (``arena_walls``;
+    the reference start's far vertex is outside the arena)."""
     params = params or RobotariumParams()
     p, N = task.params, task.num_robots
     leader = np.asarray(p.goals[1], dtype=float)
     toward = np.asarray(p.goals[0], dtype=float) - leader
     facing = np.full(N, np.arctan2(toward[1], toward[0]))
-    shrink = ARENA_MARGIN * np.array([1.0, -1.0, 1.0, -1.0])
-    inner = RobotariumParams(arena=tuple(np.asarray(params.arena) + shrink))
+    x0, x1, y0, y1 = arena_walls(params)
+    low = np.array([x0, y0]) + START_MARGIN
+    high = np.array([x1, y1]) - START_MARGIN
     for turn in sorted(range(-180, 180), key=abs):
         h = facing[0] + np.radians(turn)
         points = task.polygon(leader - p.circumradius * heading(h), h)
-        poses = pose_from_point(points, facing, params.look_ahead)
-        if not outside_arena(poses, inner).any():
-            return poses, turn
+        if np.all((points >= low) & (points <= high)):
+            return pose_from_point(points, facing, params.look_ahead), turn
     raise ValueError("the formation does not fit inside the arena")
 
 

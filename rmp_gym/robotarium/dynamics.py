@@ -53,6 +53,28 @@ ROBOTARIUM_INFO_KEYS = (
 )
 #: Fractions of a control period at which the executed motion's clearance is sampled.
 _PATH_S = (0.25, 0.5, 0.75, 1.0)
+#: Every pose keeps this distance from the arena's edges (m) while its look-ahead point is
+#: inside the profile's walls (``arena_walls``).
+POSE_MARGIN = 0.05
+
+
+def arena_walls(params: RobotariumParams | None = None) -> tuple:
+    """The box ``(x_min, x_max, y_min, y_max)`` (m) of the profile's wall leaves: the arena
+    shrunk by the look-ahead distance d and ``POSE_MARGIN``.  A pose is d behind its
+    look-ahead point, so a point inside the box puts the pose ``POSE_MARGIN`` inside the
+    arena."""
+    params = params or RobotariumParams()
+    x0, x1, y0, y1 = params.arena
+    m = params.look_ahead + POSE_MARGIN
+    return (x0 + m, x1 - m, y0 + m, y1 - m)
+
+
+def with_arena(task_params, params: RobotariumParams | None = None):
+    """A task's parameters with the arena's walls (``arena_walls``) unless they already
+    have walls of their own."""
+    if task_params.walls is not None:
+        return task_params
+    return replace(task_params, walls=arena_walls(params))
 
 
 @dataclass

@@ -17,7 +17,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rmp import ClfLeaf, GoalAttractor, GoalAttractorParams, Node, RMPTree, check_nominal
+from ..rmp import (
+    BoxDistance,
+    ClfLeaf,
+    CollisionAvoidance,
+    GoalAttractor,
+    GoalAttractorParams,
+    Node,
+    RMPTree,
+    check_nominal,
+)
 from ..sim import Simulator, StepResult
 
 
@@ -239,16 +248,58 @@ class Task(ABC):
 
 class RobotTeamTask(Task):
     """A task of several robots that keep ``params.safety_distance`` (centre to centre) on
-    every pair in ``self.pairs``."""
+    every pair in ``self.pairs`` and, where ``params.walls`` is a box
+    ``(x_min, x_max, y_min, y_max)`` (m), stay inside it (``None``: no walls)."""
 
     pairs: np.ndarray
 
+    def add_walls(self, root: Node) -> None:
+        """Add the walls, if any, to ``root``: every robot's distances to the box's four
+        sides (one ``BoxDistance`` over all 2N coordinates, divided by
+        ``params.wall_scale``) into one barrier leaf ``"walls"`` of 4N blocks."""
+        walls = self.params.walls
+        if walls is None:
+            return
+        x0, x1, y0, y1 = walls
+        low = np.tile([x0, y0], self.num_robots)
+        high = np.tile([x1, y1], self.num_robots)
+        box = BoxDistance(low, high, scale=self.params.wall_scale)
+        root.add(box, CollisionAvoidance(self.params.wall, name="walls"))
+
+    def wall_clearance(self, q: np.ndarray) -> np.ndarray:
+        """Smallest distance of a robot to a side of the walls' box, negative outside,
+        ``(B,)`` (m; ``inf`` without walls)."""
+        walls = self.params.walls
+        if walls is None:
+            return np.full(q.shape[0], np.inf)
+        x0, x1, y0, y1 = walls
+        pos = self.positions(q)
+        x, y = pos[..., 0], pos[..., 1]
+        return np.minimum(np.minimum(x - x0, x1 - x), np.minimum(y - y0, y1 - y)).min(axis=1)
+
     def clearance(self, q):
         d = pairwise_distances(self.positions(q), self.pairs)
-        return d.min(axis=1) - self.params.safety_distance
+        robots = d.min(axis=1) - self.params.safety_distance
+        return robots if self.params.walls is None else np.minimum(robots, self.wall_clearance(q))
 
     def collision_message(self):
+        if self.params.walls is not None:
+            return (
+                f"start positions overlap (two robots closer than "
+                f"{self.params.safety_distance}) or a robot is not inside the walls"
+            )
         return f"start positions overlap (two robots closer than {self.params.safety_distance})"
+
+
+def check_walls(walls) -> tuple | None:
+    """``walls`` as a float box ``(x_min, x_max, y_min, y_max)`` (m), or ``None``;
+    ``ValueError`` unless finite with ``x_min < x_max`` and ``y_min < y_max``."""
+    if walls is None:
+        return None
+    box = np.asarray(walls, dtype=float)
+    if box.shape != (4,) or not np.isfinite(box).all() or box[0] >= box[1] or box[2] >= box[3]:
+        raise ValueError(f"walls must be a box (x_min, x_max, y_min, y_max), got {walls!r}")
+    return tuple(float(b) for b in box)
 
 
 def rejection_sample(rng: np.random.Generator, n: int, draw, accept, tries: int = 1000):

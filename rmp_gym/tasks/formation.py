@@ -30,12 +30,15 @@ from .base import (
     ControlParams,
     RobotTeamTask,
     all_pairs,
+    check_walls,
     norms,
     pairwise_distances,
     rejection_sample,
 )
 
 EDGES = ((0, 1), (0, 2), (0, 3), (0, 4), (1, 2), (2, 3), (3, 4))
+#: Sampled starts and goals keep this distance from the walls, where there are walls (m).
+WALL_SAMPLE_MARGIN = 0.1
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,16 @@ class FormationParams:
     min_goal_distance: float = 0.6
     success_radius: float = 0.05
     success_speed: float = 0.05
+    # walls: None, or the box (x_min, x_max, y_min, y_max) every robot stays inside (a barrier
+    # leaf on its distances to the sides, divided by wall_scale; the Robotarium profile sets it)
+    walls: tuple | None = None
+    wall: CollisionAvoidanceParams = CollisionAvoidanceParams(epsilon=0.2, eta=1.0)
+    wall_scale: float = 0.02
+
+    def __post_init__(self):
+        object.__setattr__(self, "walls", check_walls(self.walls))
+        if not self.wall_scale > 0:
+            raise ValueError(f"wall_scale must be positive, got {self.wall_scale}")
 
 
 def regular_polygon(n: int, circumradius: float, center, heading) -> np.ndarray:
@@ -125,6 +138,7 @@ class FormationPreservation(RobotTeamTask):
             PairwiseDistance(N, self.edges, offset=self.edge_lengths, scale=1.0),
             DistancePreservation(p.formation, name="formation"),
         )
+        self.add_walls(root)
         return root
 
     @property
@@ -155,13 +169,20 @@ class FormationPreservation(RobotTeamTask):
         Returns ``(n, 2N)`` starts, zero velocities and ``(n, 1, 2)`` goals.
         """
         p = self.params
-        half = np.asarray(p.arena) - p.circumradius
+        if p.walls is None:
+            low = -np.asarray(p.arena, dtype=float)
+            high = -low
+        else:  # every robot and the goal at least WALL_SAMPLE_MARGIN inside the walls
+            x0, x1, y0, y1 = p.walls
+            low = np.array([x0, y0]) + WALL_SAMPLE_MARGIN
+            high = np.array([x1, y1]) - WALL_SAMPLE_MARGIN
+        low, high = low + p.circumradius, high - p.circumradius
 
         def draw(rng, m):
-            center = rng.uniform(-half, half, (m, 2))
+            center = rng.uniform(low, high, (m, 2))
             heading = rng.uniform(0, 2 * np.pi, m)
             start = self.polygon(center, heading)
-            goal = rng.uniform(-half, half, (m, 2))
+            goal = rng.uniform(low, high, (m, 2))
             return start, goal
 
         def accept(start, goal):

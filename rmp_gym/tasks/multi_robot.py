@@ -29,6 +29,7 @@ from .base import (
     ControlParams,
     RobotTeamTask,
     all_pairs,
+    check_walls,
     norms,
     pairwise_distances,
     rejection_sample,
@@ -96,8 +97,16 @@ class MultiRobotParams:
     layout: LayoutMix = LayoutMix()
     obstacles: tuple[tuple[float, float, float], ...] = ()
     obstacle: CollisionAvoidanceParams = CollisionAvoidanceParams(epsilon=1e-8)
+    # walls: None, or the box (x_min, x_max, y_min, y_max) every robot stays inside (a barrier
+    # leaf on its distances to the sides, divided by wall_scale; the Robotarium profile sets it)
+    walls: tuple | None = None
+    wall: CollisionAvoidanceParams = CollisionAvoidanceParams(epsilon=0.2, eta=1.0)
+    wall_scale: float = 0.02
 
     def __post_init__(self):
+        object.__setattr__(self, "walls", check_walls(self.walls))
+        if not self.wall_scale > 0:
+            raise ValueError(f"wall_scale must be positive, got {self.wall_scale}")
         if int(self.num_robots) != self.num_robots or self.num_robots < 2:
             raise ValueError(f"num_robots must be an integer ≥ 2, got {self.num_robots!r}")
         if self.safety_distance <= 0:
@@ -185,6 +194,7 @@ class MultiRobotGoalReaching(RobotTeamTask):
                 CircleDistance(center, dist, num_points=self.num_robots),
                 CollisionAvoidance(p.obstacle, name=f"obstacle{k}"),
             )
+        self.add_walls(root)
         return root
 
     def obstacle_clearance(self, q: np.ndarray) -> np.ndarray:
@@ -254,6 +264,9 @@ class MultiRobotGoalReaching(RobotTeamTask):
                 ok &= np.minimum(self.obstacle_clearance(start), self.obstacle_clearance(goal)) > (
                     p.sample_margin
                 )
+            if p.walls is not None:
+                walls = np.minimum(self.wall_clearance(start), self.wall_clearance(goal))
+                ok &= walls > p.sample_margin
             return ok
 
         start, goal = rejection_sample(rng, n, self._draw, accept)
