@@ -23,7 +23,13 @@ from rmp_gym.robotarium import (
     velocity_command,
 )
 from rmp_gym.robotarium.checks import increments
-from rmp_gym.robotarium.controller import FORMATION_ID, MULTI_ROBOT_ID, formation_start
+from rmp_gym.robotarium.dynamics import arena_walls, with_arena
+from rmp_gym.robotarium.controller import (
+    FORMATION_ID,
+    MULTI_ROBOT_ID,
+    START_MARGIN,
+    formation_start,
+)
 from rmp_gym.robotarium.kinematics import (
     look_ahead_point,
     si_to_uni,
@@ -169,7 +175,7 @@ def test_acceptance_counts_on_constructed_violations():
 
 def test_stand_in_testbed_counts_clips_and_enforces_the_call_order():
     x0 = np.array([[1.62, 0.0, 0.3], [0.0, 0.0, 0.5], [0.10, 0.0, 0.0]]).T
-    r = Robotarium(number_of_robots=3, initial_conditions=x0)
+    r = Robotarium(number_of_robots=3, initial_conditions=x0, skip_initialization=True)
     for _ in range(2):
         x = r.get_poses()
         r.set_velocities(np.arange(3), np.array([[0.5, 0.0], [0.0, 0.0], [0.0, 0.0]]).T)
@@ -202,7 +208,12 @@ def test_profile_info_and_honest_certificate(env_id):
     look-ahead points of the poses."""
     env = make(env_id, nominal="potential")
     rng = np.random.default_rng(3)
-    obs, info = env.reset(seed=0)
+    options = None
+    if env_id == FORMATION_ID:  # a long leg across the arena, the robots facing every way
+        start = env.unwrapped.task.polygon((0.9, 0.3), 0.3)
+        heading = [2.59, 0.67, 1.44, 0.27, 2.73]
+        options = {"start": start, "goal": [[-1.2, -0.5]], "heading": heading}
+    obs, info = env.reset(seed=0, options=options)
     assert tuple(info) == INFO_KEYS + ROBOTARIUM_INFO_KEYS
     v, rises, capped = info["lyapunov"], 0, 0
     for _ in range(600):
@@ -222,7 +233,7 @@ def test_profile_info_and_honest_certificate(env_id):
         if term or trunc:
             break
     # random headings at the start: the robots turn and the wheel limit binds; in the
-    # formation (seed 0) V then rises in some steps (counted, not forbidden)
+    # formation V then rises in some steps (counted, not forbidden)
     assert capped > 0
     assert rises > 0 or env_id == MULTI_ROBOT_ID
 
@@ -251,7 +262,8 @@ def test_bad_profile_arguments_raise(env_id, kwargs, match):
 def test_heading_option_and_metre_scale_team():
     env = make(MULTI_ROBOT_ID)
     task = env.unwrapped.task
-    assert task.params == robotarium_params(3)
+    assert task.params == with_arena(robotarium_params(3))
+    assert task.params.walls == arena_walls(P)
     start = np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.5]])
     _, info = env.reset(options={"start": start, "heading": [0.0, np.pi / 2, -1.0]})
     np.testing.assert_allclose(info["robotarium_pose"][:, 2], [0.0, np.pi / 2, -1.0])
@@ -282,7 +294,8 @@ def test_constructed_violations_reach_info():
     colliders overlap, one of them outside the arena: the counts of the first step."""
     from dataclasses import replace
 
-    params = replace(robotarium_params(2), safety_distance=0.1)
+    # walls of their own, far out: the profile's would refuse these starts (tested below)
+    params = replace(robotarium_params(2), safety_distance=0.1, walls=(-3.0, 3.0, -3.0, 3.0))
     env = make(MULTI_ROBOT_ID, num_robots=None, params=params)
     start = np.array([[1.58, 0.0], [1.43, 0.0]])  # 0.15 m apart, facing away from each other
     env.reset(options={"start": start, "heading": [0.0, np.pi], "goal": start})
@@ -298,7 +311,7 @@ def test_constructed_violations_reach_info():
 
 
 def test_barrier_rows_and_filter():
-    needs_train_extra("qpsolvers", "daqp")
+    needs_train_extra("cvxopt")
     cert = UniBarrierCertificate()
     poses = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, np.pi]])  # facing each other, 0.3 m apart
     points = look_ahead_point(poses, 0.03)
@@ -317,16 +330,16 @@ def test_barrier_rows_and_filter():
     u = uni_to_si(safe, poses[:, 2], 0.03).reshape(-1)
     assert np.all(A @ u <= b + 1e-9)
     assert safe[0, 0] < 0.2 and not cert.pop_infeasible().any()
-    # far apart and slow: untouched
+    # far apart and slow: the testbed still solves the QP, to its loose tolerance
     apart = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, np.pi]])
     slow = np.array([[0.05, 0.0], [0.05, 0.0]])
-    np.testing.assert_array_equal(cert(apart[None], slow[None])[0], slow)
+    np.testing.assert_allclose(cert(apart[None], slow[None])[0], slow, atol=2e-3)
     # the Robotarium's own calling convention
     np.testing.assert_allclose(cert.robotarium(vw.T, poses.T), safe.T)
 
 
 def test_barrier_stops_the_team_when_its_qp_fails():
-    needs_train_extra("qpsolvers", "daqp")
+    needs_train_extra("cvxopt")
     cert = UniBarrierCertificate()
     # three robots already much closer than the barrier's radius: no velocity satisfies all
     poses = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.005, 0.01, 0.0]])
@@ -340,7 +353,7 @@ def test_barrier_stops_the_team_when_its_qp_fails():
 
 
 def test_uni_barrier_in_the_evaluation():
-    needs_train_extra("stable_baselines3", "qpsolvers", "daqp")
+    needs_train_extra("stable_baselines3", "cvxopt")
     from train.evaluate import ROBOTARIUM_COLUMNS, evaluate_controller, markdown_table
 
     extra = {"dynamics": "robotarium", "max_episode_steps": 40}
@@ -387,7 +400,9 @@ def test_controller_on_the_testbed_is_the_env_bit_for_bit(env_id, kwargs):
     controller = RobotariumController.from_config(env_id, kwargs)
     controller.set_goals(env.unwrapped.task.goal[0])
     N = controller.num_robots
-    r = Robotarium(number_of_robots=N, initial_conditions=info["robotarium_pose"].T)
+    r = Robotarium(
+        number_of_robots=N, initial_conditions=info["robotarium_pose"].T, skip_initialization=True
+    )
     for _ in range(200):
         x = r.get_poses()
         np.testing.assert_array_equal(x.T, info["robotarium_pose"])
@@ -412,7 +427,9 @@ def test_controller_with_a_policy_is_the_env_with_that_policy(tmp_path):
     env = make(FORMATION_ID, **policy.env_kwargs)
     obs, info = env.reset(seed=8)
     controller.set_goals(env.unwrapped.task.goal[0])
-    r = Robotarium(number_of_robots=5, initial_conditions=info["robotarium_pose"].T)
+    r = Robotarium(
+        number_of_robots=5, initial_conditions=info["robotarium_pose"].T, skip_initialization=True
+    )
     for _ in range(100):
         dxu = controller(r.get_poses())
         r.set_velocities(np.arange(5), dxu)
@@ -426,7 +443,11 @@ def test_formation_start_fits_the_arena():
     poses, turn = formation_start(controller.task)
     assert turn != 0 and abs(turn) < 72
     assert increments(poses[None], np.zeros((1, 5, 2)), all_pairs(5), P)["outside_arena"][0] == 0
-    np.testing.assert_allclose(look_ahead_point(poses, D)[0], controller.task.params.goals[1])
+    points = look_ahead_point(poses, D)
+    np.testing.assert_allclose(points[0], controller.task.params.goals[1])
+    # every look-ahead point START_MARGIN inside the walls: the start-up's offsets fit
+    clear = controller.task.wall_clearance(points.reshape(1, -1))[0]
+    assert clear >= START_MARGIN - 1e-12
 
 
 BLOCKER = """
@@ -480,8 +501,9 @@ def test_example_script_runs_end_to_end(tmp_path):
         f"""
 import runpy
 example = runpy.run_path("docs/examples/robotarium_formation.py")
-for argv in (["--legs", "2"], ["--legs", "1", "--policy", {str(tmp_path / "leader.npz")!r}]):
-    arrivals, errors = example["main"](argv)
+policy = {str(tmp_path / "leader.npz")!r}
+for argv in (["--legs", "2"], ["--legs", "1", "--policy", policy]):
+    arrivals, errors = example["main"](argv + ["--simulator", "stand-in"])
     assert len(arrivals) == int(argv[1]), arrivals
     assert not any(errors.values()), errors
 print("ok")
