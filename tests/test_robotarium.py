@@ -23,13 +23,13 @@ from rmp_gym.robotarium import (
     velocity_command,
 )
 from rmp_gym.robotarium.checks import increments
-from rmp_gym.robotarium.dynamics import arena_walls, with_arena
 from rmp_gym.robotarium.controller import (
     FORMATION_ID,
     MULTI_ROBOT_ID,
     START_MARGIN,
     formation_start,
 )
+from rmp_gym.robotarium.dynamics import arena_walls, with_arena
 from rmp_gym.robotarium.kinematics import (
     look_ahead_point,
     si_to_uni,

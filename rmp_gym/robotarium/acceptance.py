@@ -64,7 +64,7 @@ def start_poses(controller) -> np.ndarray:
 def run(module, controller, seed: int, legs: int, iterations: int) -> dict:
     """One run: the testbed script with ``controller`` on ``module``'s ``Robotarium``."""
     random.seed(seed)
-    np.random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002  (the simulator draws from the global generator)
     goals, N = controller.task.params, controller.num_robots
     shuttle = controller.task.num_goals == 1
     controller.reset()
