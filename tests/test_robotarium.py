@@ -27,6 +27,7 @@ from rmp_gym.robotarium.controller import (
     FORMATION_ID,
     MULTI_ROBOT_ID,
     START_MARGIN,
+    build_task,
     formation_start,
 )
 from rmp_gym.robotarium.dynamics import arena_walls, with_arena
@@ -511,3 +512,168 @@ print("ok")
         tmp_path,
     )
     assert "no errors" in out and out.strip().endswith("ok")
+
+
+# --- the arena's walls in the tree ----------------------------------------------------------
+
+
+def test_walls_box_and_clearance():
+    """The walls are the arena shrunk by d and the pose margin; ``wall_clearance`` is the
+    distance to the nearest side (negative outside); bad boxes are refused."""
+    from rmp_gym.robotarium.dynamics import POSE_MARGIN
+    from rmp_gym.tasks import FormationParams
+
+    x0, x1, y0, y1 = arena_walls(P)
+    assert (x0, x1, y0, y1) == pytest.approx((-1.5, 1.5, -0.9, 0.9))
+    assert POSE_MARGIN + D == pytest.approx(0.1)
+    task = build_task(FORMATION_ID)[0]
+    points = np.array([[0.0, 0.0], [1.45, 0.0], [0.0, -0.88], [-1.0, 0.5], [0.3, 0.3]])
+    assert task.wall_clearance(points.reshape(1, -1))[0] == pytest.approx(0.02)
+    points[3] = [-1.52, 0.0]
+    assert task.wall_clearance(points.reshape(1, -1))[0] == pytest.approx(-0.02)
+    assert task.clearance(points.reshape(1, -1))[0] < 0  # outside the walls: a collision
+    for bad in [(1.0, -1.0, -1.0, 1.0), (0, 1, 0), (0, np.inf, 0, 1)]:
+        with pytest.raises(ValueError, match="walls"):
+            FormationParams(walls=bad)
+
+
+@pytest.mark.parametrize("env_id", [FORMATION_ID, MULTI_ROBOT_ID])
+def test_walls_keep_every_pose_in_the_arena_under_any_action(env_id):
+    """Goals beyond the arena's corner and the action pushing there at full strength: every
+    look-ahead point stays inside the walls and every pose ``POSE_MARGIN`` inside the arena,
+    the virtual step keeps V.  (Without the wall leaves the leader runs out.)"""
+    from rmp_gym.robotarium.dynamics import POSE_MARGIN
+
+    env = make(env_id, nominal="potential")
+    task = env.unwrapped.task
+    assert task.params.walls == arena_walls(P)
+    G = task.num_goals
+    corner = np.tile([1.7, 1.1], (G, 1))
+    obs, info = env.reset(seed=1, options={"goal": corner})
+    v, inner = info["lyapunov"], np.asarray(P.arena) + POSE_MARGIN * np.array([1, -1, 1, -1])
+    closest = np.inf
+    for _ in range(900):
+        _, _, term, trunc, info = env.step(np.ones(env.action_space.shape))
+        assert info["robotarium_virtual_lyapunov"] <= v + 1e-9 * max(1.0, abs(v))
+        v = info["lyapunov"]
+        clear = task.wall_clearance(info["position"].reshape(1, -1))[0]
+        closest = min(closest, clear)
+        pose = info["robotarium_pose"]
+        assert np.all((pose[:, 0] > inner[0]) & (pose[:, 0] < inner[1]))
+        assert np.all((pose[:, 1] > inner[2]) & (pose[:, 1] < inner[3]))
+        assert info["robotarium_outside_arena"] == 0 and not info["collision"]
+        assert not term
+    assert 0.0 < closest < 0.1  # it did press against the walls
+
+
+# --- the stand-in's start-up drive, the QPs, the simulator's loader ------------------------
+
+
+def test_stand_in_drives_onto_the_initial_poses_first():
+    """From the chargers onto the formation's start: every robot ends within 5 cm and
+    0.2 rad, not exactly there, differently per seed; nothing is counted meanwhile."""
+    from rmp_gym.robotarium.testbed import STARTUP_TOLERANCE, chargers
+
+    task = build_task(FORMATION_ID)[0]
+    target = formation_start(task)[0].T
+    ends = []
+    for seed in (1, 2):
+        r = Robotarium(number_of_robots=5, initial_conditions=target, seed=seed)
+        x = r.get_poses()
+        offset = np.linalg.norm(x[:2] - target[:2], axis=0)
+        turn = np.abs(np.angle(np.exp(1j * (x[2] - target[2]))))
+        assert offset.max() <= STARTUP_TOLERANCE[0] and turn.max() <= STARTUP_TOLERANCE[1]
+        assert offset.max() > 1e-3 and r.startup_steps > 100
+        assert not any(r.errors.values()) and r.iterations == 0
+        ends.append(x)
+    assert np.abs(ends[0] - ends[1]).max() > 1e-4
+    skip = Robotarium(number_of_robots=5, initial_conditions=target, skip_initialization=True)
+    np.testing.assert_array_equal(skip.get_poses(), target)
+    # the chargers: two rows of eleven facing inwards, a robot diameter inside the arena
+    c = chargers(P)
+    assert c.shape == (22, 3) and np.abs(c[:, 1]).max() == pytest.approx(1.0 - 0.055)
+    np.testing.assert_allclose(np.sign(c[:, 1]) * c[:, 2], -np.pi / 2)
+    with pytest.raises(ValueError, match="22"):
+        Robotarium(number_of_robots=23)
+
+
+def random_qps(rng, n_problems=40):
+    """Feasible QPs ``(u_nom, A, b)``: rows that a random point satisfies with slack."""
+    for _ in range(n_problems):
+        n, m = 2 * rng.integers(2, 6), rng.integers(4, 30)
+        A = rng.standard_normal((m, n))
+        inside = rng.standard_normal(n) * 0.1
+        b = A @ inside + rng.uniform(0.0, 0.05, m)
+        yield rng.standard_normal(n) * 0.3, A, b
+
+
+def test_dual_qp_meets_the_rows_and_the_exact_optimum():
+    """The numpy solver satisfies every row to its tolerance, and its objective is within
+    what that tolerance allows of the exact solver's."""
+    needs_train_extra("qpsolvers", "daqp")
+    from rmp_gym.qp import solve_qp
+    from rmp_gym.robotarium.barrier import dual_qp
+
+    rng = np.random.default_rng(11)
+    for u_nom, A, b in random_qps(rng):
+        exact = solve_qp(np.eye(len(u_nom)), -u_nom, A, b, "daqp")
+        u = dual_qp(u_nom, A, b, tol=1e-4, iterations=100_000)
+        assert u is not None and np.all(A @ u - b <= 1e-4)
+        np.testing.assert_allclose(u, exact, atol=5e-3)
+    # infeasible rows (u ≤ −1 and −u ≤ −1): no answer
+    A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0])
+    assert dual_qp(np.zeros(2), A, b, iterations=200) is None
+
+
+def test_testbed_qp_is_cvxopts_loose_answer():
+    """The testbed's QP: cvxopt at its loose tolerances, close to the exact solution but not
+    equal; a QP it cannot solve gives ``None``, and the certificate then stops the team."""
+    needs_train_extra("cvxopt", "qpsolvers", "daqp")
+    from rmp_gym.qp import solve_qp
+    from rmp_gym.robotarium.barrier import TESTBED_QP_OPTIONS, testbed_qp
+
+    assert TESTBED_QP_OPTIONS["reltol"] == TESTBED_QP_OPTIONS["feastol"] == 1e-2
+    rng = np.random.default_rng(12)
+    gaps = []
+    for u_nom, A, b in random_qps(rng):
+        exact = solve_qp(np.eye(len(u_nom)), -u_nom, A, b, "daqp")
+        u = testbed_qp(u_nom, A, b)
+        if u is None:  # 50 iterations were not enough: the testbed would stop the team
+            continue
+        assert np.all(A @ u - b <= 1e-2 * (1 + np.abs(b)).max())
+        gaps.append(np.abs(u - exact).max())
+    assert len(gaps) > 30 and 1e-12 < max(gaps) < 5e-2
+    A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0])
+    assert testbed_qp(np.zeros(2), A, b) is None
+
+
+def test_simulator_loader_falls_back_only_where_rps_is_absent(tmp_path, monkeypatch):
+    """No ``rps`` at all: the stand-in.  An ``rps`` that is there but broken: an
+    ``ImportError`` naming the missing module, never the stand-in."""
+    import importlib.util
+
+    from rmp_gym.robotarium import simulator, testbed
+
+    assert simulator.load_simulator("stand-in") is testbed
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "rps" else real_find_spec(n, *a)
+    )
+    assert simulator.load_simulator() is testbed
+    monkeypatch.setattr(importlib.util, "find_spec", real_find_spec)
+    broken = tmp_path / "rps"
+    broken.mkdir()
+    (broken / "__init__.py").write_text("")
+    (broken / "robotarium.py").write_text("import cvxopt_that_is_missing\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    for name in [m for m in sys.modules if m == "rps" or m.startswith("rps.")]:
+        monkeypatch.delitem(sys.modules, name)
+    with pytest.raises(ImportError, match="cvxopt_that_is_missing"):
+        simulator.load_simulator()
+    with pytest.raises(ValueError, match="prefer"):
+        simulator.load_simulator("v3")
+    r = Robotarium(number_of_robots=2, skip_initialization=True)
+    assert simulator.version(r) == "stand-in"
+    assert simulator.error_counts(r) == {
+        c: 0 for c in ("outside_arena", "too_close", "actuator_limit")
+    }

@@ -182,7 +182,10 @@ def main(argv=None):
         else:
             controller = RobotariumController.from_config(env_id, kwargs)
         legs = args.legs if controller.task.num_goals == 1 else 1
-        runs = [run(module, controller, s, legs, args.iterations) for s in range(args.runs)]
+        runs = []
+        for seed in range(args.runs):
+            runs.append(run(module, controller, seed, legs, args.iterations))
+            print(json.dumps({"case": name, **runs[-1]}), flush=True)
         rows.append(summarize(name, runs, legs))
         record[name] = runs
         print(json.dumps(rows[-1]), flush=True)

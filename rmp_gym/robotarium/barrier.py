@@ -65,15 +65,16 @@ def dual_qp(
 ) -> np.ndarray | None:
     """``argmin ‖u − u_nom‖²`` s.t. ``A u ≤ b`` by accelerated projected gradient on the
     dual (numpy only): ``u = u_nom − Aᵀλ``, ``λ ≥ 0``; stops once no row is violated by
-    more than ``tol``; ``None`` where it does not within ``iterations`` (an infeasible QP
-    never does)."""
+    more than ``tol`` and the duality gap ``λᵀ(b − A u)`` is below ``tol²``; ``None`` where
+    it does not within ``iterations`` (an infeasible QP never does)."""
     Q, c = A @ A.T, A @ u_nom - b
     rate = 1.0 / max(np.linalg.eigvalsh(Q)[-1], 1e-300)
     lam = y = np.zeros(len(b))
     t = 1.0
     for _ in range(iterations):
         u = u_nom - A.T @ lam
-        if np.all(A @ u - b <= tol):
+        slack = b - A @ u
+        if slack.min() >= -tol and lam @ slack <= tol * tol:  # feasible, and optimal
             return u
         new = np.maximum(y - rate * (Q @ y - c), 0.0)
         t_new = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
