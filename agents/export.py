@@ -78,8 +78,7 @@ def export_robotarium(folder, agent=None, env_id=None, nominal=None, **options):
         raise ValueError("give an agent folder or --env and --nominal, not both")
     policy = None
     if agent is not None:
-        policy = export(agent, Path(folder) / "_policy.npz")
-        (Path(folder) / "_policy.npz").unlink()
+        policy = to_numpy(load_agent(agent))
         env_id, kwargs = policy.env_id, policy.env_kwargs
     else:
         env_id, kwargs = env_id or FORMATION_ID, {"nominal": nominal}

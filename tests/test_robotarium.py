@@ -4,6 +4,7 @@ numpy export of a learned policy and the exported controller against a stand-in 
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -677,3 +678,63 @@ def test_simulator_loader_falls_back_only_where_rps_is_absent(tmp_path, monkeypa
     assert simulator.error_counts(r) == {
         c: 0 for c in ("outside_arena", "too_close", "actuator_limit")
     }
+
+
+# --- one file to upload ---------------------------------------------------------------------
+
+#: What a simulator prints at the end of a script without errors (stand-in, v2, v1).
+NO_ERRORS = ("no errors in", "No errors or warnings in your simulation!", "No errors in your")
+
+
+def run_isolated(script: Path) -> str:
+    """Run ``script`` in a fresh interpreter whose path holds its own folder and the
+    site-packages of numpy (no site, no ``PYTHONPATH``, so no editable install of
+    ``rmp_gym``), after checking that ``rmp_gym`` is not importable."""
+    site_packages = Path(np.__file__).parents[1]
+    wrapper = script.parent / "isolated.py"
+    wrapper.write_text(
+        "import importlib.util, runpy, sys\n"
+        f"sys.path.append({str(site_packages)!r})\n"
+        "assert importlib.util.find_spec('rmp_gym') is None, 'rmp_gym is importable'\n"
+        f"runpy.run_path({str(script)!r}, run_name='__main__')\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-S", "-I", str(wrapper)],
+        cwd=script.parent,
+        env={"RMP_GYM_NUMPY": "1", "PATH": "", "MPLBACKEND": "Agg"},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout
+
+
+def test_single_file_export_runs_without_rmp_gym(tmp_path):
+    """``agents.export --robotarium``: the formation (the shipped learned leader where the
+    train extra can load it, else the spiral) and the 10-robot swap (GDS), each one script
+    and one ``.npz``, run where ``rmp_gym`` is not importable: no errors."""
+    from agents.export import export_robotarium
+
+    learned = importlib.util.find_spec("stable_baselines3") is not None
+    if learned:
+        from agents import pretrained_path
+
+        formation = {"agent": pretrained_path(FORMATION_ID)}
+    else:
+        formation = {"env_id": FORMATION_ID, "nominal": "spiral"}
+    scripts = [
+        export_robotarium(tmp_path / "f", **formation, legs=1, iterations=900, quick=True),
+        export_robotarium(
+            tmp_path / "m", env_id=MULTI_ROBOT_ID, nominal="gds", iterations=150, quick=True
+        ),
+    ]
+    outs = []
+    for script, npz in scripts:
+        assert sorted(p.name for p in script.parent.iterdir()) == [npz.name, script.name]
+        text = script.read_text()
+        assert "import rmp_gym" not in text and "from rmp_gym" in text  # only the bundled copy
+        outs.append(run_isolated(script))
+        assert any(line in outs[-1] for line in NO_ERRORS), outs[-1]
+        assert "arrivals (s):" in outs[-1]
+    assert "arrivals (s): []" not in outs[0]  # the leader arrived
