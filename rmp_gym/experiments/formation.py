@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..tasks import FormationPreservation
+from ..robotarium.dynamics import with_arena
+from ..tasks import FormationParams, FormationPreservation
 from . import formation_robotarium, plots
 from .metrics import group_performance, merge_performance, rollout, run_metrics, write_result
 
@@ -64,7 +65,8 @@ def simulate(key: str, legs: int, progress: bool, robotarium: bool = False):
 
     robotarium: run under the Robotarium profile from its start (``formation_robotarium``).
     """
-    task = FormationPreservation(batch=1, nominal=CONTROLLERS[key])
+    params = with_arena(FormationParams()) if robotarium else None  # the profile's walls
+    task = FormationPreservation(batch=1, params=params, nominal=CONTROLLERS[key])
     p = task.params
     task.set_goals(np.asarray(p.goals[0])[None])
     shuttle = GoalShuttle(p.goals, 1, legs)
