@@ -8,8 +8,9 @@ testbed script would put them (``rmp_gym.robotarium.controller.formation_start``
 turned about the leader until every look-ahead point is 0.1 m inside the profile's walls,
 every robot facing the first goal); the tree has the walls (``arena_walls``).
 ``formation.run`` calls these helpers; they add the profile's metrics and two figures,
-``formation_robotarium_error.png`` (edge errors beside the ideal run's) and ``formation_robotarium_lyapunov.png`` (V of the
-executed motion with its rises, and the robots whose caps bound).
+``formation_robotarium_error.png`` (edge errors beside the ideal run's) and
+``formation_robotarium_lyapunov.png`` (V of the executed motion with its rises, and the
+robots whose caps bound).
 """
 
 from __future__ import annotations
