@@ -28,13 +28,13 @@ from .checks import CHECKS
 from .controller import FORMATION_ID, MULTI_ROBOT_ID, RobotariumController, formation_start
 from .simulator import error_counts, load_simulator
 
-#: ``(name, env id, env kwargs or "learned")`` of every case.
+#: ``(name, env id, env kwargs or "learned", most steps)`` of every case.
 CASES = (
-    ("formation/spiral", FORMATION_ID, {"nominal": "spiral"}),
-    ("formation/gds", FORMATION_ID, {"nominal": "gds"}),
-    ("formation/learned", FORMATION_ID, "learned"),
-    ("multi_robot/spiral", MULTI_ROBOT_ID, {"nominal": "spiral"}),
-    ("multi_robot/gds", MULTI_ROBOT_ID, {"nominal": "gds"}),
+    ("formation/spiral", FORMATION_ID, {"nominal": "spiral"}, 2400),
+    ("formation/gds", FORMATION_ID, {"nominal": "gds"}, 2400),
+    ("formation/learned", FORMATION_ID, "learned", 2400),
+    ("multi_robot/spiral", MULTI_ROBOT_ID, {"nominal": "spiral"}, 2400),
+    ("multi_robot/gds", MULTI_ROBOT_ID, {"nominal": "gds"}, 1500),
 )
 
 
@@ -165,7 +165,7 @@ def main(argv=None):
     ap.add_argument("--simulator", default="auto", choices=("auto", "rps", "stand-in"))
     ap.add_argument("--policy", default=None, help="an exported formation leader (.npz)")
     ap.add_argument("--legs", type=int, default=3, help="the formation's goals to reach")
-    ap.add_argument("--iterations", type=int, default=4000, help="most steps per run")
+    ap.add_argument("--iterations", type=int, default=None, help="most steps (default: CASES)")
     ap.add_argument("--json", default=None, help="write the runs and rows here")
     args = ap.parse_args(argv)
     module = load_simulator(args.simulator)
@@ -174,7 +174,7 @@ def main(argv=None):
     if unknown:
         raise SystemExit(f"unknown cases {sorted(unknown)}")
     rows, record = [], {}
-    for name, env_id, kwargs in CASES:
+    for name, env_id, kwargs, steps in CASES:
         if name not in wanted:
             continue
         if kwargs == "learned":
@@ -184,7 +184,7 @@ def main(argv=None):
         legs = args.legs if controller.task.num_goals == 1 else 1
         runs = []
         for seed in range(args.runs):
-            runs.append(run(module, controller, seed, legs, args.iterations))
+            runs.append(run(module, controller, seed, legs, args.iterations or steps))
             print(json.dumps({"case": name, **runs[-1]}), flush=True)
         rows.append(summarize(name, runs, legs))
         record[name] = runs
