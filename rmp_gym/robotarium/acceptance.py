@@ -118,6 +118,7 @@ def summarize(name: str, runs: list, legs: int) -> dict:
     rejected = sum(any(r["errors"].values()) for r in runs)
     finished = [r["arrivals"] for r in runs if len(r["arrivals"]) >= legs]
     last = [a[-1] for a in finished]
+    first = [r["arrivals"][0] for r in runs if r["arrivals"]]
     return {
         "case": name,
         "runs": len(runs),
@@ -126,6 +127,8 @@ def summarize(name: str, runs: list, legs: int) -> dict:
         "arrived": len(finished),
         "arrival_s_median": float(np.median(last)) if last else None,
         "arrival_s_range": [min(last), max(last)] if last else None,
+        "first_arrival_s_median": float(np.median(first)) if first else None,
+        "first_arrival_s_range": [min(first), max(first)] if first else None,
         "lyapunov_rises": sum(r["lyapunov_rises"] for r in runs),
         "steps": sum(r["steps"] for r in runs),
         "start_offset_max": max(r["start_offset"] for r in runs),
@@ -133,25 +136,25 @@ def summarize(name: str, runs: list, legs: int) -> dict:
     }
 
 
+def span(median, bounds) -> str:
+    """``median [low, high]`` (s), or a dash."""
+    return "–" if bounds is None else f"{median:.1f} [{bounds[0]:.1f}, {bounds[1]:.1f}]"
+
+
 def markdown(rows: list, simulator: str) -> str:
     """The rows as a markdown table."""
     head = (
         f"| case ({simulator}) | runs | rejected | outside arena | too close | actuator | "
-        "arrived | arrival (s), median [range] | V rises / steps | start-up offset (m, rad) |"
+        "first arrival (s), median [range] | all legs done | last arrival (s), median [range] | "
+        "V rises / steps | largest start-up offset (m, rad) |"
     )
-    lines = [head, "|" + "---|" * 10]
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
-        span = (
-            "–"
-            if r["arrival_s_range"] is None
-            else (
-                f"{r['arrival_s_median']:.1f} [{r['arrival_s_range'][0]:.1f}, "
-                f"{r['arrival_s_range'][1]:.1f}]"
-            )
-        )
         lines.append(
             f"| {r['case']} | {r['runs']} | {r['rejected']} | {r['outside_arena']} | "
-            f"{r['too_close']} | {r['actuator_limit']} | {r['arrived']} | {span} | "
+            f"{r['too_close']} | {r['actuator_limit']} | "
+            f"{span(r['first_arrival_s_median'], r['first_arrival_s_range'])} | "
+            f"{r['arrived']} | {span(r['arrival_s_median'], r['arrival_s_range'])} | "
             f"{r['lyapunov_rises']} / {r['steps']} | "
             f"{r['start_offset_max']:.3f}, {r['start_turn_max']:.3f} |"
         )
