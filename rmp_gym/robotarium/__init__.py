@@ -9,12 +9,18 @@ trained here runs on the Robotarium:
   actuator limit);
 - ``dynamics``: the profile behind ``dynamics="robotarium"`` in the formation and
   multi-robot environments;
-- ``barrier``: the testbed's own safety filter (the unicycle barrier certificate), a baseline;
+- ``barrier``: the testbed's own safety filter (the unicycle barrier certificate, solved as
+  the testbed solves it), a baseline;
 - ``policy``: a learned policy exported to numpy (``agents.export`` writes it);
 - ``controller``: Robotarium poses ``(3, N)`` to wheel-safe commands ``(2, N)``;
-- ``testbed``: a stand-in for the testbed's simulator class, to run testbed scripts here.
+- ``testbed``: a stand-in for the testbed's simulator class (start-up drive included), to run
+  testbed scripts here;
+- ``simulator``: the Robotarium's own simulator where it is installed, else the stand-in;
+- ``acceptance``: the controllers on the simulator, run after run;
+- ``script``: one self-contained script to upload (``agents.export --robotarium``).
 
-docs/theory.md §3.4 has the constants and maps, docs/design.md §3.7 the profile's contract.
+docs/theory.md §3.4 has the constants and maps, docs/design.md §3.7 the profile's contract,
+docs/robotarium.md what was checked against which simulator.
 """
 
 from .barrier import UniBarrierCertificate
