@@ -20,7 +20,7 @@ trained here runs on the Robotarium:
 - ``script``: one self-contained script to upload (``agents.export --robotarium``).
 
 docs/theory.md §3.4 has the constants and maps, docs/design.md §3.7 the profile's contract,
-docs/robotarium.md what was checked against which simulator.
+docs/testbed.md what was checked against which simulator.
 """
 
 from .barrier import UniBarrierCertificate

@@ -1,6 +1,6 @@
 """The testbed's own safety filter: the unicycle barrier certificate, as the testbed computes it.
 
-In the Robotarium's style (docs/robotarium.md): unicycle commands are mapped to the
+In the Robotarium's style (docs/testbed.md): unicycle commands are mapped to the
 velocities ``u_i`` of look-ahead points at the projection distance ``d``, and the closest
 velocities in the least-squares sense are found subject to
 

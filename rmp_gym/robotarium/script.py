@@ -8,7 +8,7 @@ and needs numpy alone besides the simulator: it carries, compressed inside it, t
 imports anything but numpy) and loads them from a temporary file at start.  The ``.npz``
 holds the controller's configuration (environment id and keyword arguments, the run's legs
 and step budget) and, for a learned policy, its weights (``MlpPolicy``'s format).
-``python -m agents.export --robotarium DIR`` writes them (docs/robotarium.md).
+``python -m agents.export --robotarium DIR`` writes them (docs/testbed.md).
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ every robot is within 5 cm and 0.2 rad of its pose; the checks do not count mean
 the experiment starts a few centimetres and up to 0.2 rad away from the poses asked for,
 differently from run to run (``seed``).  Version 2's step adds no noise to the poses (its
 noise is in the simulated sensors, which this stand-in does not simulate).  It draws
-nothing.  docs/robotarium.md lists what else differs.  Numpy only.
+nothing.  docs/testbed.md lists what else differs.  Numpy only.
 """
 
 from __future__ import annotations
