@@ -178,7 +178,9 @@ def test_formation_under_the_robotarium_profile(experiments):
         assert m["max_wheel_speed"] <= 12.5 and m["leader_peak_speed"] <= 0.2 + 1e-12, run
         assert m["min_clearance"] > 0 and m["min_collider_distance"] > 0.135, run
         assert m["formation_error_max"] < 0.05, run
-        assert m["capped_step_rate"] > 0 and isinstance(m["v_violations"], int), run
+        # with the arena's walls in the tree the first leg is slow enough that the caps may
+        # not bind (tests/test_robotarium.py drives them until they do)
+        assert 0.0 <= m["capped_step_rate"] <= 1.0 and isinstance(m["v_violations"], int), run
 
 
 # --- figures --------------------------------------------------------------------------------
