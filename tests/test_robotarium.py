@@ -4,6 +4,7 @@ numpy export of a learned policy and the exported controller against a stand-in 
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -23,7 +24,14 @@ from rmp_gym.robotarium import (
     velocity_command,
 )
 from rmp_gym.robotarium.checks import increments
-from rmp_gym.robotarium.controller import FORMATION_ID, MULTI_ROBOT_ID, formation_start
+from rmp_gym.robotarium.controller import (
+    FORMATION_ID,
+    MULTI_ROBOT_ID,
+    START_MARGIN,
+    build_task,
+    formation_start,
+)
+from rmp_gym.robotarium.dynamics import arena_walls, with_arena
 from rmp_gym.robotarium.kinematics import (
     look_ahead_point,
     si_to_uni,
@@ -169,7 +177,7 @@ def test_acceptance_counts_on_constructed_violations():
 
 def test_stand_in_testbed_counts_clips_and_enforces_the_call_order():
     x0 = np.array([[1.62, 0.0, 0.3], [0.0, 0.0, 0.5], [0.10, 0.0, 0.0]]).T
-    r = Robotarium(number_of_robots=3, initial_conditions=x0)
+    r = Robotarium(number_of_robots=3, initial_conditions=x0, skip_initialization=True)
     for _ in range(2):
         x = r.get_poses()
         r.set_velocities(np.arange(3), np.array([[0.5, 0.0], [0.0, 0.0], [0.0, 0.0]]).T)
@@ -202,7 +210,12 @@ def test_profile_info_and_honest_certificate(env_id):
     look-ahead points of the poses."""
     env = make(env_id, nominal="potential")
     rng = np.random.default_rng(3)
-    obs, info = env.reset(seed=0)
+    options = None
+    if env_id == FORMATION_ID:  # a long leg across the arena, the robots facing every way
+        start = env.unwrapped.task.polygon((0.9, 0.3), 0.3)
+        heading = [2.59, 0.67, 1.44, 0.27, 2.73]
+        options = {"start": start, "goal": [[-1.2, -0.5]], "heading": heading}
+    obs, info = env.reset(seed=0, options=options)
     assert tuple(info) == INFO_KEYS + ROBOTARIUM_INFO_KEYS
     v, rises, capped = info["lyapunov"], 0, 0
     for _ in range(600):
@@ -222,7 +235,7 @@ def test_profile_info_and_honest_certificate(env_id):
         if term or trunc:
             break
     # random headings at the start: the robots turn and the wheel limit binds; in the
-    # formation (seed 0) V then rises in some steps (counted, not forbidden)
+    # formation V then rises in some steps (counted, not forbidden)
     assert capped > 0
     assert rises > 0 or env_id == MULTI_ROBOT_ID
 
@@ -251,7 +264,8 @@ def test_bad_profile_arguments_raise(env_id, kwargs, match):
 def test_heading_option_and_metre_scale_team():
     env = make(MULTI_ROBOT_ID)
     task = env.unwrapped.task
-    assert task.params == robotarium_params(3)
+    assert task.params == with_arena(robotarium_params(3))
+    assert task.params.walls == arena_walls(P)
     start = np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.5]])
     _, info = env.reset(options={"start": start, "heading": [0.0, np.pi / 2, -1.0]})
     np.testing.assert_allclose(info["robotarium_pose"][:, 2], [0.0, np.pi / 2, -1.0])
@@ -282,7 +296,8 @@ def test_constructed_violations_reach_info():
     colliders overlap, one of them outside the arena: the counts of the first step."""
     from dataclasses import replace
 
-    params = replace(robotarium_params(2), safety_distance=0.1)
+    # walls of their own, far out: the profile's would refuse these starts (tested below)
+    params = replace(robotarium_params(2), safety_distance=0.1, walls=(-3.0, 3.0, -3.0, 3.0))
     env = make(MULTI_ROBOT_ID, num_robots=None, params=params)
     start = np.array([[1.58, 0.0], [1.43, 0.0]])  # 0.15 m apart, facing away from each other
     env.reset(options={"start": start, "heading": [0.0, np.pi], "goal": start})
@@ -298,7 +313,7 @@ def test_constructed_violations_reach_info():
 
 
 def test_barrier_rows_and_filter():
-    needs_train_extra("qpsolvers", "daqp")
+    needs_train_extra("cvxopt")
     cert = UniBarrierCertificate()
     poses = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, np.pi]])  # facing each other, 0.3 m apart
     points = look_ahead_point(poses, 0.03)
@@ -317,16 +332,16 @@ def test_barrier_rows_and_filter():
     u = uni_to_si(safe, poses[:, 2], 0.03).reshape(-1)
     assert np.all(A @ u <= b + 1e-9)
     assert safe[0, 0] < 0.2 and not cert.pop_infeasible().any()
-    # far apart and slow: untouched
+    # far apart and slow: the testbed still solves the QP, to its loose tolerance
     apart = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, np.pi]])
     slow = np.array([[0.05, 0.0], [0.05, 0.0]])
-    np.testing.assert_array_equal(cert(apart[None], slow[None])[0], slow)
+    np.testing.assert_allclose(cert(apart[None], slow[None])[0], slow, atol=2e-3)
     # the Robotarium's own calling convention
     np.testing.assert_allclose(cert.robotarium(vw.T, poses.T), safe.T)
 
 
 def test_barrier_stops_the_team_when_its_qp_fails():
-    needs_train_extra("qpsolvers", "daqp")
+    needs_train_extra("cvxopt")
     cert = UniBarrierCertificate()
     # three robots already much closer than the barrier's radius: no velocity satisfies all
     poses = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.005, 0.01, 0.0]])
@@ -340,7 +355,7 @@ def test_barrier_stops_the_team_when_its_qp_fails():
 
 
 def test_uni_barrier_in_the_evaluation():
-    needs_train_extra("stable_baselines3", "qpsolvers", "daqp")
+    needs_train_extra("stable_baselines3", "cvxopt")
     from train.evaluate import ROBOTARIUM_COLUMNS, evaluate_controller, markdown_table
 
     extra = {"dynamics": "robotarium", "max_episode_steps": 40}
@@ -387,7 +402,9 @@ def test_controller_on_the_testbed_is_the_env_bit_for_bit(env_id, kwargs):
     controller = RobotariumController.from_config(env_id, kwargs)
     controller.set_goals(env.unwrapped.task.goal[0])
     N = controller.num_robots
-    r = Robotarium(number_of_robots=N, initial_conditions=info["robotarium_pose"].T)
+    r = Robotarium(
+        number_of_robots=N, initial_conditions=info["robotarium_pose"].T, skip_initialization=True
+    )
     for _ in range(200):
         x = r.get_poses()
         np.testing.assert_array_equal(x.T, info["robotarium_pose"])
@@ -412,7 +429,9 @@ def test_controller_with_a_policy_is_the_env_with_that_policy(tmp_path):
     env = make(FORMATION_ID, **policy.env_kwargs)
     obs, info = env.reset(seed=8)
     controller.set_goals(env.unwrapped.task.goal[0])
-    r = Robotarium(number_of_robots=5, initial_conditions=info["robotarium_pose"].T)
+    r = Robotarium(
+        number_of_robots=5, initial_conditions=info["robotarium_pose"].T, skip_initialization=True
+    )
     for _ in range(100):
         dxu = controller(r.get_poses())
         r.set_velocities(np.arange(5), dxu)
@@ -426,7 +445,11 @@ def test_formation_start_fits_the_arena():
     poses, turn = formation_start(controller.task)
     assert turn != 0 and abs(turn) < 72
     assert increments(poses[None], np.zeros((1, 5, 2)), all_pairs(5), P)["outside_arena"][0] == 0
-    np.testing.assert_allclose(look_ahead_point(poses, D)[0], controller.task.params.goals[1])
+    points = look_ahead_point(poses, D)
+    np.testing.assert_allclose(points[0], controller.task.params.goals[1])
+    # every look-ahead point START_MARGIN inside the walls: the start-up's offsets fit
+    clear = controller.task.wall_clearance(points.reshape(1, -1))[0]
+    assert clear >= START_MARGIN - 1e-12
 
 
 BLOCKER = """
@@ -480,8 +503,9 @@ def test_example_script_runs_end_to_end(tmp_path):
         f"""
 import runpy
 example = runpy.run_path("docs/examples/robotarium_formation.py")
-for argv in (["--legs", "2"], ["--legs", "1", "--policy", {str(tmp_path / "leader.npz")!r}]):
-    arrivals, errors = example["main"](argv)
+policy = {str(tmp_path / "leader.npz")!r}
+for argv in (["--legs", "2"], ["--legs", "1", "--policy", policy]):
+    arrivals, errors = example["main"](argv + ["--simulator", "stand-in"])
     assert len(arrivals) == int(argv[1]), arrivals
     assert not any(errors.values()), errors
 print("ok")
@@ -489,3 +513,228 @@ print("ok")
         tmp_path,
     )
     assert "no errors" in out and out.strip().endswith("ok")
+
+
+# --- the arena's walls in the tree ----------------------------------------------------------
+
+
+def test_walls_box_and_clearance():
+    """The walls are the arena shrunk by d and the pose margin; ``wall_clearance`` is the
+    distance to the nearest side (negative outside); bad boxes are refused."""
+    from rmp_gym.robotarium.dynamics import POSE_MARGIN
+    from rmp_gym.tasks import FormationParams
+
+    x0, x1, y0, y1 = arena_walls(P)
+    assert (x0, x1, y0, y1) == pytest.approx((-1.5, 1.5, -0.9, 0.9))
+    assert POSE_MARGIN + D == pytest.approx(0.1)
+    task = build_task(FORMATION_ID)[0]
+    points = np.array([[0.0, 0.0], [1.45, 0.0], [0.0, -0.88], [-1.0, 0.5], [0.3, 0.3]])
+    assert task.wall_clearance(points.reshape(1, -1))[0] == pytest.approx(0.02)
+    points[3] = [-1.52, 0.0]
+    assert task.wall_clearance(points.reshape(1, -1))[0] == pytest.approx(-0.02)
+    assert task.clearance(points.reshape(1, -1))[0] < 0  # outside the walls: a collision
+    for bad in [(1.0, -1.0, -1.0, 1.0), (0, 1, 0), (0, np.inf, 0, 1)]:
+        with pytest.raises(ValueError, match="walls"):
+            FormationParams(walls=bad)
+
+
+@pytest.mark.parametrize("env_id", [FORMATION_ID, MULTI_ROBOT_ID])
+def test_walls_keep_every_pose_in_the_arena_under_any_action(env_id):
+    """Goals beyond the arena's corner and the action pushing there at full strength: every
+    look-ahead point stays inside the walls and every pose ``POSE_MARGIN`` inside the arena,
+    the virtual step keeps V.  (Without the wall leaves the leader runs out.)"""
+    from rmp_gym.robotarium.dynamics import POSE_MARGIN
+
+    env = make(env_id, nominal="potential")
+    task = env.unwrapped.task
+    assert task.params.walls == arena_walls(P)
+    G = task.num_goals
+    corner = np.tile([1.7, 1.1], (G, 1))
+    obs, info = env.reset(seed=1, options={"goal": corner})
+    v, inner = info["lyapunov"], np.asarray(P.arena) + POSE_MARGIN * np.array([1, -1, 1, -1])
+    closest = np.inf
+    for _ in range(900):
+        _, _, term, trunc, info = env.step(np.ones(env.action_space.shape))
+        assert info["robotarium_virtual_lyapunov"] <= v + 1e-9 * max(1.0, abs(v))
+        v = info["lyapunov"]
+        clear = task.wall_clearance(info["position"].reshape(1, -1))[0]
+        closest = min(closest, clear)
+        pose = info["robotarium_pose"]
+        assert np.all((pose[:, 0] > inner[0]) & (pose[:, 0] < inner[1]))
+        assert np.all((pose[:, 1] > inner[2]) & (pose[:, 1] < inner[3]))
+        assert info["robotarium_outside_arena"] == 0 and not info["collision"]
+        assert not term
+    assert 0.0 < closest < 0.1  # it did press against the walls
+
+
+# --- the stand-in's start-up drive, the QPs, the simulator's loader ------------------------
+
+
+def test_stand_in_drives_onto_the_initial_poses_first():
+    """From the chargers onto the formation's start: every robot ends within 5 cm and
+    0.2 rad, not exactly there, differently per seed; nothing is counted meanwhile."""
+    from rmp_gym.robotarium.testbed import STARTUP_TOLERANCE, chargers
+
+    task = build_task(FORMATION_ID)[0]
+    target = formation_start(task)[0].T
+    ends = []
+    for seed in (1, 2):
+        r = Robotarium(number_of_robots=5, initial_conditions=target, seed=seed)
+        x = r.get_poses()
+        offset = np.linalg.norm(x[:2] - target[:2], axis=0)
+        turn = np.abs(np.angle(np.exp(1j * (x[2] - target[2]))))
+        assert offset.max() <= STARTUP_TOLERANCE[0] and turn.max() <= STARTUP_TOLERANCE[1]
+        assert offset.max() > 1e-3 and r.startup_steps > 100
+        assert not any(r.errors.values()) and r.iterations == 0
+        ends.append(x)
+    assert np.abs(ends[0] - ends[1]).max() > 1e-4
+    skip = Robotarium(number_of_robots=5, initial_conditions=target, skip_initialization=True)
+    np.testing.assert_array_equal(skip.get_poses(), target)
+    # the chargers: two rows of eleven facing inwards, a robot diameter inside the arena
+    c = chargers(P)
+    assert c.shape == (22, 3) and np.abs(c[:, 1]).max() == pytest.approx(1.0 - 0.055)
+    np.testing.assert_allclose(np.sign(c[:, 1]) * c[:, 2], -np.pi / 2)
+    with pytest.raises(ValueError, match="22"):
+        Robotarium(number_of_robots=23)
+
+
+def random_qps(rng, n_problems=40):
+    """Feasible QPs ``(u_nom, A, b)``: rows that a random point satisfies with slack."""
+    for _ in range(n_problems):
+        n, m = 2 * rng.integers(2, 6), rng.integers(4, 30)
+        A = rng.standard_normal((m, n))
+        inside = rng.standard_normal(n) * 0.1
+        b = A @ inside + rng.uniform(0.0, 0.05, m)
+        yield rng.standard_normal(n) * 0.3, A, b
+
+
+def test_dual_qp_meets_the_rows_and_the_exact_optimum():
+    """The numpy solver satisfies every row to its tolerance, and its objective is within
+    what that tolerance allows of the exact solver's."""
+    needs_train_extra("qpsolvers", "daqp")
+    from rmp_gym.qp import solve_qp
+    from rmp_gym.robotarium.barrier import dual_qp
+
+    rng = np.random.default_rng(11)
+    for u_nom, A, b in random_qps(rng):
+        exact = solve_qp(np.eye(len(u_nom)), -u_nom, A, b, "daqp")
+        u = dual_qp(u_nom, A, b, tol=1e-4, iterations=100_000)
+        assert u is not None and np.all(A @ u - b <= 1e-4)
+        np.testing.assert_allclose(u, exact, atol=5e-3)
+    # infeasible rows (u ≤ −1 and −u ≤ −1): no answer
+    A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0])
+    assert dual_qp(np.zeros(2), A, b, iterations=200) is None
+
+
+def test_testbed_qp_is_cvxopts_loose_answer():
+    """The testbed's QP: cvxopt at its loose tolerances, close to the exact solution but not
+    equal; a QP it cannot solve gives ``None``, and the certificate then stops the team."""
+    needs_train_extra("cvxopt", "qpsolvers", "daqp")
+    from rmp_gym.qp import solve_qp
+    from rmp_gym.robotarium.barrier import TESTBED_QP_OPTIONS, testbed_qp
+
+    assert TESTBED_QP_OPTIONS["reltol"] == TESTBED_QP_OPTIONS["feastol"] == 1e-2
+    rng = np.random.default_rng(12)
+    gaps = []
+    for u_nom, A, b in random_qps(rng):
+        exact = solve_qp(np.eye(len(u_nom)), -u_nom, A, b, "daqp")
+        u = testbed_qp(u_nom, A, b)
+        if u is None:  # 50 iterations were not enough: the testbed would stop the team
+            continue
+        assert np.all(A @ u - b <= 1e-2 * (1 + np.abs(b)).max())
+        gaps.append(np.abs(u - exact).max())
+    assert len(gaps) > 30 and 1e-12 < max(gaps) < 5e-2
+    A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0])
+    assert testbed_qp(np.zeros(2), A, b) is None
+
+
+def test_simulator_loader_falls_back_only_where_rps_is_absent(tmp_path, monkeypatch):
+    """No ``rps`` at all: the stand-in.  An ``rps`` that is there but broken: an
+    ``ImportError`` naming the missing module, never the stand-in."""
+    import importlib.util
+
+    from rmp_gym.robotarium import simulator, testbed
+
+    assert simulator.load_simulator("stand-in") is testbed
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "rps" else real_find_spec(n, *a)
+    )
+    assert simulator.load_simulator() is testbed
+    monkeypatch.setattr(importlib.util, "find_spec", real_find_spec)
+    broken = tmp_path / "rps"
+    broken.mkdir()
+    (broken / "__init__.py").write_text("")
+    (broken / "robotarium.py").write_text("import cvxopt_that_is_missing\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    for name in [m for m in sys.modules if m == "rps" or m.startswith("rps.")]:
+        monkeypatch.delitem(sys.modules, name)
+    with pytest.raises(ImportError, match="cvxopt_that_is_missing"):
+        simulator.load_simulator()
+    with pytest.raises(ValueError, match="prefer"):
+        simulator.load_simulator("v3")
+    r = Robotarium(number_of_robots=2, skip_initialization=True)
+    assert simulator.version(r) == "stand-in"
+    assert simulator.error_counts(r) == {
+        c: 0 for c in ("outside_arena", "too_close", "actuator_limit")
+    }
+
+
+# --- one file to upload ---------------------------------------------------------------------
+
+#: What a simulator prints at the end of a script without errors (stand-in, v2, v1).
+NO_ERRORS = ("no errors in", "No errors or warnings in your simulation!", "No errors in your")
+
+
+def run_isolated(script: Path) -> str:
+    """Run ``script`` in a fresh interpreter whose path holds its own folder and the
+    site-packages of numpy (no site, no ``PYTHONPATH``, so no editable install of
+    ``rmp_gym``), after checking that ``rmp_gym`` is not importable."""
+    site_packages = Path(np.__file__).parents[1]
+    wrapper = script.parent / "isolated.py"
+    wrapper.write_text(
+        "import importlib.util, runpy, sys\n"
+        f"sys.path.append({str(site_packages)!r})\n"
+        "assert importlib.util.find_spec('rmp_gym') is None, 'rmp_gym is importable'\n"
+        f"runpy.run_path({str(script)!r}, run_name='__main__')\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-S", "-I", str(wrapper)],
+        cwd=script.parent,
+        env={"RMP_GYM_NUMPY": "1", "PATH": "", "MPLBACKEND": "Agg"},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout
+
+
+def test_single_file_export_runs_without_rmp_gym(tmp_path):
+    """``agents.export --robotarium``: the formation (the shipped learned leader where the
+    train extra can load it, else the spiral) and the 10-robot swap (GDS), each one script
+    and one ``.npz``, run where ``rmp_gym`` is not importable: no errors."""
+    from agents.export import export_robotarium
+
+    learned = importlib.util.find_spec("stable_baselines3") is not None
+    if learned:
+        from agents import pretrained_path
+
+        formation = {"agent": pretrained_path(FORMATION_ID)}
+    else:
+        formation = {"env_id": FORMATION_ID, "nominal": "spiral"}
+    scripts = [
+        export_robotarium(tmp_path / "f", **formation, legs=1, iterations=900, quick=True),
+        export_robotarium(
+            tmp_path / "m", env_id=MULTI_ROBOT_ID, nominal="gds", iterations=150, quick=True
+        ),
+    ]
+    outs = []
+    for script, npz in scripts:
+        assert sorted(p.name for p in script.parent.iterdir()) == [npz.name, script.name]
+        text = script.read_text()
+        assert "import rmp_gym" not in text and "from rmp_gym" in text  # only the bundled copy
+        outs.append(run_isolated(script))
+        assert any(line in outs[-1] for line in NO_ERRORS), outs[-1]
+        assert "arrivals (s):" in outs[-1]
+    assert "arrivals (s): []" not in outs[0]  # the leader arrived
