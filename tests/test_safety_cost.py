@@ -58,8 +58,9 @@ def rollout_costs(env_id, kwargs, projection, steps=STEPS, seed=1):
 @pytest.mark.parametrize(("env_id", "kwargs"), REGISTERED + ROBOTARIUM)
 def test_unprojected_random_policy_costs_and_projected_does_not(env_id, kwargs):
     """Every id; under the Robotarium profile V may rise against the executed motion
-    (docs/design.md §3.7), so there the projected cost is only checked against the rule."""
-    free = rollout_costs(env_id, kwargs, projection=False)
+    (docs/design.md §3.7), so there the projected cost is only checked against the rule; the
+    arena's walls there keep random actions slow, so their rises come later."""
+    free = rollout_costs(env_id, kwargs, False, steps=4 * STEPS if "dynamics" in kwargs else STEPS)
     assert free["cost"] > 0
     assert free["cost"] == free["cost_collision"] + free["cost_near_miss"] + free["cost_lyapunov"]
     certified = rollout_costs(env_id, kwargs, projection=True)
