@@ -12,6 +12,8 @@ are produced by ``python -m train.ppo``).
 from __future__ import annotations
 
 import json
+import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -69,6 +71,7 @@ class SB3Agent(Agent):
         self.model, self.vecnormalize, self.spec, self.name = model, vecnormalize, spec, name
         self.env_id = None if spec is None else spec.id
         self.env_kwargs = {} if spec is None else env_kwargs(spec)
+        self.note = ""  # how the model was found, where not a folder's model.zip
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         """Observations ``(B, obs_dim)`` as the policy saw them in training."""
@@ -105,6 +108,11 @@ class SB3Agent(Agent):
             problems.append(
                 f"actions of shape {actions.shape} instead of {self.model.action_space.shape}"
             )
+        if problems and self.spec is None:
+            raise ValueError(
+                f"agent {self.name!r} (a plain SB3 model, no env recorded) does not fit "
+                f"{getattr(env.spec, 'id', 'this env')}: {'; '.join(problems)}"
+            )
         if problems:
             raise ValueError(
                 f"agent {self.name!r} was trained on {self.env_id} with {self.env_kwargs}; "
@@ -121,40 +129,119 @@ def algorithm(name: str):
     return getattr(stable_baselines3, name.upper())
 
 
+@dataclass(frozen=True)
+class SavedModel:
+    """Where a saved agent's files are: the model, its VecNormalize statistics (or ``None``)
+    and its run record ``agent.json`` (or ``None``: a plain SB3 model); ``note`` says what was
+    chosen when it was not the folder's ``model.zip`` (else ``""``)."""
+
+    model: Path
+    vecnormalize: Path | None
+    record: Path | None
+    note: str = ""
+
+
+def latest_checkpoint(folder: Path) -> tuple[Path | None, Path | None]:
+    """The newest ``rl_model_<steps>_steps.zip`` in ``folder`` (``CheckpointCallback``'s
+    names) and its VecNormalize file (or ``None``); ``(None, None)`` if there is none."""
+    found = []
+    for path in Path(folder).glob("rl_model_*_steps.zip"):
+        match = re.fullmatch(r"rl_model_(\d+)_steps\.zip", path.name)
+        if match:
+            found.append((int(match.group(1)), path))
+    if not found:
+        return None, None
+    steps, best = max(found)
+    norm = best.parent / f"rl_model_vecnormalize_{steps}_steps.pkl"
+    return best, norm if norm.exists() else None
+
+
+def saved_model(path) -> SavedModel:
+    """The files of the agent at ``path``: a run folder (its ``model.zip``; without one, its
+    latest checkpoint under ``checkpoints/``, as an interrupted or unfinished run leaves it),
+    or a ``.zip`` (a checkpoint of a run folder, a run's ``model.zip`` or any plain SB3
+    model, with a ``vecnormalize.pkl`` beside it if there is one)."""
+    path = Path(path)
+    if path.suffix == ".zip":
+        if not path.exists():
+            raise FileNotFoundError(f"no model at {path}")
+        match = re.fullmatch(r"rl_model_(\d+)_steps\.zip", path.name)
+        if match and path.parent.name == "checkpoints":
+            norm = path.parent / f"rl_model_vecnormalize_{match.group(1)}_steps.pkl"
+            return SavedModel(path, norm if norm.exists() else None, _file(path.parent.parent))
+        norm = path.parent / "vecnormalize.pkl"
+        return SavedModel(path, norm if norm.exists() else None, _file(path.parent))
+    if (path / "model.zip").exists():
+        norm = path / "vecnormalize.pkl"
+        return SavedModel(path / "model.zip", norm if norm.exists() else None, _file(path))
+    ckpt, norm = latest_checkpoint(path / "checkpoints")
+    if ckpt is None:
+        raise FileNotFoundError(f"no model at {path / 'model.zip'} and no checkpoint in {path}")
+    note = f"{path} has no model.zip: using its latest checkpoint, {ckpt.name}"
+    return SavedModel(ckpt, norm, _file(path), note)
+
+
+def _file(folder: Path) -> Path | None:
+    """``folder/agent.json`` if it exists."""
+    record = folder / "agent.json"
+    return record if record.exists() else None
+
+
 def load_agent(path, name: str | None = None, venv=None) -> SB3Agent:
-    """Load a saved agent folder (or a ``model.zip`` inside one).  Runs pickled code.
+    """Load a saved agent (a run folder or a model ``.zip``; ``saved_model``).  Runs pickled
+    code.
 
     The algorithm and the environment come from ``agent.json``; the observation statistics
     load through ``VecNormalize.load``, frozen (``training=False``, ``norm_reward=False``),
     onto ``venv``: the SB3 ``VecEnv`` the policy was trained on (default: a one-instance
-    vector env made from the recorded spec, behind ``SB3VecEnv``).
+    vector env made from the recorded spec, behind ``SB3VecEnv``).  A model without
+    ``agent.json`` is a plain SB3 PPO model: it records no env, so only its observation and
+    action spaces are checked against the env it runs in (``SB3Agent.check_env``).
     """
     from stable_baselines3.common.vec_env import VecNormalize
 
     from rmp_gym.wrappers.sb3 import SB3VecEnv
 
+    files = saved_model(path)
     path = Path(path)
-    folder = path.parent if path.suffix == ".zip" else path
-    model_file = path if path.suffix == ".zip" else folder / "model.zip"
-    if not model_file.exists():
-        raise FileNotFoundError(f"no model at {model_file}")
-    record_file = folder / "agent.json"
-    record = json.loads(record_file.read_text()) if record_file.exists() else {}
+    label = name or (path.parent.name if path.suffix == ".zip" else path.name)
+    if files.record is None:
+        return plain_sb3_agent(files, label)
+    record = json.loads(files.record.read_text())
     missing = [k for k in ("algo", "env_spec") if k not in record]
     if missing:
         raise ValueError(
-            f"{record_file} does not record {' and '.join(missing)}: an agent folder needs "
+            f"{files.record} does not record {' and '.join(missing)}: an agent folder needs "
             "agent.json with the algorithm and the env spec (as python -m train.ppo writes it)"
         )
     spec = EnvSpec.from_json(json.dumps(record["env_spec"]))
-    model = algorithm(record["algo"]).load(model_file, device="cpu")
+    model = algorithm(record["algo"]).load(files.model, device="cpu")
     vecnormalize = None
-    norm_file = folder / "vecnormalize.pkl"
-    if norm_file.exists():
+    if files.vecnormalize is not None:
         if venv is None:
             venv = SB3VecEnv(
                 gym.make_vec(spec, num_envs=1, vectorization_mode="vector_entry_point")
             )
-        vecnormalize = VecNormalize.load(str(norm_file), venv)
+        vecnormalize = VecNormalize.load(str(files.vecnormalize), venv)
         vecnormalize.training, vecnormalize.norm_reward = False, False
-    return SB3Agent(model, vecnormalize, spec, name=name or folder.name)
+    agent = SB3Agent(model, vecnormalize, spec, name=label)
+    agent.note = files.note
+    return agent
+
+
+def plain_sb3_agent(files: SavedModel, name: str) -> SB3Agent:
+    """A plain SB3 PPO model (no ``agent.json``), with the VecNormalize statistics beside it
+    if any (unpickled without an env: only its observation statistics are used)."""
+    import pickle
+
+    from stable_baselines3 import PPO
+
+    model = PPO.load(files.model, device="cpu")
+    vecnormalize = None
+    if files.vecnormalize is not None:
+        with open(files.vecnormalize, "rb") as fh:
+            vecnormalize = pickle.load(fh)
+        vecnormalize.training, vecnormalize.norm_reward = False, False
+    agent = SB3Agent(model, vecnormalize, None, name=name)
+    agent.note = f"{files.model} has no agent.json: a plain SB3 PPO model, its spaces checked"
+    return agent

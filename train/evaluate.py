@@ -17,8 +17,12 @@ through the Robotarium's own unicycle barrier certificate; needs ``--dynamics ro
 ``rmp_gym.robotarium.barrier``) and ``ppo-unfiltered`` (the potential base unprojected, with no
 damping at all: an ablation), ``qp-clf`` and ``qp-clf-slack`` (every leaf's CLF constraint on
 the root acceleration, hard or relaxed; ``rmp_gym.qp_clf``; ``--qp-solver`` picks the QP
-backend of these and of the filter), or a path to a saved agent folder.  Loading a saved
-agent runs pickled code: load only agents you trust.
+backend of these and of the filter), or a path to a saved agent: a run folder (its latest
+checkpoint if it has no ``model.zip``), a checkpoint or any plain SB3 PPO ``.zip`` (its spaces
+checked against the env).  Loading a saved agent runs pickled code: load only agents you
+trust.  Every controller is checked against the env before any runs (an agent trained on
+another env or team size is refused, with the reason); a controller that fails while it runs
+is recorded with its error, and the JSON is rewritten as each controller finishes.
 Every controller meets the same starts: one episode per environment of a vector env of
 ``episodes`` environments reset with ``seed``.  ``--dynamics robotarium`` runs every
 controller under the Robotarium profile and adds the testbed's acceptance counts and the
@@ -109,8 +113,22 @@ def resolve_controller(name: str, env_id: str, seed: int):
     if name in TRAINED:
         agent = load_any(pretrained_path(env_id, TRAINED[name]), name)
     else:
-        agent = load_any(name, name)
+        agent = load_saved(name)
     return agent, dict(agent.env_kwargs), None
+
+
+def load_saved(path: str):
+    """A saved agent named by its path: a run folder (its ``model.zip``, or its latest
+    checkpoint if it has none), a checkpoint or any plain SB3 PPO ``.zip``; says which model
+    it took when that is not the folder's ``model.zip``."""
+    if not Path(path).exists():
+        raise ValueError(
+            f"unknown controller {path!r}: neither one of {', '.join(CONTROLLERS)} nor a path"
+        )
+    agent = load_any(path, path)
+    if getattr(agent, "note", ""):
+        print(f"  {agent.note}", flush=True)
+    return agent
 
 
 def load_any(path, name: str):
@@ -212,18 +230,16 @@ def main(argv=None):
     extra = {} if args.num_robots is None else {"num_robots": args.num_robots}
     if args.dynamics is not None:
         extra["dynamics"] = args.dynamics
-    rows = []
-    for name in [c.strip() for c in args.controllers.split(",") if c.strip()]:
-        row = evaluate_controller(name, args.env, args.episodes, args.seed, extra, args.qp_solver)
-        print(
-            f"{name:>15}: success {row['success_rate']:.2f}  collisions "
-            f"{row['collision_rate']:.2f}  V violations {row['lyapunov_violations']}",
-            flush=True,
-        )
-        rows.append(row)
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps({"results": rows}, indent=2))
+    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    problems = preflight(names, args.env, args.seed, extra)
+    if problems:
+        ap.exit(2, "refused before running anything:\n" + "\n".join(problems) + "\n")
+    rows = evaluate_each(names, args, extra)
+    failed = [r for r in rows if "error" in r]
+    rows = [r for r in rows if "error" not in r]
     table = markdown_table(rows)
+    if failed:
+        table += "\nFailed: " + "; ".join(f"{r['controller']} ({r['error']})" for r in failed)
     if args.dynamics == "robotarium":
         table += "\n" + markdown_table(rows, ROBOTARIUM_COLUMNS)
     if args.md:
@@ -231,6 +247,55 @@ def main(argv=None):
             f"# {args.env}: {args.episodes} episodes, seed {args.seed}\n\n" + table
         )
     print(table)
+    if failed:
+        raise SystemExit(f"{len(failed)} of {len(names)} controllers failed; see {args.json}")
+    return rows
+
+
+def preflight(names: list[str], env_id: str, seed: int, extra: dict) -> list[str]:
+    """Why any of the controllers ``names`` cannot run in ``env_id`` with ``extra`` keywords
+    (an unknown name, a missing agent, an agent trained on another env or team size): one
+    line each, none if all can.  Makes one single-instance env per controller; runs nothing."""
+    problems = []
+    for name in names:
+        try:
+            agent, kwargs, _ = resolve_controller(name, env_id, seed)
+            env = gym.make_vec(
+                env_id,
+                num_envs=1,
+                vectorization_mode="vector_entry_point",
+                **{**kwargs, **extra},
+            )
+            try:
+                agent.check_env(env)
+            finally:
+                env.close()
+        except (ValueError, FileNotFoundError, TypeError) as err:
+            problems.append(f"  {name}: {err}")
+    return problems
+
+
+def evaluate_each(names: list[str], args, extra: dict) -> list[dict]:
+    """Evaluate the controllers one by one; after each, (re)write ``args.json`` with every
+    row so far.  A controller that raises is recorded as ``{"controller", "env", "error"}``
+    and the others still run; returns every row, the failed ones included."""
+    rows = []
+    for name in names:
+        try:
+            row = evaluate_controller(
+                name, args.env, args.episodes, args.seed, extra, args.qp_solver
+            )
+            print(
+                f"{name:>15}: success {row['success_rate']:.2f}  collisions "
+                f"{row['collision_rate']:.2f}  V violations {row['lyapunov_violations']}",
+                flush=True,
+            )
+        except Exception as err:  # recorded, so that the other controllers' results stay
+            row = {"controller": name, "env": args.env, "error": f"{type(err).__name__}: {err}"}
+            print(f"{name:>15}: failed: {row['error']}", flush=True)
+        rows.append(row)
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"results": rows}, indent=2))
     return rows
 
 

@@ -20,6 +20,8 @@ the command); the agent then runs at any team size (``python -m train.evaluate
 ``lagrangian`` also prices every slot's reward with the team's safe-RL cost (PPO-Lagrangian,
 the config's ``[lagrangian]``).  Checkpoints are kept every ``[checkpoint] freq`` robot-steps,
 so that a baseline whose parameters become NaN keeps its last one (``train.study``).
+``--timesteps N`` sets the robot-steps of the run; Ctrl-C stops it and saves it as a finished
+run (``train.ppo``).
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from train.ppo import (
     load_config,
     new_normalization,
     new_ppo,
+    save_run,
+    stopped_quietly,
     variant_kwargs,
 )
 
@@ -62,12 +66,20 @@ def make_env(cfg: dict, seed: int):
 
 
 def train(
-    cfg: dict, seed: int, out, config_path: str | None = None, variant: str = "projected"
+    cfg: dict,
+    seed: int,
+    out,
+    config_path: str | None = None,
+    variant: str = "projected",
+    progress: bool = True,
 ) -> Path:
-    """Train ``variant`` (``train.ppo.VARIANTS``) as ``cfg`` says; returns the run folder."""
+    """Train ``variant`` (``train.ppo.VARIANTS``) as ``cfg`` says; returns the run folder.
+    ``progress``: show the run's progress (``train.progress``).  Ctrl-C stops the run and
+    saves it as a finished one (``train.ppo.save_run``)."""
     import torch
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
+    from train.progress import RunProgress, interruptible
     from train.safety import TrainingSafety
 
     out = Path(out)
@@ -101,18 +113,23 @@ def train(
         save_vecnormalize=True,
     )
     start = time.time()
-    model.learn(
-        int(cfg["total_timesteps"]),
-        callback=CallbackList([checkpoints, TrainingSafety(out)]),
-        tb_log_name="ppo",
-    )
-    wall = time.time() - start
-    model.save(out / "model.zip")
-    venv.save(str(out / "vecnormalize.pkl"))
+    total = int(cfg["total_timesteps"])
+    callbacks = [checkpoints, TrainingSafety(out)]
+    if progress:
+        callbacks.append(RunProgress(total, unit="robot-steps"))
+    interrupted = False
+    with interruptible():
+        try:
+            model.learn(total, callback=CallbackList(callbacks), tb_log_name="ppo")
+        except KeyboardInterrupt:
+            interrupted = True
+        wall = time.time() - start
+        save_run(model, venv, out, interrupted)
     record.update(
         timesteps=int(model.num_timesteps),
         wall_clock_s=round(wall, 1),
         steps_per_s=round(model.num_timesteps / max(wall, 1e-9), 1),
+        interrupted=interrupted,
     )
     (out / "agent.json").write_text(json.dumps(record, indent=2))
     print(f"saved {out}/model.zip after {model.num_timesteps} robot-steps ({wall:.0f} s)")
@@ -124,13 +141,22 @@ def main(argv=None):
     ap.add_argument("--config", required=True)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True)
-    ap.add_argument("--timesteps", type=int, default=None, help="override total_timesteps")
+    ap.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help="robot-steps of the whole run (default: the config's total_timesteps)",
+    )
     ap.add_argument("--variant", default="projected", choices=sorted(VARIANTS))
+    ap.add_argument("--no-progress", action="store_true", help="hide the progress display")
     args = ap.parse_args(argv)
+    if args.timesteps is not None and args.timesteps < 1:
+        ap.error("--timesteps must be at least 1")
     cfg = load_config(args.config)
-    if args.timesteps:
+    if args.timesteps is not None:
         cfg["total_timesteps"] = args.timesteps
-    train(cfg, args.seed, args.out, args.config, args.variant)
+    with stopped_quietly():
+        train(cfg, args.seed, args.out, args.config, args.variant, not args.no_progress)
 
 
 if __name__ == "__main__":

@@ -8,8 +8,12 @@ time limit of the environment the saved agent is evaluated in.  The run trains o
 vector environment through the SB3 adapter, normalizes observations and rewards
 (``VecNormalize``), evaluates the deterministic policy every ``eval.freq`` steps with the
 safety metrics (success, collisions, V violations) through ``EvalCallback``, checkpoints every
-``checkpoint.freq`` steps, logs to TensorBoard (``OUT/tb``) and shows a progress bar.  Run the
-same command again after an interruption and it resumes from the last checkpoint.
+``checkpoint.freq`` steps, logs to TensorBoard (``OUT/tb``) and shows the run's progress
+(``train.progress``).
+``--timesteps N`` sets the steps of the whole run (a short one: ``--timesteps 4096``).
+Ctrl-C stops the run cleanly: it saves ``model.zip`` and ``vecnormalize.pkl`` as a finished
+run does (and as its latest checkpoint).  Run the same command again after an interruption
+and it resumes from the last checkpoint.
 ``--no-projection`` trains the unfiltered baseline (the nominal enters the tree unprojected).
 
 OUT receives ``model.zip``, ``vecnormalize.pkl`` and ``agent.json`` (the algorithm, the env
@@ -19,13 +23,15 @@ spec, seed, config): the folder loads with ``agents.load_agent``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-import re
 import time
 import tomllib
 from pathlib import Path
 
 import numpy as np
+
+from agents.sb3 import latest_checkpoint
 
 #: The evaluation env's seed is the training seed plus this, so that the two never share starts.
 EVAL_SEED_OFFSET = 10_000
@@ -75,19 +81,6 @@ def make_vec(env_id: str, num_envs: int, env_kwargs: dict, seed: int, max_episod
     )
     monitor = SafetyMonitor(SB3VecEnv(venv, seed=seed), venv.unwrapped.core.cost_margin)
     return VecMonitor(monitor, info_keywords=("is_success", "cost", "safety_cost"))
-
-
-def latest_checkpoint(folder: Path):
-    """The newest ``rl_model_<steps>_steps.zip`` in ``folder`` and its VecNormalize file."""
-    best, best_steps = None, -1
-    for path in folder.glob("rl_model_*_steps.zip"):
-        steps = int(re.search(r"_(\d+)_steps", path.name).group(1))
-        if steps > best_steps:
-            best, best_steps = path, steps
-    if best is None:
-        return None, None
-    norm = folder / f"rl_model_vecnormalize_{best_steps}_steps.pkl"
-    return best, norm if norm.exists() else None
 
 
 def env_spec(env_id: str, env_kwargs: dict) -> dict:
@@ -273,6 +266,8 @@ def train(
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from train.progress import RunProgress, interruptible
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     env_id = env_id or cfg["env"]
@@ -308,28 +303,47 @@ def train(
     }
     (out / "agent.json").write_text(json.dumps(record, indent=2))
     start = time.time()
-    if remaining > 0:
-        callbacks = build_callbacks(
-            cfg, env_id, env_kwargs, seed, out, n_envs, VARIANTS[variant][1]
-        )
-        model.learn(
-            remaining,
-            callback=callbacks,
-            reset_num_timesteps=ckpt is None,
-            progress_bar=progress_bar,
-            tb_log_name="ppo",
-        )
-    wall = time.time() - start
-    model.save(out / "model.zip")
-    venv.save(str(out / "vecnormalize.pkl"))
+    interrupted = False
+    with interruptible():
+        if remaining > 0:
+            callbacks = build_callbacks(
+                cfg, env_id, env_kwargs, seed, out, n_envs, VARIANTS[variant][1]
+            )
+            if progress_bar:
+                callbacks.callbacks.append(RunProgress(total))
+            try:
+                model.learn(
+                    remaining,
+                    callback=callbacks,
+                    reset_num_timesteps=ckpt is None,
+                    tb_log_name="ppo",
+                )
+            except KeyboardInterrupt:
+                interrupted = True
+        wall = time.time() - start
+        save_run(model, venv, out, interrupted)
     record.update(
         wall_clock_s=round(wall, 1),
         timesteps=int(model.num_timesteps),
-        steps_per_s=round(max(remaining, 0) / max(wall, 1e-9), 1),
+        steps_per_s=round(max(model.num_timesteps - (total - remaining), 0) / max(wall, 1e-9), 1),
+        interrupted=interrupted,
     )
     (out / "agent.json").write_text(json.dumps(record, indent=2))
     print(f"saved {out}/model.zip after {model.num_timesteps} steps ({wall:.0f} s)", flush=True)
     return out
+
+
+def save_run(model, venv, out: Path, interrupted: bool = False) -> None:
+    """Write ``model.zip`` and ``vecnormalize.pkl`` into ``out``; an interrupted run also
+    leaves them as its latest checkpoint, so that the same command resumes from there."""
+    model.save(out / "model.zip")
+    venv.save(str(out / "vecnormalize.pkl"))
+    if interrupted:
+        folder = out / "checkpoints"
+        folder.mkdir(exist_ok=True)
+        steps = int(model.num_timesteps)
+        model.save(folder / f"rl_model_{steps}_steps.zip")
+        venv.save(str(folder / f"rl_model_vecnormalize_{steps}_steps.pkl"))
 
 
 def main(argv=None):
@@ -345,18 +359,41 @@ def main(argv=None):
         help="projected (RMPflow-CLF, default), residual (gds base, unprojected), lagrangian "
         "(residual with PPO-Lagrangian) or unfiltered (no damping, unprojected: an ablation)",
     )
-    ap.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    args = ap.parse_args(argv)
-    np.set_printoptions(precision=3)
-    train(
-        load_config(args.config),
-        args.seed,
-        args.out,
-        args.env,
-        variant=args.variant,
-        progress_bar=not args.no_progress,
-        config_path=args.config,
+    ap.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help="steps of the whole run (default: the config's total_timesteps)",
     )
+    ap.add_argument("--no-progress", action="store_true", help="hide the progress display")
+    args = ap.parse_args(argv)
+    if args.timesteps is not None and args.timesteps < 1:
+        ap.error("--timesteps must be at least 1")
+    np.set_printoptions(precision=3)
+    cfg = load_config(args.config)
+    if args.timesteps is not None:
+        cfg["total_timesteps"] = args.timesteps
+    with stopped_quietly():
+        train(
+            cfg,
+            args.seed,
+            args.out,
+            args.env,
+            variant=args.variant,
+            progress_bar=not args.no_progress,
+            config_path=args.config,
+        )
+
+
+@contextlib.contextmanager
+def stopped_quietly():
+    """A Ctrl-C before training starts (while the envs are made and compiled) ends the
+    command with one line and exit status 130, not a traceback."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        print("\ninterrupted (Ctrl-C) before training started: nothing saved", flush=True)
+        raise SystemExit(130) from None
 
 
 if __name__ == "__main__":
