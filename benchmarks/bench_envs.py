@@ -306,8 +306,8 @@ batched step. With the single 10-robot env itself compiled, the sync column abov
 4 500 env-steps/s, so a ratio of 50× would need the whole batched step at about 4.4 µs per
 instance (1 / (50 × 4 500) s), less than that substep's own cost per instance
 (`rk4_substep`'s time per call divided by B in the profile below), which the exact solve
-does not allow on one core. Profile a configuration with
-`python -m cProfile -s tottime benchmarks/bench_envs.py --quick`.
+does not allow on one core. Profile a configuration by running
+`benchmarks/bench_envs.py --quick` under Python's `cProfile` (sorted by `tottime`).
 """
 
 TRAIN = """

@@ -83,7 +83,9 @@ def main(argv=None):
         "",
         "Regenerate:",
         "",
-        f"```bash\npython -m train.generalization --doc {args.doc} --sizes {args.sizes} "
+        "```bash\n# not run by the docs test: 30 episodes at four team sizes for every "
+        "controller (tens of minutes)\n"
+        f".venv/bin/python -m train.generalization --doc {args.doc} --sizes {args.sizes} "
         f"--episodes {args.episodes} --seed {args.seed}\n```",
         "",
         f"The shipped `decentralized` agent (one PPO policy shared by every robot, trained on "

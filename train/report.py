@@ -267,7 +267,8 @@ def write_results(out: Path, doc: Path, envs: list[str], variants: list[str], ar
     figures = doc.parent / "figures" / "results"
     figures.mkdir(parents=True, exist_ok=True)
     command = (
-        f"python -m train.study --out {out} --doc {doc} --seeds {args.seeds} "
+        "# not run by the docs test: it trains and evaluates every run of the study (hours)\n"
+        f".venv/bin/python -m train.study --out {out} --doc {doc} --seeds {args.seeds} "
         f"--eval-seed {args.eval_seed}"
     )
     if args.episodes:
