@@ -1,11 +1,15 @@
 """The main job: what RMPflow-CLF buys, in a few minutes on two CPU cores.
 
     python -m train.demo --out demo_out        (or the console script ``rmp-gym-demo``)
+    python -m train.demo --out demo_out --full (the paper's experiments, 20 episodes)
 
-1. reproduces the paper's three experiments (quick versions) as figures and metrics;
+1. compiles the numba kernels up front (the first run only; later runs load them from
+   numba's cache), saying so, so that what follows is timed honestly;
 2. evaluates the shipped PPO agents against the paper's controllers and the unsafe
-   baselines on the same seeded starts, and prints the safety table;
-3. writes an animated GIF of a learned agent, with its certificate V(t) on screen.
+   baselines on the same seeded starts (``QUICK_EPISODES`` each, 20 with ``--full``),
+   printing each controller's line as it finishes with the elapsed time, and the table;
+3. writes an animated GIF of a learned agent, with its certificate V(t) on screen;
+4. with ``--full`` first, reproduces the paper's three experiments (quick versions).
 Everything goes into the output folder, which it names at the end.
 """
 
@@ -20,16 +24,35 @@ import numpy as np
 
 from rmp_gym.registry import ENVS
 
+#: episodes per controller of the default (quick) demo, and of ``--full``
+QUICK_EPISODES, FULL_EPISODES = 5, 20
+
+
+def compile_kernels() -> float:
+    """Make every env and step it once, so that numba compiles (or loads from its cache)
+    every kernel before anything is timed; returns the seconds it took."""
+    import gymnasium as gym
+
+    start = time.time()
+    for env_id in ENVS:
+        env = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point")
+        env.reset(seed=0)
+        env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+        env.close()
+    return time.time() - start
+
 
 def evaluate_all(out: Path, episodes: int, seed: int) -> list[dict]:
-    """The safety table for every environment; writes ``results.json`` and ``results.md``."""
+    """The safety table for every environment; writes ``results.json`` and ``results.md``,
+    printing each controller's line (with the elapsed time) as it finishes."""
     from train.evaluate import evaluate_controller, markdown_table
 
-    rows, md = [], []
-    for env_id, record in ENVS.items():
-        controllers = record.demo
+    runs = [(env_id, name) for env_id, record in ENVS.items() for name in record.demo]
+    rows, md, start = [], [], time.time()
+    for env_id in ENVS:
         env_rows = []
-        for name in controllers:
+        for name in ENVS[env_id].demo:
+            done = runs.index((env_id, name)) + 1
             try:
                 row = evaluate_controller(name, env_id, episodes, seed)
             except FileNotFoundError as err:
@@ -37,7 +60,8 @@ def evaluate_all(out: Path, episodes: int, seed: int) -> list[dict]:
                 continue
             env_rows.append(row)
             print(
-                f"  {env_id.split('/')[1]:>26} {name:>15}: success {row['success_rate']:.2f}"
+                f"  [{done:>2}/{len(runs)} {time.time() - start:4.0f} s]"
+                f" {env_id.split('/')[1]:>26} {name:>15}: success {row['success_rate']:.2f}"
                 f"  collisions {row['collision_rate']:.2f}"
                 f"  V violations {row['lyapunov_violations']}",
                 flush=True,
@@ -85,25 +109,46 @@ def record_gif(
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="demo_out", help="output folder (created)")
-    ap.add_argument("--episodes", type=int, default=20, help="episodes per controller")
+    ap.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help=f"episodes per controller (default {QUICK_EPISODES}; {FULL_EPISODES} with --full)",
+    )
     ap.add_argument("--seed", type=int, default=2024)
-    ap.add_argument("--skip-experiments", action="store_true")
+    ap.add_argument(
+        "--full", action="store_true", help="also the paper's experiments; 20 episodes each"
+    )
+    ap.add_argument("--skip-experiments", action="store_true", help="with --full: not them")
     args = ap.parse_args(argv)
+    episodes = args.episodes or (FULL_EPISODES if args.full else QUICK_EPISODES)
+    if episodes < 1:
+        ap.error("--episodes must be at least 1")
+    experiments = args.full and not args.skip_experiments
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
+    steps = 4 if experiments else 3
+    print(f"1/{steps} compiling the kernels (the first run only; later runs load them) ...")
     import rmp_gym  # noqa: F401
 
-    if not args.skip_experiments:
+    print(f"    done in {compile_kernels():.0f} s", flush=True)
+    step = 2
+    if experiments:
         from rmp_gym.experiments import run_all
 
-        print("1/3 the paper's experiments (quick versions)", flush=True)
+        print(f"{step}/{steps} the paper's experiments (quick versions)", flush=True)
         run_all(out / "experiments", quick=True)
-    print("2/3 shipped agents against the paper's controllers and the unsafe baselines", flush=True)
+        step += 1
+    print(
+        f"{step}/{steps} shipped agents against the paper's controllers and the unsafe "
+        f"baselines, {episodes} episodes each",
+        flush=True,
+    )
     np.set_printoptions(precision=3)
-    evaluate_all(out, args.episodes, args.seed)
-    print("3/3 an animated GIF of the learned 2D agent", flush=True)
-    record_gif(out / "learned_agent.gif")
+    evaluate_all(out, episodes, args.seed)
+    print(f"{step + 1}/{steps} an animated GIF of the learned 2D agent", flush=True)
+    record_gif(out / "learned_agent.gif", every=4 if args.full else 8)
     print((out / "results.md").read_text())
     print(f"done in {time.time() - start:.0f} s; everything is in {out.resolve()}")
 
