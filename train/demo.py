@@ -5,8 +5,10 @@
 
 1. compiles the numba kernels up front (the first run only; later runs load them from
    numba's cache), saying so, so that what follows is timed honestly;
-2. evaluates the shipped PPO agents against the paper's controllers and the unsafe
-   baselines on the same seeded starts (``QUICK_EPISODES`` each, 20 with ``--full``),
+2. evaluates the shipped PPO agents against the paper's controllers and an unsafe
+   baseline on the same seeded starts (``QUICK``: ``QUICK_EPISODES`` episodes each; with
+   ``--full`` every controller of the registry's ``demo`` lists, the QP-CLF controllers and
+   all the unsafe baselines included, 20 episodes each),
    printing each controller's line as it finishes with the elapsed time, and the table;
 3. writes an animated GIF of a learned agent, with its certificate V(t) on screen;
 4. with ``--full`` first, reproduces the paper's three experiments (quick versions).
@@ -26,6 +28,17 @@ from rmp_gym.registry import ENVS
 
 #: episodes per controller of the default (quick) demo, and of ``--full``
 QUICK_EPISODES, FULL_EPISODES = 5, 20
+#: the quick demo's controllers per env (``--full``: every one of the registry's ``demo``):
+#: the shipped agent, RMPflow-GDS or the heuristic, a paper nominal, and in 2D random actions
+#: and the unsafe residual baseline (its V rises are the point); the slow ones (the QP
+#: layers, the diverging ablations) are left to ``--full``
+QUICK = {
+    "rmp_gym/GoalReaching2D-v0": ("pretrained", "gds", "potential", "random", "ppo-residual"),
+    "rmp_gym/MultiRobotGoalReaching-v0": ("pretrained", "gds", "spiral"),
+    "rmp_gym/MultiRobotCrowd-v0": ("pretrained", "path-steer", "spiral"),
+    "rmp_gym/FormationPreservation-v0": ("pretrained", "gds", "spiral"),
+    "rmp_gym/ClutteredGoalReaching2D-v0": ("pretrained", "path-steer", "potential"),
+}
 
 
 def compile_kernels() -> float:
@@ -42,16 +55,18 @@ def compile_kernels() -> float:
     return time.time() - start
 
 
-def evaluate_all(out: Path, episodes: int, seed: int) -> list[dict]:
-    """The safety table for every environment; writes ``results.json`` and ``results.md``,
-    printing each controller's line (with the elapsed time) as it finishes."""
+def evaluate_all(out: Path, episodes: int, seed: int, full: bool = True) -> list[dict]:
+    """The safety table for every environment (``full``: every controller of the registry's
+    ``demo``, else ``QUICK``'s); writes ``results.json`` and ``results.md``, printing each
+    controller's line (with the elapsed time) as it finishes."""
     from train.evaluate import evaluate_controller, markdown_table
 
-    runs = [(env_id, name) for env_id, record in ENVS.items() for name in record.demo]
+    chosen = {env_id: r.demo if full else QUICK.get(env_id, r.demo) for env_id, r in ENVS.items()}
+    runs = [(env_id, name) for env_id, names in chosen.items() for name in names]
     rows, md, start = [], [], time.time()
-    for env_id in ENVS:
+    for env_id, names in chosen.items():
         env_rows = []
-        for name in ENVS[env_id].demo:
+        for name in names:
             done = runs.index((env_id, name)) + 1
             try:
                 row = evaluate_controller(name, env_id, episodes, seed)
@@ -131,7 +146,9 @@ def main(argv=None):
     steps = 4 if experiments else 3
     print(f"1/{steps} compiling the kernels (the first run only; later runs load them) ...")
     import rmp_gym  # noqa: F401
+    from train.evaluate import one_torch_thread
 
+    one_torch_thread()
     print(f"    done in {compile_kernels():.0f} s", flush=True)
     step = 2
     if experiments:
@@ -146,7 +163,7 @@ def main(argv=None):
         flush=True,
     )
     np.set_printoptions(precision=3)
-    evaluate_all(out, episodes, args.seed)
+    evaluate_all(out, episodes, args.seed, full=args.full)
     print(f"{step + 1}/{steps} an animated GIF of the learned 2D agent", flush=True)
     record_gif(out / "learned_agent.gif", every=4 if args.full else 8)
     print((out / "results.md").read_text())

@@ -231,6 +231,7 @@ def main(argv=None):
     if args.dynamics is not None:
         extra["dynamics"] = args.dynamics
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    one_torch_thread()
     problems = preflight(names, args.env, args.seed, extra)
     if problems:
         ap.exit(2, "refused before running anything:\n" + "\n".join(problems) + "\n")
@@ -250,6 +251,17 @@ def main(argv=None):
     if failed:
         raise SystemExit(f"{len(failed)} of {len(names)} controllers failed; see {args.json}")
     return rows
+
+
+def one_torch_thread() -> None:
+    """Run the policies' forward passes on one thread: their batches are a few rows, and
+    torch's thread pool only spins against the simulation (on two busy cores it made a
+    shipped agent's evaluation over ten times slower)."""
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(1)
 
 
 def preflight(names: list[str], env_id: str, seed: int, extra: dict) -> list[str]:
