@@ -34,6 +34,9 @@ RUN_KWARGS = (
     "autoreset_mode",
     "max_episode_steps",
     "render_mode",
+    # the robots' dynamics: the policy acts on the same virtual double integrator and
+    # observations either way (the Robotarium profile executes its commands on unicycles)
+    "dynamics",
 )
 
 

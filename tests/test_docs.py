@@ -137,9 +137,13 @@ def ci_commands() -> set[str]:
 
 def run(argv: list[str], cwd: Path, timeout: float = 900) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(cwd), "MPLBACKEND": "Agg"}
-    return subprocess.run(
-        argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout, check=False
-    )
+    try:
+        return subprocess.run(
+            argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout, check=False
+        )
+    except subprocess.TimeoutExpired as err:
+        out = (err.stdout or b"").decode(errors="replace") if isinstance(err.stdout, bytes) else ""
+        return subprocess.CompletedProcess(argv, -1, out, f"timed out after {timeout:.0f} s")
 
 
 def check_arguments(argv: list[str], cwd: Path) -> str | None:
