@@ -213,3 +213,24 @@ def test_progress_counts_the_whole_run_and_rounds_to_rollouts():
     bar.num_timesteps = 10 + 600
     assert bar.rate(102.0) is None  # not measured long enough yet
     assert bar.rate(106.0) == pytest.approx(100.0)
+
+
+def test_a_shipped_agent_runs_under_the_robotarium_profile_but_not_in_another_env():
+    import gymnasium as gym
+
+    from agents import load_agent, pretrained_path
+
+    env_id = "rmp_gym/FormationPreservation-v0"
+    agent = load_agent(pretrained_path(env_id))
+    agent.check_env(gym.make(env_id, dynamics="robotarium", **agent.env_kwargs))
+    with pytest.raises(ValueError, match="nominal='spiral' instead of 'potential'"):
+        agent.check_env(gym.make(env_id, dynamics="robotarium", nominal="spiral"))
+
+
+def test_the_quick_demo_picks_from_the_registrys_demo_controllers():
+    from rmp_gym.registry import ENVS
+    from train.demo import QUICK
+
+    assert set(QUICK) == set(ENVS)
+    for env_id, names in QUICK.items():
+        assert "pretrained" in names and set(names) <= set(ENVS[env_id].demo)
