@@ -231,6 +231,6 @@ def test_the_quick_demo_picks_from_the_registrys_demo_controllers():
     from rmp_gym.registry import ENVS
     from train.demo import QUICK
 
-    assert set(QUICK) == set(ENVS)
+    assert set(QUICK) == {i for i in ENVS if i.startswith("rmp_gym/")}  # not other tests' ids
     for env_id, names in QUICK.items():
         assert "pretrained" in names and set(names) <= set(ENVS[env_id].demo)
