@@ -9,7 +9,9 @@ How (docs/index.md, "How the docs are tested"):
   each in a fresh process; Python blocks as written, complete with their imports.
 - Shell commands run as ``.venv/bin/python ...`` (the project's interpreter), shrunk by
   ``SHRINK``: ``--episodes N`` becomes ``--episodes 2``, ``train.ppo`` and ``train.marl`` get
-  ``--timesteps`` ``SHORT_TIMESTEPS``, ``train.demo`` gets ``--skip-experiments --episodes 2``.
+  ``--timesteps`` ``SHORT_TIMESTEPS``, ``train.demo`` gets ``--skip-experiments --episodes 2``,
+  ``rmp_gym.robotarium.acceptance`` runs one run per case of one leg and ``SHORT_ITERATIONS``
+  steps.
 - A block line ``# not run by the docs test: <reason>`` marks what follows it in the block
   as too long or impossible here (hours-long studies, the real testbed): its commands only
   have their arguments checked by the program's own parser (``tests/argcheck.py``), a Python
@@ -42,6 +44,8 @@ PYTHON = ".venv/bin/python"
 SHORT_TIMESTEPS = 2048
 #: the episodes of the evaluation commands in the docs test
 SHORT_EPISODES = 2
+#: the runs (each case one) and steps of the Robotarium acceptance command in the docs test
+SHORT_ITERATIONS = 150
 INLINE = re.compile(r"`((?:\.venv/bin/)?python -m [^`\n]+)`")
 
 
@@ -112,6 +116,10 @@ def shrink(argv: tuple[str, ...]) -> list[str]:
         args += ["--timesteps", str(SHORT_TIMESTEPS)]
     if module == "train.demo" and "--skip-experiments" not in args:
         args += ["--skip-experiments", "--episodes", str(SHORT_EPISODES)]
+    if module == "rmp_gym.robotarium.acceptance":
+        args = [w if p != "--runs" else "1" for p, w in zip(["", *args], args)]
+        if "--iterations" not in args:
+            args += ["--legs", "1", "--iterations", str(SHORT_ITERATIONS)]
     return args
 
 
@@ -273,6 +281,11 @@ def test_shrink_shortens_only_what_it_names():
     assert shrink((PYTHON, "-m", "train.ppo", "--out", "r"))[-2:] == ["--timesteps", "2048"]
     assert shrink((PYTHON, "-m", "train.marl", "--timesteps", "9"))[-1] == "9"
     assert shrink((PYTHON, "-m", "train.demo"))[3:] == ["--skip-experiments", "--episodes", "2"]
+    acceptance = (PYTHON, "-m", "rmp_gym.robotarium.acceptance", "--runs", "20", "--json", "a")
+    assert shrink(acceptance)[3:] == ["--runs", "1", "--json", "a", "--legs", "1"] + [
+        "--iterations",
+        str(SHORT_ITERATIONS),
+    ]
 
 
 def test_argcheck_refuses_wrong_arguments_and_runs_nothing(tmp_path):
