@@ -18,6 +18,9 @@ How (docs/index.md, "How the docs are tested"):
   block is only compiled.  A command that ``.ci/run`` runs itself (the install, the test
   suite) is left to CI; any other command must be ``.venv/bin/python``.
 - Commands quoted in prose (```python -m module --arg ...```) have their arguments checked.
+- A page whose blocks need an optional extra says so in a line
+  ``<!-- docs test needs: module, ... -->``; without those modules it is skipped, and the
+  extra's own step of ``.ci/run`` runs it.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ SHORT_TIMESTEPS = 2048
 SHORT_EPISODES = 2
 #: the runs (each case one) and steps of the Robotarium acceptance command in the docs test
 SHORT_ITERATIONS = 150
+NEEDS = re.compile(r"^<!-- docs test needs: ([\w, ]+) -->$", re.M)
 INLINE = re.compile(r"`((?:\.venv/bin/)?python -m [^`\n]+)`")
 
 
@@ -200,8 +204,17 @@ def runnable(doc: Path) -> bool:
     return any(b.lang in RUN for b in blocks(doc))
 
 
+def needs(doc: Path) -> list[str]:
+    """The modules of an optional extra that a page's blocks import, from its line
+    ``<!-- docs test needs: a, b -->`` (none without one)."""
+    found = NEEDS.search(doc.read_text(encoding="utf-8"))
+    return [m.strip() for m in found.group(1).split(",")] if found else []
+
+
 @pytest.mark.parametrize("doc", [d for d in DOCS if runnable(d)], ids=lambda d: d.name)
 def test_every_block_of_the_page_runs_as_written(doc, tmp_path):
+    for module in needs(doc):  # its extra's own CI step runs the page (.ci/run)
+        pytest.importorskip(module)
     cwd, failures = sandbox(tmp_path), []
     for block in blocks(doc):
         if block.lang == "python":
@@ -295,3 +308,9 @@ def test_argcheck_refuses_wrong_arguments_and_runs_nothing(tmp_path):
     assert not (cwd / "never_written").exists()
     why = check_arguments([PYTHON, "-m", "train.evaluate", "--env", "x", "[--qp-solver"], cwd)
     assert why is not None and "unrecognized arguments" in why or "required" in why
+
+
+def test_a_page_names_the_extras_it_needs():
+    """The clients' page needs its extra's modules; the README needs none."""
+    assert needs(ROOT / "docs" / "clients.md") == ["torchrl", "skrl"]
+    assert needs(ROOT / "README.md") == []
