@@ -350,12 +350,12 @@ def main(argv=None):
     problems = preflight(names, args.env, args.seed, extra)
     if problems:
         ap.exit(2, "refused before running anything:\n" + "\n".join(problems) + "\n")
-    rows = evaluate_each(names, args, extra)
-    failed = [r for r in rows if "error" in r]
-    rows = [r for r in rows if "error" not in r]
+    every = evaluate_each(names, args, extra)
+    failed = [r for r in every if "error" in r]
+    rows = [r for r in every if "error" not in r]
     evaluated = {r["controller"] for r in rows}  # a failed controller's pairs are left out
     comparisons = paired_rows(rows, [p for p in pairs if set(p) <= evaluated])
-    write_results(args.json, rows + failed, comparisons)
+    write_results(args.json, every, comparisons)
     table = markdown_table(rows)
     if comparisons:
         table += "\n" + paired_table(comparisons)
