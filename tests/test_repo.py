@@ -75,3 +75,24 @@ def test_readme_env_table_lists_exactly_the_registered_ids():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     table_ids = set(re.findall(r"^\| `(rmp_gym/[\w-]+)` \|", readme, re.M))
     assert table_ids == {i for i in ENVS if i.startswith("rmp_gym/")}
+
+
+def test_the_library_never_imports_the_application():
+    """``rmp_gym/`` imports neither ``agents`` nor ``train`` (docs/design.md §2), at module
+    level or inside a function."""
+    import ast
+
+    found = []
+    for path in sorted((ROOT / "rmp_gym").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            found += [
+                f"{path.relative_to(ROOT)}:{node.lineno} {n}"
+                for n in names
+                if n.split(".")[0] in ("agents", "train")
+            ]
+    assert not found, found

@@ -38,13 +38,19 @@ def test_example_exits_0_on_the_simulator():
     assert "arrivals (s): [" in out.stdout and "arrivals (s): []" not in out.stdout
 
 
-def test_exported_controllers_on_the_simulator():
+def test_exported_controllers_on_the_simulator(tmp_path):
     """The formation (spiral, GDS, and the shipped learned leader where the train extra
     can export it) and the 10-robot swap (spiral, GDS): no run with an error count."""
     cases = ["formation/spiral", "formation/gds", "multi_robot/spiral", "multi_robot/gds"]
-    if importlib.util.find_spec("stable_baselines3") is not None:
-        cases.append("formation/learned")
     argv = ["--runs", "2", "--legs", "1", "--iterations", "900", "--simulator", "rps"]
+    if importlib.util.find_spec("stable_baselines3") is not None:
+        from agents import pretrained_path
+        from agents.export import export
+
+        policy = tmp_path / "formation.npz"
+        export(pretrained_path("rmp_gym/FormationPreservation-v0"), policy)
+        cases.append("formation/learned")
+        argv += ["--policy", str(policy)]
     rows = acceptance(argv + ["--cases", ",".join(cases)])
     assert sorted(r["case"] for r in rows) == sorted(cases)
     for row in rows:

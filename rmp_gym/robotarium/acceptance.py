@@ -1,6 +1,7 @@
 """Acceptance on the simulator, run after run: the profile's controllers as testbed scripts.
 
-    python -m rmp_gym.robotarium.acceptance --runs 20 --json acceptance.json
+    python -m agents.export agents/pretrained/formation formation.npz
+    python -m rmp_gym.robotarium.acceptance --runs 20 --policy formation.npz --json acceptance.json
 
 runs each case (the formation's shuttle with the spiral, GDS and the shipped learned
 leader; the 10-robot swap with the spiral and GDS) ``--runs`` times on the simulator
@@ -9,8 +10,8 @@ of the simulator's random draws (Python's and numpy's global generators for ``rp
 stand-in's own ``seed``), and reports per case: the runs with any error count (the
 testbed's verdict), the counts summed, the arrival times, and the steps where V at the
 executed state rose past the tolerance of docs/design.md §3.5 (a goal swap starts a new
-potential and is not counted).  The learned leader needs the ``train`` extra (its policy is
-exported on the fly) or ``--policy`` with an exported ``.npz``.
+potential and is not counted).  The learned leader's case needs ``--policy``, the leader
+exported to ``.npz`` (``agents.export``: the library never imports the application).
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import random
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -36,19 +36,6 @@ CASES = (
     ("multi_robot/spiral", MULTI_ROBOT_ID, {"nominal": "spiral"}, 2400),
     ("multi_robot/gds", MULTI_ROBOT_ID, {"nominal": "gds"}, 1500),
 )
-
-
-def learned_policy(path=None) -> Path:
-    """An exported formation leader: ``path``, or the shipped agent exported to a temporary
-    file (needs the ``train`` extra)."""
-    if path is not None:
-        return Path(path)
-    from agents import pretrained_path
-    from agents.export import export
-
-    out = Path(tempfile.mkdtemp()) / "formation.npz"
-    export(pretrained_path(FORMATION_ID), out)
-    return out
 
 
 def start_poses(controller) -> np.ndarray:
@@ -171,17 +158,22 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=None, help="most steps (default: CASES)")
     ap.add_argument("--json", default=None, help="write the runs and rows here")
     args = ap.parse_args(argv)
-    module = load_simulator(args.simulator)
     wanted = args.cases.split(",")
     unknown = set(wanted) - {c[0] for c in CASES}
     if unknown:
-        raise SystemExit(f"unknown cases {sorted(unknown)}")
+        ap.error(f"unknown cases {sorted(unknown)}")
+    if "formation/learned" in wanted and args.policy is None:
+        ap.error(
+            "formation/learned needs --policy, an exported leader: "
+            "python -m agents.export agents/pretrained/formation formation.npz"
+        )
+    module = load_simulator(args.simulator)
     rows, record = [], {}
     for name, env_id, kwargs, steps in CASES:
         if name not in wanted:
             continue
         if kwargs == "learned":
-            controller = RobotariumController.load(learned_policy(args.policy))
+            controller = RobotariumController.load(args.policy)
         else:
             controller = RobotariumController.from_config(env_id, kwargs)
         legs = args.legs if controller.task.num_goals == 1 else 1
