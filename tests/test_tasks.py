@@ -5,6 +5,7 @@ import pytest
 
 from rmp_gym.tasks import (
     ControlParams,
+    FormationParams,
     FormationPreservation,
     GoalReaching2D,
     GoalReaching2DParams,
@@ -299,3 +300,12 @@ def test_formation_leader_reaches_goal_and_keeps_pentagon():
 def test_norms_are_numpys_bit_for_bit(shape, axis):
     x = np.random.default_rng(len(shape)).standard_normal(shape) * 1e3
     np.testing.assert_array_equal(norms(x, axis=axis), np.linalg.norm(x, axis=axis))
+
+
+@pytest.mark.parametrize("params_class", [FormationParams, MultiRobotParams])
+def test_bad_walls_or_wall_scale_raise_and_good_walls_are_stored_as_floats(params_class):
+    with pytest.raises(ValueError, match="walls must be a box"):
+        params_class(walls=(1.0, -1.0, -1.0, 1.0))
+    with pytest.raises(ValueError, match="wall_scale must be positive"):
+        params_class(wall_scale=0.0)
+    assert params_class(walls=[-1, 1, -2, 2]).walls == (-1.0, 1.0, -2.0, 2.0)

@@ -327,6 +327,14 @@ class RobotTeamTask(Task):
         return f"start positions overlap (two robots closer than {self.params.safety_distance})"
 
 
+def normalise_walls(params) -> None:
+    """Check the wall fields of a frozen parameter dataclass in its ``__post_init__``:
+    ``walls`` stored as ``check_walls`` returns it, ``wall_scale`` positive."""
+    object.__setattr__(params, "walls", check_walls(params.walls))
+    if not params.wall_scale > 0:
+        raise ValueError(f"wall_scale must be positive, got {params.wall_scale}")
+
+
 def check_walls(walls) -> tuple | None:
     """``walls`` as a float box ``(x_min, x_max, y_min, y_max)`` (m), or ``None``;
     ``ValueError`` unless finite with ``x_min < x_max`` and ``y_min < y_max``."""

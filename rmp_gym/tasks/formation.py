@@ -30,7 +30,7 @@ from .base import (
     ControlParams,
     RobotTeamTask,
     all_pairs,
-    check_walls,
+    normalise_walls,
     norms,
     pairwise_distances,
     rejection_sample,
@@ -68,9 +68,7 @@ class FormationParams:
     wall_scale: float = 0.02
 
     def __post_init__(self):
-        object.__setattr__(self, "walls", check_walls(self.walls))
-        if not self.wall_scale > 0:
-            raise ValueError(f"wall_scale must be positive, got {self.wall_scale}")
+        normalise_walls(self)
 
 
 def regular_polygon(n: int, circumradius: float, center, heading) -> np.ndarray:

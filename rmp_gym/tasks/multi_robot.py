@@ -29,7 +29,7 @@ from .base import (
     ControlParams,
     RobotTeamTask,
     all_pairs,
-    check_walls,
+    normalise_walls,
     norms,
     pairwise_distances,
     rejection_sample,
@@ -107,9 +107,7 @@ class MultiRobotParams:
     wall_scale: float = 0.02
 
     def __post_init__(self):
-        object.__setattr__(self, "walls", check_walls(self.walls))
-        if not self.wall_scale > 0:
-            raise ValueError(f"wall_scale must be positive, got {self.wall_scale}")
+        normalise_walls(self)
         if int(self.num_robots) != self.num_robots or self.num_robots < 2:
             raise ValueError(f"num_robots must be an integer ≥ 2, got {self.num_robots!r}")
         if self.safety_distance <= 0:
