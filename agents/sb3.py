@@ -40,14 +40,16 @@ RUN_KWARGS = (
 )
 
 
-def pretrained_path(env_id: str, variant: str = "projected") -> Path:
-    """Folder of the shipped agent of a training variant (``train.ppo.VARIANTS``) for
-    ``env_id``: the registry record's ``agent``, suffixed ``_<variant>`` except for the
-    projected one."""
+def pretrained_path(env_id: str, variant: str | None = None) -> Path:
+    """Folder of the shipped agent of a training variant (``train.ppo.VARIANTS``, or
+    ``"decentralized"``) for ``env_id``: the registry record's ``agent``, suffixed
+    ``_<variant>`` except for the projected one.  ``variant=None``: the agent that
+    ``pretrained`` names, the record's ``pretrained`` variant (the best the project has)."""
     record = ENVS.get(env_id)
     if record is None or record.agent is None:
         shipped = sorted(i for i, r in ENVS.items() if r.agent is not None)
         raise ValueError(f"no pretrained agent for {env_id!r}; shipped for: {shipped}")
+    variant = record.pretrained if variant is None else variant
     return PRETRAINED / (record.agent + ("" if variant == "projected" else f"_{variant}"))
 
 

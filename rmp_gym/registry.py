@@ -14,6 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+#: the training variants a record's ``pretrained`` may name (agents of the projected env)
+PRETRAINED_VARIANTS = ("projected", "decentralized")
+
 
 @dataclass(frozen=True)
 class EnvRecord:
@@ -25,7 +28,11 @@ class EnvRecord:
     single env and by the vector env itself); kwargs: default keyword arguments, registered
     with the id; config: the PPO training config, a file name in ``train/configs`` (``None``:
     no training); agent: the folder of the shipped agent in ``agents/pretrained`` (its
-    unprojected twin is ``agent + "_unfiltered"``; ``None``: none shipped); demo: the
+    unprojected twin is ``agent + "_unfiltered"``; ``None``: none shipped); pretrained: the
+    training variant whose shipped agent the controller name ``pretrained`` means, the best
+    agent the project has for this env (docs/results.md, "Paired comparisons"): ``"projected"``
+    (the study's projected run, the folder ``agent``) or ``"decentralized"`` (one policy shared by
+    the robots, ``agent + "_decentralized"``); demo: the
     controllers that the demo (``python -m train.demo``) compares on this env; test_kwargs:
     keyword arguments that make the env small for the test suite (e.g. fewer robots);
     eval_episodes: the held-out episodes per controller in the study.
@@ -38,6 +45,7 @@ class EnvRecord:
     kwargs: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
     config: str | None = None
     agent: str | None = None
+    pretrained: str = "projected"
     demo: tuple[str, ...] = ()
     test_kwargs: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
     eval_episodes: int = 50
@@ -51,6 +59,11 @@ class EnvRecord:
         object.__setattr__(self, "kwargs", MappingProxyType(dict(self.kwargs)))
         object.__setattr__(self, "test_kwargs", MappingProxyType(dict(self.test_kwargs)))
         object.__setattr__(self, "demo", tuple(self.demo))
+        if self.pretrained not in PRETRAINED_VARIANTS:
+            raise ValueError(
+                f"{self.id}: pretrained must be one of {PRETRAINED_VARIANTS}, "
+                f"got {self.pretrained!r}"
+            )
 
     @property
     def name(self) -> str:
@@ -132,6 +145,9 @@ for _record in (
         max_episode_steps=2000,  # 100 s at dt = 0.05: enough for RMPflow-GDS to untangle
         config="multi_robot.toml",
         agent="multi_robot",
+        # the decentralized agent is faster than the sinusoidal nominal, the centralized one
+        # slower (docs/results.md, "Paired comparisons")
+        pretrained="decentralized",
         demo=("pretrained", "gds", "spiral", "ppo-unfiltered", "qp-clf-slack"),
         test_kwargs={"num_robots": 3},
     ),

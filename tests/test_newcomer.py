@@ -163,11 +163,11 @@ def test_incompatible_agents_are_refused_before_anything_runs(monkeypatch, tmp_p
     with pytest.raises(SystemExit) as stop:
         ev.main(
             ["--env", "rmp_gym/MultiRobotGoalReaching-v0", "--controllers",
-             "gds,pretrained,nosuch", "--num-robots", "20", "--json", str(out)]
+             "gds,ppo,nosuch", "--num-robots", "20", "--json", str(out)]
         )  # fmt: skip
     assert stop.value.code == 2
     err = capsys.readouterr().err
-    assert "pretrained: agent 'pretrained' was trained on" in err
+    assert "ppo: agent 'ppo' was trained on" in err
     assert "num_robots=20 instead of 10" in err
     assert "unknown controller 'nosuch'" in err and "gds:" not in err
     assert not out.exists()

@@ -50,3 +50,25 @@ def test_every_shipped_baseline_resolves_by_its_controller_name(env_id):
         agent, kwargs, layer = resolve_controller(name, env_id, 0)
         assert kwargs["projection"] is False and agent.env_id == env_id
         assert layer == ("cbf-filter" if name == "cbf-filter" else None)
+
+
+def test_pretrained_names_the_best_shipped_agent_and_ppo_the_study_run():
+    """With 10 robots ``pretrained`` is the decentralized agent (faster than the sinusoidal
+    nominal, where the centralized one is slower: docs/results.md) and ``ppo`` the
+    centralized run; elsewhere both are the study's projected run."""
+    from agents import DecentralizedAgent, SB3Agent
+    from train.evaluate import resolve_controller
+
+    best, _, _ = resolve_controller("pretrained", "rmp_gym/MultiRobotGoalReaching-v0", 0)
+    central, _, _ = resolve_controller("ppo", "rmp_gym/MultiRobotGoalReaching-v0", 0)
+    assert isinstance(best, DecentralizedAgent) and isinstance(central, SB3Agent)
+    assert pretrained_path("rmp_gym/MultiRobotGoalReaching-v0").name.endswith("_decentralized")
+    for env_id in ("rmp_gym/GoalReaching2D-v0", "rmp_gym/FormationPreservation-v0"):
+        assert pretrained_path(env_id) == pretrained_path(env_id, "projected")
+
+
+def test_a_record_names_only_a_known_pretrained_variant():
+    from rmp_gym.registry import EnvRecord
+
+    with pytest.raises(ValueError, match="pretrained must be one of"):
+        EnvRecord(id="x/Y-v0", env="m:C", vector_env="m:V", max_episode_steps=1, pretrained="best")

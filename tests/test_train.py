@@ -83,7 +83,7 @@ def test_an_agent_refuses_an_env_it_was_not_trained_on(trained):
         agent.check_env(gym.make("rmp_gym/FormationPreservation-v0"))
     with pytest.raises(ValueError, match=r"num_robots=4 instead of 10.*observations of shape"):
         ev.evaluate_controller(
-            "pretrained", "rmp_gym/MultiRobotGoalReaching-v0", 2, 0, {"num_robots": 4}
+            "ppo", "rmp_gym/MultiRobotGoalReaching-v0", 2, 0, {"num_robots": 4}
         )
 
 

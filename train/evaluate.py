@@ -4,7 +4,9 @@
         --controllers pretrained,gds,potential,spiral,random,ppo-unfiltered,qp-clf,qp-clf-slack \\
         --episodes 50 --seed 1000 --json results.json --md results.md
 
-Controllers: ``pretrained`` (the shipped PPO agent, projected: RMPflow-CLF), ``gds``,
+Controllers: ``pretrained`` (the best shipped agent, projected: RMPflow-CLF; the registry
+record's ``pretrained`` variant), ``ppo`` (the study's projected PPO run, which is
+``pretrained`` except with 10 robots, where ``pretrained`` is ``decentralized``), ``gds``,
 ``potential``, ``spiral``, ``sinusoidal`` (zero action over that nominal: the paper's
 controllers), ``random`` (uniform actions over the potential nominal, projected),
 ``path-steer`` (a planner heuristic that steers along the way around the obstacles, in the
@@ -55,9 +57,12 @@ from rmp_gym.robotarium.barrier import attach_uni_barrier
 from rmp_gym.stats import paired_comparison
 
 SCRIPTED = ("gds", "potential", "spiral", "sinusoidal", "random")
-#: shipped trained agents: controller name → training variant (``train.ppo.VARIANTS``)
+#: shipped trained agents: controller name → training variant (``train.ppo.VARIANTS``);
+#: ``pretrained`` is the best agent shipped for the env (the registry record's ``pretrained``),
+#: ``ppo`` the study's projected run
 TRAINED = {
-    "pretrained": "projected",
+    "pretrained": None,
+    "ppo": "projected",
     "ppo-residual": "residual",
     "ppo-lagrangian": "lagrangian",
     "ppo-unfiltered": "unfiltered",

@@ -5,7 +5,7 @@
 For each team size N it evaluates, on the same held-out episodes of
 ``rmp_gym/MultiRobotGoalReaching-v0`` with N robots, the shipped ``decentralized`` agent,
 every hand-designed nominal (potential, spiral, sinusoidal) and RMPflow-GDS (``gds``), and at
-N = 10 the centralized shipped agent (``pretrained``, whose observation size fixes
+N = 10 the centralized shipped agent (``ppo``, whose observation size fixes
 N = 10), and writes one table per N with 95 % intervals.
 """
 
@@ -24,7 +24,7 @@ CENTRALIZED_SIZE = 10
 
 def evaluate_size(n: int, episodes: int, seed: int) -> list[dict]:
     """The rows of one team size."""
-    names = ("decentralized", *HAND) + (("pretrained",) if n == CENTRALIZED_SIZE else ())
+    names = ("decentralized", *HAND) + (("ppo",) if n == CENTRALIZED_SIZE else ())
     rows = []
     for name in names:
         row = evaluate_controller(name, ENV_ID, episodes, seed, {"num_robots": n})
@@ -114,7 +114,7 @@ def main(argv=None):
             "difference counting only where the 95 % intervals do not overlap.",
             "",
         ]
-        central = next((r for r in size_rows if r["controller"] == "pretrained"), None)
+        central = next((r for r in size_rows if r["controller"] == "ppo"), None)
         if central is not None:
             lines += [f"Against the centralized agent it {verdict(dec, central)} it.", ""]
     Path(args.doc).write_text("\n".join(lines) + "\n")
