@@ -380,7 +380,7 @@ def test_exported_numpy_policy_equals_the_torch_policy(env_id, tmp_path):
     from agents.export import to_numpy
     from rmp_gym.robotarium import MlpPolicy
 
-    agent = load_agent(pretrained_path(env_id))
+    agent = load_agent(pretrained_path(env_id, "projected"))
     to_numpy(agent).save(tmp_path / "policy.npz")
     policy = MlpPolicy.load(tmp_path / "policy.npz")
     assert policy.env_id == env_id and policy.env_kwargs == agent.env_kwargs
