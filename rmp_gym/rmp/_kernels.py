@@ -543,7 +543,63 @@ def cholesky_solve(L, F):
 
 
 @njit(cache=True, error_model="numpy")
-def tree_stage(x, xd, t, blocks, distances, tol):
+def _rows(a, lo, hi):
+    """Rows ``lo … hi − 1`` of a per-instance edge array ``(B, …)``, or the array itself as
+    a slice where it has one row shared by the batch (or none: no action)."""
+    return a[lo:hi] if a.shape[0] > 1 else a[0 : a.shape[0]]
+
+
+@njit(cache=True, error_model="numpy")
+def _stage(x, xd, t, blocks, distances, tol, lo):
+    """The root acceleration ``a (m, n)`` and the certified rate ``bound (m,)`` of instances
+    ``lo … lo + m − 1`` of the batch, at their ``x, xd (m, n)``, times ``t (1 or m,)`` s (the
+    edges' per-instance arrays are read at those rows; see ``tree_stage``)."""
+    m, n = x.shape
+    hi = lo + m
+    F = np.zeros((m, n))
+    MM = np.zeros((m, n, n))
+    bound = np.zeros(m)
+    for edge in blocks:
+        idx, goal, act, kind, p, flags, d, _, _ = edge
+        K = idx.shape[0] // d
+        vec, M = np.empty((5, m, K, d)), np.empty((m, K, d, d))
+        blk, tot = np.empty((4, m, K)), np.empty((2, m))
+        goal, act = _rows(goal, lo, hi), _rows(act, lo, hi)
+        block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot)
+        bound += tot[1]
+    for edge in distances:
+        pi, pj, geo, centers, normals, offset, scales, dim, kind, p = edge
+        centers, scales = _rows(centers, lo, hi), _rows(scales, lo, hi)
+        out, vdot = np.empty((6, m, pi.shape[0])), np.empty(m)
+        distance_edge(
+            x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p, F, MM, out, vdot
+        )
+        bound += vdot
+    a, ok, failed = resolve(F, MM, tol)
+    if failed:
+        for b in range(m):
+            if not ok[b]:
+                a[b, :] = np.nan
+    return a, bound
+
+
+@njit(cache=True, error_model="numpy")
+def _span(B, s, spans):
+    """The instances ``lo … hi − 1`` of span ``s`` of ``spans`` equal parts of a batch of B."""
+    return s * B // spans, (s + 1) * B // spans
+
+
+@njit(cache=True, error_model="numpy")
+def _stage_span(x, xd, t, blocks, distances, tol, s, spans, a, bound):
+    """``_stage`` of span ``s`` of ``spans`` of the batch, written into ``a, bound``."""
+    lo, hi = _span(x.shape[0], s, spans)
+    a[lo:hi], bound[lo:hi] = _stage(
+        x[lo:hi], xd[lo:hi], _rows(t, lo, hi), blocks, distances, tol, lo
+    )
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def tree_stage(x, xd, t, blocks, distances, tol, spans, first, last, a, bound):
     """The root acceleration ``a (B, n)`` and the certified rate ``bound (B,)`` of a whole
     compiled tree at ``x, xd (B, n)``, time ``t (1 or B,)`` s, as ``RMPTree.evaluate`` with
     ``strict=False`` (NaN where resolve is undefined), for ``n ≤ 64``.
@@ -551,84 +607,87 @@ def tree_stage(x, xd, t, blocks, distances, tol):
     ``blocks``: per block edge ``(idx, goal, act, kind, p, flags, d, table, far)`` (see
     ``block_edge``; ``table, far``: the goal potential's, see ``block_potential``);
     ``distances``: per distance edge ``(pi, pj, geo, centers, normals, offset, scales, dim,
-    kind, p)`` (see ``distance_edge``); ``tol``: resolve's pivot tolerance.
+    kind, p)`` (see ``distance_edge``); ``tol``: resolve's pivot tolerance.  The batch is cut
+    into ``spans`` consecutive equal parts (small enough for the cache) and spans ``first …
+    last − 1`` are evaluated, one after the other, into ``a`` and ``bound`` (the rest of
+    which this call leaves alone: threads share a batch by calling this on disjoint spans,
+    without the GIL).  Each instance's arithmetic is the same whatever the spans: so are the
+    results.
     """
-    B, n = x.shape
-    F = np.zeros((B, n))
-    MM = np.zeros((B, n, n))
-    bound = np.zeros(B)
-    for edge in blocks:
-        idx, goal, act, kind, p, flags, d, _, _ = edge
-        K = idx.shape[0] // d
-        vec, M = np.empty((5, B, K, d)), np.empty((B, K, d, d))
-        blk, tot = np.empty((4, B, K)), np.empty((2, B))
-        block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot)
-        bound += tot[1]
-    for edge in distances:
-        out, vdot = np.empty((6, B, edge[0].shape[0])), np.empty(B)
-        distance_edge(x, xd, *edge, F, MM, out, vdot)
-        bound += vdot
-    a, ok, failed = resolve(F, MM, tol)
-    if failed:
-        for b in range(B):
-            if not ok[b]:
-                a[b, :] = np.nan
-    return a, bound
+    for s in range(first, last):
+        _stage_span(x, xd, t, blocks, distances, tol, s, spans, a, bound)
 
 
 @njit(cache=True, error_model="numpy")
-def tree_potential(x, xd, blocks, distances):
-    """``V (B,)`` of a whole compiled tree at ``x, xd (B, n)`` (edges as ``tree_stage``)."""
-    V = np.zeros(x.shape[0])
+def tree_potential(x, xd, blocks, distances, lo):
+    """``V (m,)`` of instances ``lo … lo + m − 1`` of a whole compiled tree at their ``x, xd
+    (m, n)`` (edges as ``tree_stage``)."""
+    m = x.shape[0]
+    V = np.zeros(m)
     for edge in blocks:
         idx, goal, _, kind, p, _, d, table, far = edge
-        V += block_potential(x, xd, idx, goal, d, kind, p, table, far)
+        V += block_potential(x, xd, idx, _rows(goal, lo, lo + m), d, kind, p, table, far)
     for edge in distances:
-        V += distance_potential(x, xd, *edge)
+        pi, pj, geo, centers, normals, offset, scales, dim, kind, p = edge
+        centers, scales = _rows(centers, lo, lo + m), _rows(scales, lo, lo + m)
+        V += distance_potential(
+            x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p
+        )
     return V
 
 
-# The simulator's kernel lives here, beside the kernels it calls: numba's on-disk cache of a
-# function is invalidated by edits to its own file only, so a kernel in another file would
-# keep running stale copies of these.
 @njit(cache=True, error_model="numpy")
-def rk4_substep(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite):
-    """One RK4 substep of ``h`` s from ``q, qd (B, n)`` at times ``t (B,)``.
-
-    ``k1a (B, n)``, ``b1 (B,)``: the acceleration and rate bound at the start (the first
-    stage); ``blocks, distances, tol``: the tree as ``tree_stage`` takes it; ``hermite (S,
-    4)``: the cubic Hermite weights of the clearance's sample points.
-
-    Returns ``q1, qd1 (B, n)``, ``bound (B,)`` (RK4's ``h/6·(b₁ + 2b₂ + 2b₃ + b₄)``), ``V1
-    (B,)``, ``lost (B,)`` (a stage left the finite numbers: the instance stays put with
-    bound 0) and the sample points ``(S·B, n)`` (row ``s·B + b``: point s of instance b).
-    """
+def _substep_span(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite, s, spans, out):
+    """``rk4_substep`` of span ``s`` of ``spans`` of the batch, written into ``out``."""
+    q1_out, qd1_out, bound_out, V1_out, lost_out, points = out
+    B, n = q.shape
+    lo, hi = _span(B, s, spans)
+    q, qd, t, k1a, b1 = q[lo:hi], qd[lo:hi], t[lo:hi], k1a[lo:hi], b1[lo:hi]
     k2v = qd + 0.5 * h * k1a
-    k2a, b2 = tree_stage(q + 0.5 * h * qd, k2v, t + 0.5 * h, blocks, distances, tol)
+    k2a, b2 = _stage(q + 0.5 * h * qd, k2v, t + 0.5 * h, blocks, distances, tol, lo)
     k3v = qd + 0.5 * h * k2a
-    k3a, b3 = tree_stage(q + 0.5 * h * k2v, k3v, t + 0.5 * h, blocks, distances, tol)
+    k3a, b3 = _stage(q + 0.5 * h * k2v, k3v, t + 0.5 * h, blocks, distances, tol, lo)
     k4v = qd + h * k3a
-    k4a, b4 = tree_stage(q + h * k3v, k4v, t + h, blocks, distances, tol)
+    k4a, b4 = _stage(q + h * k3v, k4v, t + h, blocks, distances, tol, lo)
     q1 = q + h / 6.0 * (qd + 2 * k2v + 2 * k3v + k4v)
     qd1 = qd + h / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
     bound = h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
-    B, n = q.shape
-    lost = np.zeros(B, dtype=np.bool_)
-    for b in range(B):
+    m = hi - lo
+    lost = np.zeros(m, dtype=np.bool_)
+    for b in range(m):
         finite = True
         for i in range(n):
             finite = finite and math.isfinite(q1[b, i]) and math.isfinite(qd1[b, i])
         if not finite:
             lost[b] = True
             q1[b, :], qd1[b, :], bound[b] = q[b, :], qd[b, :], 0.0
-    V1 = tree_potential(q1, qd1, blocks, distances)
-    S = hermite.shape[0]
-    points = np.empty((S * B, n))
-    for s in range(S):
-        w0, w1, w2, w3 = hermite[s, 0], hermite[s, 1], hermite[s, 2], hermite[s, 3]
-        for b in range(B):
+    V1_out[lo:hi] = tree_potential(q1, qd1, blocks, distances, lo)
+    q1_out[lo:hi], qd1_out[lo:hi], bound_out[lo:hi], lost_out[lo:hi] = q1, qd1, bound, lost
+    for p in range(hermite.shape[0]):
+        w0, w1, w2, w3 = hermite[p, 0], hermite[p, 1], hermite[p, 2], hermite[p, 3]
+        for b in range(m):
             for i in range(n):
-                points[s * B + b, i] = (
+                points[p * B + lo + b, i] = (
                     w0 * q[b, i] + w1 * (h * qd[b, i]) + w2 * q1[b, i] + w3 * (h * qd1[b, i])
                 )
-    return q1, qd1, bound, V1, lost, points
+
+
+# The simulator's kernel lives here, beside the kernels it calls: numba's on-disk cache of a
+# function is invalidated by edits to its own file only, so a kernel in another file would
+# keep running stale copies of these.
+@njit(cache=True, error_model="numpy", nogil=True)
+def rk4_substep(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite, spans, first, last, out):
+    """One RK4 substep of ``h`` s from ``q, qd (B, n)`` at times ``t (B,)``.
+
+    ``k1a (B, n)``, ``b1 (B,)``: the acceleration and rate bound at the start (the first
+    stage); ``blocks, distances, tol``: the tree as ``tree_stage`` takes it; ``hermite (S,
+    4)``: the cubic Hermite weights of the clearance's sample points; ``spans, first, last``:
+    the batch's parts to integrate, as ``tree_stage``.
+
+    Writes into ``out = (q1, qd1, bound, V1, lost, points)``: ``q1, qd1 (B, n)``, ``bound
+    (B,)`` (RK4's ``h/6·(b₁ + 2b₂ + 2b₃ + b₄)``), ``V1 (B,)``, ``lost (B,)`` (a stage left the
+    finite numbers: the instance stays put with bound 0) and the sample points ``(S·B, n)``
+    (row ``s·B + b``: point s of instance b).
+    """
+    for s in range(first, last):
+        _substep_span(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite, s, spans, out)

@@ -20,6 +20,7 @@ import numpy as np
 from ..rmp.tree import _PIVOT_TOL as PIVOT_TOL
 from ..rmp.tree import RMPTree, TreeEval
 from .certificate import LYAPUNOV_TOL
+from .threads import resolve_threads, run_spans, spans
 
 try:  # numba is optional: without it every substep runs numpy
     from ..rmp import _kernels
@@ -85,7 +86,9 @@ class Simulator:
     lyapunov_control: subdivide substeps that raise V (``None``: only for a certified tree,
     i.e. unless a CLF leaf has its projection off — the unfiltered baseline's V rises in
     continuous time, where halving cannot help and would only run to the depth limit; its
-    substeps are still subdivided for clearance and finiteness).
+    substeps are still subdivided for clearance and finiteness); num_threads: the threads
+    the compiled substeps of a batch may use (``None``: ``RMP_GYM_NUM_THREADS``, else
+    ``max(1, cores − 1)``; ``rmp_gym.sim.threads``), which changes no result.
     """
 
     def __init__(
@@ -97,7 +100,9 @@ class Simulator:
         tol: float = LYAPUNOV_TOL,
         chunk: int | None = None,
         lyapunov_control: bool | None = None,
+        num_threads: int | None = None,
     ):
+        self.num_threads = resolve_threads(num_threads)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt}")
         if max_depth < 0:
@@ -136,6 +141,7 @@ class Simulator:
             self.tol,
             self.chunk,
             self.lyapunov_control if lyapunov_control is None else lyapunov_control,
+            self.num_threads,
         )
 
     def step(self, q, qd, t, actions: dict | None = None, lyapunov=None) -> StepResult:
@@ -184,7 +190,9 @@ class Simulator:
         Returns ``(q, qd, V, min_clearance, substeps, depth_limit_hit, bound_integral,
         stopped)`` after ``h``; ``stage0`` is ``(a, bound)`` at the start if already known.
         """
-        q1, qd1, bound, V1, lost, clear = _substep(tree, clearance, q, qd, t, h, acts, stage0)
+        q1, qd1, bound, V1, lost, clear = _substep(
+            tree, clearance, q, qd, t, h, acts, stage0, self.num_threads
+        )
         # where resolve was undefined at some stage (a robot all but touching another, which
         # only an uncertified controller or a stage of a far too long substep reaches) the
         # substep fails: the instance stays put, in contact (clearance 0), and is halved or,
@@ -240,7 +248,9 @@ class Simulator:
         kinetic terms being ≥ 0).
         """
         zero = {k: np.zeros_like(v) for k, v in acts.items()}
-        q1, qd1, bound, V1, lost, clear = _substep(tree, clearance, q, qd, t, h, zero, None)
+        q1, qd1, bound, V1, lost, clear = _substep(
+            tree, clearance, q, qd, t, h, zero, None, self.num_threads
+        )
         clear[lost] = 0.0
         stopped = ~((clear > 0.0) & np.isfinite(V1) & (V1 <= V + budget * (h / self.dt)))
         stop = np.flatnonzero(stopped)
@@ -287,8 +297,9 @@ def _per_instance(x, B: int) -> np.ndarray:
     raise ValueError(f"expected a scalar or shape ({B},), got shape {x.shape}")
 
 
-def _substep(tree, clearance, q, qd, t, h, acts, stage0):
-    """One RK4 substep of ``h`` s, by the compiled kernel where the tree has one, else numpy.
+def _substep(tree, clearance, q, qd, t, h, acts, stage0, threads=1):
+    """One RK4 substep of ``h`` s, by the compiled kernel where the tree has one (on up to
+    ``threads`` threads, ``rmp_gym.sim.threads``), else numpy.
 
     Returns ``(q1, qd1, bound_integral, V1, lost, clearance)`` ``(B, n)``, ``(B,)``…: the
     state after ``h`` (an instance whose stages left the finite numbers, ``lost``, stays put
@@ -305,15 +316,39 @@ def _substep(tree, clearance, q, qd, t, h, acts, stage0):
         V1 = tree.lyapunov(q1, qd1)
         return q1, qd1, bound, V1, lost, _path_clearance(clearance, q, qd, q1, qd1, h)
     q, qd, t = (np.ascontiguousarray(a, dtype=float) for a in (q, qd, t))
+    B, n = q.shape
+    count, threaded = spans(B, n, threads)
     if stage0 is None:
-        stage0 = _kernels.tree_stage(q, qd, t, *program, PIVOT_TOL)
+        stage0 = np.empty((B, n)), np.empty(B)
+        run_spans(
+            lambda first, last: _kernels.tree_stage(
+                q, qd, t, *program, PIVOT_TOL, count, first, last, *stage0
+            ),
+            count,
+            threads,
+            threaded,
+        )
     a, b = (np.ascontiguousarray(x, dtype=float) for x in stage0)
-    q1, qd1, bound, V1, lost, points = _kernels.rk4_substep(
-        q, qd, t, h, a, b, *program, PIVOT_TOL, _HERMITE
+    out = q1, qd1, bound, V1, lost, points = _substep_outputs(B, n)
+    run_spans(
+        lambda first, last: _kernels.rk4_substep(
+            q, qd, t, h, a, b, *program, PIVOT_TOL, _HERMITE, count, first, last, out
+        ),
+        count,
+        threads,
+        threaded,
     )
     if clearance is None:
         return q1, qd1, bound, V1, lost, np.full(len(q), np.inf)
     return q1, qd1, bound, V1, lost, clearance(points).reshape(-1, len(q)).min(axis=0)
+
+
+def _substep_outputs(B: int, n: int) -> tuple:
+    """The arrays ``_kernels.rk4_substep`` writes: ``q1, qd1 (B, n)``, ``bound, V1, lost
+    (B,)``, the sample points ``(S·B, n)``."""
+    S = len(_HERMITE)
+    arrays = np.empty((B, n)), np.empty((B, n)), np.empty(B), np.empty(B)
+    return (*arrays, np.empty(B, dtype=bool), np.empty((S * B, n)))
 
 
 def _path_clearance(clearance, q0, qd0, q1, qd1, h):
