@@ -15,6 +15,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ..sim.threads import check_threads
 from .core import TaskCore, check_keywords, single_info
 
 #: Render modes of the single env (``"human"``: a matplotlib window) and of the vector env.
@@ -122,6 +123,10 @@ class RMPVectorEnv(VectorEnv):
     of its own, so that instance ``i`` plays the episodes, autoresets included, of a single env
     reset with ``seed[i]`` (``None`` keeps the instance's generator).  The next int seed goes
     back to one generator.
+
+    ``num_threads``: the threads the batch's compiled substeps may use (``None``: the
+    environment variable ``RMP_GYM_NUM_THREADS``, else ``max(1, cores − 1)``); results are
+    the same bit for bit whatever the count (docs/performance.md).
     """
 
     metadata = {
@@ -138,9 +143,12 @@ class RMPVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        num_threads: int | None = None,
         **kwargs: Any,
     ):
         check_render_mode(render_mode, VECTOR_RENDER_MODES)
+        if num_threads is not None:
+            check_threads(num_threads)
         check_keywords(self.core_class, kwargs, _env_name(type(self), kwargs), VECTOR_KEYWORDS)
         try:
             autoreset_mode = AutoresetMode(autoreset_mode)
@@ -157,6 +165,7 @@ class RMPVectorEnv(VectorEnv):
             max_episode_steps = default_max_episode_steps(type(self), kwargs)
         self.num_envs = int(num_envs)
         self.core = self.core_class(self.num_envs, max_episode_steps=max_episode_steps, **kwargs)
+        self.core.task.set_num_threads(num_threads)
         self.max_episode_steps = self.core.max_episode_steps
         self.single_observation_space = self.core.observation_space
         self.single_action_space = self.core.action_space
@@ -337,7 +346,13 @@ class RMPVectorEnv(VectorEnv):
 
 
 #: The keywords a vector env takes itself (the others go to its core).
-VECTOR_KEYWORDS = ("num_envs", "max_episode_steps", "render_mode", "autoreset_mode")
+VECTOR_KEYWORDS = (
+    "num_envs",
+    "max_episode_steps",
+    "render_mode",
+    "autoreset_mode",
+    "num_threads",
+)
 
 
 def _env_name(cls: type, kwargs) -> str:

@@ -21,6 +21,7 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from ..envs.core import check_keywords, single_info
+from ..sim.threads import check_threads
 from .agents import (
     NUM_NEIGHBOURS,
     agent_infos,
@@ -55,7 +56,8 @@ class SharedPolicyVecEnv(_OneBatchVecEnv):
 
     core_class: the task's ``TaskCore``; max_episode_steps: the time limit; num_neighbours,
     num_obstacles: k and m of the observation (as the ParallelEnv's); seed: the seed of the
-    first ``reset``; other keywords go to the core.
+    first ``reset``; num_threads: the batch's threads (as the vector envs'); other keywords
+    go to the core.
     """
 
     def __init__(
@@ -66,10 +68,14 @@ class SharedPolicyVecEnv(_OneBatchVecEnv):
         num_neighbours: int = NUM_NEIGHBOURS,
         num_obstacles: int | None = None,
         seed: int | None = None,
+        num_threads: int | None = None,
         **kwargs,
     ):
         check_keywords(core_class, kwargs, type(self).__name__)
+        if num_threads is not None:
+            check_threads(num_threads)
         self.core = core_class(num_teams, max_episode_steps=max_episode_steps, **kwargs)
+        self.core.task.set_num_threads(num_threads)
         self.k, self.m = view_sizes(self.core.task, num_neighbours, num_obstacles)
         self.teams, self.per_team = self.core.batch, len(self.core.task.goal_robots)
         box = spaces.Box(-np.inf, np.inf, (observation_size(self.k, self.m),), np.float32)

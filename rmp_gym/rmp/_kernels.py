@@ -630,9 +630,7 @@ def tree_potential(x, xd, blocks, distances, lo):
     for edge in distances:
         pi, pj, geo, centers, normals, offset, scales, dim, kind, p = edge
         centers, scales = _rows(centers, lo, lo + m), _rows(scales, lo, lo + m)
-        V += distance_potential(
-            x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p
-        )
+        V += distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p)
     return V
 
 

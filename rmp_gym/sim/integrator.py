@@ -117,6 +117,16 @@ class Simulator:
             lyapunov_control = _certified(tree)
         self.lyapunov_control = bool(lyapunov_control)
 
+    @property
+    def num_threads(self) -> int:
+        """The threads the compiled substeps of a batch may use (set: a positive int, or
+        ``None`` for the default; ``ValueError`` otherwise)."""
+        return self._num_threads
+
+    @num_threads.setter
+    def num_threads(self, value):
+        self._num_threads = resolve_threads(value)
+
     def like(
         self,
         tree: RMPTree | None = None,

@@ -118,6 +118,7 @@ class Task(ABC):
     num_robots: int
     num_goals: int
     params: object
+    num_threads: int | None = None  # the simulator's (``set_num_threads``)
 
     def __init__(
         self,
@@ -192,7 +193,15 @@ class Task(ABC):
         ``max_depth``: the task's)."""
         c = self.params.control
         options.setdefault("max_depth", c.max_depth)
+        options.setdefault("num_threads", self.num_threads)
         self.simulator = Simulator(controller, c.dt, self.clearance, **options)
+
+    def set_num_threads(self, num_threads: int | None):
+        """The threads the simulator's compiled substeps may use from now on, this
+        simulator's and those of later ``use_controller`` calls (``None``: the default,
+        ``rmp_gym.sim.threads``); ``ValueError`` unless a positive int or ``None``."""
+        self.simulator.num_threads = num_threads
+        self.num_threads = num_threads
 
     def goal_view(self) -> np.ndarray:
         """``task.goal`` as the flat ``(B, 2G)`` array the goal map reads (a view)."""

@@ -1,0 +1,183 @@
+"""The batched steps' thread pool (``rmp_gym.sim.threads``): results bit for bit the same
+whatever the thread count and the batch's split into spans, on every registered env's vector
+env, and the thread count's sources (``num_threads``, ``RMP_GYM_NUM_THREADS``, the default)
+and their errors.
+
+The batches here are small (seconds), so the tests shrink the spans and the threshold of
+threaded work (``SPAN_WORK``, ``MIN_THREADED_WORK``) until every batch is cut into spans of
+one or two instances and runs on the threads; a spy on ``run_spans`` holds that it did.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from registry_cases import REGISTERED
+
+import rmp_gym.sim.integrator as integrator
+from rmp_gym.marl.sb3 import SharedPolicyVecEnv
+from rmp_gym.rmp import fused
+from rmp_gym.sim import Simulator, threads
+from rmp_gym.tasks import GoalReaching2D
+
+STEPS = 30
+
+
+@pytest.fixture
+def small_spans(monkeypatch):
+    """Every batch threaded, in spans of one or two instances; yields the calls' thread
+    counts and whether each was threaded."""
+    monkeypatch.setattr(threads, "MIN_THREADED_WORK", 0)
+    monkeypatch.setattr(threads, "SPAN_WORK", 8)
+    calls = []
+    real = integrator.run_spans
+
+    def spy(kernel, count, n_threads, threaded):
+        calls.append((count, n_threads, threaded))
+        return real(kernel, count, n_threads, threaded)
+
+    monkeypatch.setattr(integrator, "run_spans", spy)
+    return calls
+
+
+def _same(a, b, where="") -> None:
+    """``a`` and ``b`` (arrays, dicts, tuples, scalars) equal bit for bit (NaN where NaN)."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _same(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, tuple | list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _same(x, y, f"{where}[{i}]")
+    else:
+        x, y = np.asarray(a), np.asarray(b)
+        assert x.dtype == y.dtype and x.shape == y.shape, where
+        if x.dtype.kind == "f":
+            assert np.array_equal(
+                x.view(np.uint64 if x.itemsize == 8 else np.uint32),
+                y.view(np.uint64 if y.itemsize == 8 else np.uint32),
+            ), where
+        elif x.dtype == object:
+            for i, (p, q) in enumerate(zip(x.ravel(), y.ravel())):
+                _same(p, q, f"{where}.flat[{i}]")
+        else:
+            assert np.array_equal(x, y), where
+
+
+def _rollout(env_id: str, kwargs: dict, num_threads: int, B: int = 5) -> list:
+    env = gym.make_vec(
+        env_id,
+        num_envs=B,
+        vectorization_mode="vector_entry_point",
+        num_threads=num_threads,
+        **kwargs,
+    )
+    assert env.unwrapped.task.simulator.num_threads == num_threads
+    rng = np.random.default_rng(1)
+    out = [env.reset(seed=3)]
+    for _ in range(STEPS):  # large actions: step control halves, autoresets happen
+        out.append(env.step(rng.uniform(-1, 1, env.action_space.shape)))
+    env.close()
+    return out
+
+
+@pytest.mark.parametrize("env_id, kwargs", REGISTERED)
+def test_vector_envs_are_the_same_bit_for_bit_on_1_2_and_3_threads(env_id, kwargs, small_spans):
+    one = _rollout(env_id, kwargs, 1)
+    assert not any(threaded for *_, threaded in small_spans)
+    if fused.ENABLED:
+        small_spans.clear()
+        two = _rollout(env_id, kwargs, 2)
+        assert small_spans and all(threaded and c >= 2 for c, _, threaded in small_spans)
+        _same(one, two)
+    _same(one, _rollout(env_id, kwargs, 3))
+
+
+def test_the_team_vec_env_is_the_same_on_1_and_2_threads(small_spans):
+    def rollout(n):
+        env = SharedPolicyVecEnv.registered("rmp_gym/MultiRobotGoalReaching-v0", 3, num_threads=n)
+        assert env.core.task.simulator.num_threads == n
+        env.seed(0)
+        out = [env.reset()]
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            out.append(env.step(rng.uniform(-1, 1, (env.num_envs, 2)))[:3])
+        return out
+
+    _same(rollout(1), rollout(2))
+
+
+def test_a_simulator_step_is_the_same_for_every_split_and_thread_count(monkeypatch):
+    """One batch of 2D instances cut into 1 … 9 spans, on 1 … 3 threads."""
+    task = GoalReaching2D(9)
+    rng = np.random.default_rng(0)
+    q, qd, goals = task.sample(rng, 9)
+    task.set_goals(goals)
+    action = {"goal": rng.uniform(-1, 1, (9, 1, 2))}
+    monkeypatch.setattr(threads, "MIN_THREADED_WORK", 0)
+    results = []
+    for work in (4 * 9, 4 * 4, 4 * 2, 4):  # spans of 9, 4, 2 and 1 instances
+        monkeypatch.setattr(threads, "SPAN_WORK", work)
+        for n in (1, 2, 3):
+            sim = Simulator(task.tree, 0.05, task.clearance, num_threads=n)
+            r = sim.step(q, qd, 0.0, action)
+            results.append((r.q, r.qd, r.lyapunov_after, r.bound_integral, r.min_clearance))
+    for r in results[1:]:
+        _same(results[0], r)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, 2.0, "2", True])
+def test_bad_thread_counts_raise_naming_num_threads(bad):
+    with pytest.raises(ValueError, match="num_threads"):
+        gym.make_vec("rmp_gym/GoalReaching2D-v0", num_envs=2, num_threads=bad)
+    with pytest.raises(ValueError, match="num_threads"):
+        Simulator(GoalReaching2D(1).tree, 0.05, num_threads=bad)
+    sim = Simulator(GoalReaching2D(1).tree, 0.05, num_threads=2)
+    with pytest.raises(ValueError, match="num_threads"):
+        sim.num_threads = bad
+    assert sim.num_threads == 2
+
+
+def test_the_environment_variable_sets_the_default_and_the_keyword_wins(monkeypatch):
+    tree = GoalReaching2D(1).tree
+    monkeypatch.setattr(threads, "cores", lambda: 8)
+    monkeypatch.delenv(threads.ENV_VAR, raising=False)
+    assert Simulator(tree, 0.05).num_threads == 7  # leaves the learner its core
+    monkeypatch.setattr(threads, "cores", lambda: 1)
+    assert Simulator(tree, 0.05).num_threads == 1
+    monkeypatch.setenv(threads.ENV_VAR, "3")
+    assert Simulator(tree, 0.05).num_threads == 3
+    env = gym.make_vec(
+        "rmp_gym/GoalReaching2D-v0", num_envs=2, vectorization_mode="vector_entry_point"
+    )
+    assert env.unwrapped.task.simulator.num_threads == 3
+    env = gym.make_vec(
+        "rmp_gym/GoalReaching2D-v0",
+        num_envs=2,
+        vectorization_mode="vector_entry_point",
+        num_threads=2,
+    )
+    assert env.unwrapped.task.simulator.num_threads == 2
+    # a controller swapped in later keeps the env's count
+    task = env.unwrapped.task
+    task.use_controller(task.tree)
+    assert task.simulator.num_threads == 2
+    for bad in ("0", "two", "-2", "1.5"):
+        monkeypatch.setenv(threads.ENV_VAR, bad)
+        with pytest.raises(ValueError, match=threads.ENV_VAR):
+            Simulator(tree, 0.05)
+
+
+def test_spans_cover_the_batch_and_small_batches_stay_on_one_thread():
+    for B in (1, 2, 7, 64, 1000, 4096):
+        for n in (2, 20, 100):
+            for k in (1, 2, 3, 16):
+                count, threaded = threads.spans(B, n, k)
+                assert 1 <= count <= B
+                assert threaded == (k > 1 and B > 1 and B * n * n >= threads.MIN_THREADED_WORK)
+                if threaded:
+                    assert count >= min(B, k)
+                assert count * max(1, threads.SPAN_WORK // (n * n)) >= B
+    assert threads.spans(1, 2, 16) == (1, False)  # the single env: one span, no threads
