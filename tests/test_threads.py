@@ -3,9 +3,10 @@ whatever the thread count and the batch's split into spans, on every registered 
 env, and the thread count's sources (``num_threads``, ``RMP_GYM_NUM_THREADS``, the default)
 and their errors.
 
-The batches here are small (seconds), so the tests shrink the spans and the threshold of
-threaded work (``SPAN_WORK``, ``MIN_THREADED_WORK``) until every batch is cut into spans of
-one or two instances and runs on the threads; a spy on ``run_spans`` holds that it did.
+The batches here are small (seconds), so the tests lower the threshold of threaded work
+(``MIN_THREADED_WORK``) and the kernels' spans (``SPAN_WORK``) until every batch runs on the
+threads, in parts, and every part is cut into spans of one or two instances; a spy on
+``map_parts`` holds that it did.
 """
 
 from __future__ import annotations
@@ -26,18 +27,18 @@ STEPS = 30
 
 @pytest.fixture
 def small_spans(monkeypatch):
-    """Every batch threaded, in spans of one or two instances; yields the calls' thread
-    counts and whether each was threaded."""
+    """Every batch threaded, kernels in spans of one or two instances; yields the calls'
+    ``(parts, threads)``."""
     monkeypatch.setattr(threads, "MIN_THREADED_WORK", 0)
     monkeypatch.setattr(threads, "SPAN_WORK", 8)
     calls = []
-    real = integrator.run_spans
+    real = integrator.map_parts
 
-    def spy(kernel, count, n_threads, threaded):
-        calls.append((count, n_threads, threaded))
-        return real(kernel, count, n_threads, threaded)
+    def spy(step, count, n_threads):
+        calls.append((count, n_threads))
+        return real(step, count, n_threads)
 
-    monkeypatch.setattr(integrator, "run_spans", spy)
+    monkeypatch.setattr(integrator, "map_parts", spy)
     return calls
 
 
@@ -86,12 +87,12 @@ def _rollout(env_id: str, kwargs: dict, num_threads: int, B: int = 5) -> list:
 @pytest.mark.parametrize("env_id, kwargs", REGISTERED)
 def test_vector_envs_are_the_same_bit_for_bit_on_1_2_and_3_threads(env_id, kwargs, small_spans):
     one = _rollout(env_id, kwargs, 1)
-    assert not any(threaded for *_, threaded in small_spans)
-    if fused.ENABLED:
-        small_spans.clear()
-        two = _rollout(env_id, kwargs, 2)
-        assert small_spans and all(threaded and c >= 2 for c, _, threaded in small_spans)
-        _same(one, two)
+    assert all(n == 1 for _, n in small_spans)
+    small_spans.clear()
+    two = _rollout(env_id, kwargs, 2)
+    if fused.ENABLED:  # the numpy path stays on one thread
+        assert small_spans and all(c >= 2 and n == 2 for c, n in small_spans)
+    _same(one, two)
     _same(one, _rollout(env_id, kwargs, 3))
 
 
@@ -110,7 +111,8 @@ def test_the_team_vec_env_is_the_same_on_1_and_2_threads(small_spans):
 
 
 def test_a_simulator_step_is_the_same_for_every_split_and_thread_count(monkeypatch):
-    """One batch of 2D instances cut into 1 … 9 spans, on 1 … 3 threads."""
+    """One batch of 2D instances in chunks of 9, 4 and 1, cut into spans of 9, 4, 2 and 1
+    instances, on 1 … 3 threads."""
     task = GoalReaching2D(9)
     rng = np.random.default_rng(0)
     q, qd, goals = task.sample(rng, 9)
@@ -120,10 +122,13 @@ def test_a_simulator_step_is_the_same_for_every_split_and_thread_count(monkeypat
     results = []
     for work in (4 * 9, 4 * 4, 4 * 2, 4):  # spans of 9, 4, 2 and 1 instances
         monkeypatch.setattr(threads, "SPAN_WORK", work)
-        for n in (1, 2, 3):
-            sim = Simulator(task.tree, 0.05, task.clearance, num_threads=n)
-            r = sim.step(q, qd, 0.0, action)
-            results.append((r.q, r.qd, r.lyapunov_after, r.bound_integral, r.min_clearance))
+        for chunk in (9, 4, 1):
+            for n in (1, 2, 3):
+                sim = Simulator(task.tree, 0.05, task.clearance, chunk=chunk, num_threads=n)
+                r = sim.step(q, qd, 0.0, action)
+                results.append(
+                    (r.q, r.qd, r.lyapunov_after, r.bound_integral, r.min_clearance, r.start.a)
+                )
     for r in results[1:]:
         _same(results[0], r)
 
@@ -170,14 +175,29 @@ def test_the_environment_variable_sets_the_default_and_the_keyword_wins(monkeypa
             Simulator(tree, 0.05)
 
 
-def test_spans_cover_the_batch_and_small_batches_stay_on_one_thread():
+def test_parts_cover_the_batch_and_small_batches_stay_on_one_thread():
     for B in (1, 2, 7, 64, 1000, 4096):
         for n in (2, 20, 100):
-            for k in (1, 2, 3, 16):
-                count, threaded = threads.spans(B, n, k)
-                assert 1 <= count <= B
-                assert threaded == (k > 1 and B > 1 and B * n * n >= threads.MIN_THREADED_WORK)
-                if threaded:
-                    assert count >= min(B, k)
-                assert count * max(1, threads.SPAN_WORK // (n * n)) >= B
-    assert threads.spans(1, 2, 16) == (1, False)  # the single env: one span, no threads
+            assert 1 <= threads.spans(B, n) <= B
+            for chunk in (1, 64, 5000):
+                for k in (1, 2, 3, 16):
+                    cuts, used = threads.parts(B, n, chunk, k)
+                    covered = np.concatenate([np.arange(B)[c] for c in cuts])
+                    assert np.array_equal(covered, np.arange(B))
+                    assert all(c.stop - c.start <= chunk for c in cuts)
+                    threaded = k > 1 and B > 1 and B * n * n >= threads.MIN_THREADED_WORK
+                    assert used == (min(k, len(cuts)) if threaded else 1)
+                    if threaded:
+                        assert len(cuts) >= min(B, k)
+    assert threads.parts(1, 2, 64, 16) == ([slice(0, 1)], 1)  # the single env
+
+
+def test_a_failing_part_raises_on_the_calling_thread():
+    def step(k):
+        if k == 3:
+            raise ArithmeticError("part 3")
+        return k
+
+    assert threads.map_parts(step, 3, 2) == [0, 1, 2]
+    with pytest.raises(ArithmeticError, match="part 3"):
+        threads.map_parts(step, 5, 2)

@@ -61,7 +61,7 @@ def _goal_scalars(z, zd, p):
     return w, coef, gw, speed2, gwzd
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot):
     """A coordinate map ``z_k = x[idx_k] − g_k`` into a block leaf, for every instance.
 
@@ -202,7 +202,7 @@ def _scalar_leaf(s, sd, kind, p):
     return _collision(s, sd, kind, p)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def distance_edge(
     x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p, F, MM, out, vdot
 ):
@@ -375,7 +375,7 @@ def _panel(lo, width, sigma, alpha, gl_x, gl_w):
     return width * acc
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def block_potential(x, xd, idx, goal, d, kind, p, table, far):
     """``V = Σ_k ½ ż_kᵀ G ż_k + Φ_k`` of a block edge (as ``block_edge``; the goal's
     ``table, far`` as ``_goal_potential``), shape ``(B,)``."""
@@ -421,7 +421,7 @@ def _scalar_potential(s, sd, kind, p):
     return 0.5 * (sd * ((u / (s2 * s2)) * sd)) + (0.5 * p[1]) / (s4 * s4)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p):
     """``V = Σ_p ½ g ṡ² + Φ`` of a distance edge (as ``distance_edge``), shape ``(B,)``."""
     B = x.shape[0]
@@ -457,7 +457,7 @@ def distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim
     return V
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def resolve(F, MM, tol):
     """``a = M⁻¹ f`` per instance and whether it is defined: ``F (B, n)``, ``MM (B, n, n)``.
 
@@ -532,7 +532,7 @@ def _substitute(L, f, a):
         a[i] = t / L[i, i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def cholesky_solve(L, F):
     """``a`` with ``L Lᵀ a = f`` per instance: ``L (B, n, n)`` lower, ``F (B, n)``."""
     B, n = F.shape
@@ -540,6 +540,27 @@ def cholesky_solve(L, F):
     for b in range(B):
         _substitute(L[b], F[b], a[b])
     return a
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def pair_clearance(points, pairs, safety):
+    """``min_p ‖x_i − x_j‖ − safety`` over the pairs ``(i, j)`` of ``pairs (P, 2)`` for each
+    configuration of planar robots ``points (M, 2N)``, shape ``(M,)`` (NaN where a distance
+    is).  The smallest squared distance, then one square root: ``√`` is monotone and
+    correctly rounded, so this is ``min_p √d_p²`` bit for bit."""
+    M = points.shape[0]
+    out = np.empty(M)
+    for r in range(M):
+        best, nan = np.inf, False
+        for p in range(pairs.shape[0]):
+            i, j = 2 * pairs[p, 0], 2 * pairs[p, 1]
+            dx = points[r, i] - points[r, j]
+            dy = points[r, i + 1] - points[r, j + 1]
+            d2 = dx * dx + dy * dy
+            nan = nan or d2 != d2
+            best = min(best, d2)
+        out[r] = np.nan if nan else math.sqrt(best) - safety
+    return out
 
 
 @njit(cache=True, error_model="numpy")
@@ -599,7 +620,7 @@ def _stage_span(x, xd, t, blocks, distances, tol, s, spans, a, bound):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def tree_stage(x, xd, t, blocks, distances, tol, spans, first, last, a, bound):
+def tree_stage(x, xd, t, blocks, distances, tol, spans):
     """The root acceleration ``a (B, n)`` and the certified rate ``bound (B,)`` of a whole
     compiled tree at ``x, xd (B, n)``, time ``t (1 or B,)`` s, as ``RMPTree.evaluate`` with
     ``strict=False`` (NaN where resolve is undefined), for ``n ≤ 64``.
@@ -607,15 +628,16 @@ def tree_stage(x, xd, t, blocks, distances, tol, spans, first, last, a, bound):
     ``blocks``: per block edge ``(idx, goal, act, kind, p, flags, d, table, far)`` (see
     ``block_edge``; ``table, far``: the goal potential's, see ``block_potential``);
     ``distances``: per distance edge ``(pi, pj, geo, centers, normals, offset, scales, dim,
-    kind, p)`` (see ``distance_edge``); ``tol``: resolve's pivot tolerance.  The batch is cut
-    into ``spans`` consecutive equal parts (small enough for the cache) and spans ``first …
-    last − 1`` are evaluated, one after the other, into ``a`` and ``bound`` (the rest of
-    which this call leaves alone: threads share a batch by calling this on disjoint spans,
-    without the GIL).  Each instance's arithmetic is the same whatever the spans: so are the
-    results.
+    kind, p)`` (see ``distance_edge``); ``tol``: resolve's pivot tolerance.  The batch is
+    evaluated in ``spans`` consecutive equal parts, one after the other (parts whose root
+    metrics stay in the cache while the edges add into them and resolve factorises them);
+    each instance's arithmetic is the same whatever the parts, and so are the results.
     """
-    for s in range(first, last):
+    B, n = x.shape
+    a, bound = np.empty((B, n)), np.empty(B)
+    for s in range(spans):
         _stage_span(x, xd, t, blocks, distances, tol, s, spans, a, bound)
+    return a, bound
 
 
 @njit(cache=True, error_model="numpy")
@@ -674,18 +696,27 @@ def _substep_span(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite, s, span
 # function is invalidated by edits to its own file only, so a kernel in another file would
 # keep running stale copies of these.
 @njit(cache=True, error_model="numpy", nogil=True)
-def rk4_substep(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite, spans, first, last, out):
+def rk4_substep(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite, spans):
     """One RK4 substep of ``h`` s from ``q, qd (B, n)`` at times ``t (B,)``.
 
     ``k1a (B, n)``, ``b1 (B,)``: the acceleration and rate bound at the start (the first
     stage); ``blocks, distances, tol``: the tree as ``tree_stage`` takes it; ``hermite (S,
-    4)``: the cubic Hermite weights of the clearance's sample points; ``spans, first, last``:
-    the batch's parts to integrate, as ``tree_stage``.
+    4)``: the cubic Hermite weights of the clearance's sample points; ``spans``: the batch's
+    parts, as ``tree_stage``.
 
-    Writes into ``out = (q1, qd1, bound, V1, lost, points)``: ``q1, qd1 (B, n)``, ``bound
-    (B,)`` (RK4's ``h/6·(b₁ + 2b₂ + 2b₃ + b₄)``), ``V1 (B,)``, ``lost (B,)`` (a stage left the
-    finite numbers: the instance stays put with bound 0) and the sample points ``(S·B, n)``
-    (row ``s·B + b``: point s of instance b).
+    Returns ``q1, qd1 (B, n)``, ``bound (B,)`` (RK4's ``h/6·(b₁ + 2b₂ + 2b₃ + b₄)``), ``V1
+    (B,)``, ``lost (B,)`` (a stage left the finite numbers: the instance stays put with
+    bound 0) and the sample points ``(S·B, n)`` (row ``s·B + b``: point s of instance b).
     """
-    for s in range(first, last):
+    B, n = q.shape
+    out = (
+        np.empty((B, n)),
+        np.empty((B, n)),
+        np.empty(B),
+        np.empty(B),
+        np.empty(B, dtype=np.bool_),
+        np.empty((hermite.shape[0] * B, n)),
+    )
+    for s in range(spans):
         _substep_span(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite, s, spans, out)
+    return out

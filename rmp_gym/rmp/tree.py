@@ -317,6 +317,11 @@ class RMPTree:
             out[child.name] = edge.evaluate(q, qd, tt, actions.get(child.name), f, M)
         return f, M
 
+    @property
+    def compiled(self) -> bool:
+        """Whether the compiled kernels evaluate this tree's root edges (``fused``)."""
+        return self._fused is not None
+
     def program(self, actions: dict, B: int) -> tuple | None:
         """The tree with its current goals and ``actions`` (leaf name → array) as the
         whole-tree kernels take it (``fused.program``), for a batch of ``B``; ``None`` where

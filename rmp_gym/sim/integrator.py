@@ -7,7 +7,9 @@ Step control keeps the discrete Lyapunov function non-increasing: a substep that
 ``lyapunov_control``), reach zero clearance, or leave the finite numbers is halved, down to
 ``max_depth`` halvings; an instance that still fails at the depth limit is accepted and
 reported in ``StepResult.depth_limit_hit``, never silently.  Batches larger than the
-simulator's ``chunk`` are integrated chunk by chunk (same results, better cache use).
+simulator's ``chunk`` are integrated chunk by chunk, and with ``num_threads`` > 1 a large
+batch is cut into parts integrated on that many threads (``rmp_gym.sim.threads``); neither
+changes a result, bit for bit.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 from ..rmp.tree import _PIVOT_TOL as PIVOT_TOL
 from ..rmp.tree import RMPTree, TreeEval
 from .certificate import LYAPUNOV_TOL
-from .threads import resolve_threads, run_spans, spans
+from .threads import map_parts, parts, resolve_threads, spans
 
 try:  # numba is optional: without it every substep runs numpy
     from ..rmp import _kernels
@@ -81,14 +83,15 @@ class Simulator:
     ``(m·B, n)``: m configurations of each of its B instances, stacked);
     max_depth: the most halvings of one control period; tol: relative V tolerance; chunk:
     the most instances integrated at once (larger batches are integrated in consecutive
-    chunks, whose arrays stay in cache; ``None``: ``max(64, 2¹⁷ // n²)``, about 330 for a
-    10-robot tree, more than any batch for the 2D one).  Chunking does not change results;
+    chunks; ``None``: ``max(64, 2¹⁹ // n²)``, about 1 300 for a 10-robot tree, more than any
+    batch for the 2D one; the kernels cut a chunk into cache-sized spans themselves).
+    Chunking does not change results;
     lyapunov_control: subdivide substeps that raise V (``None``: only for a certified tree,
     i.e. unless a CLF leaf has its projection off — the unfiltered baseline's V rises in
     continuous time, where halving cannot help and would only run to the depth limit; its
-    substeps are still subdivided for clearance and finiteness); num_threads: the threads
-    the compiled substeps of a batch may use (``None``: ``RMP_GYM_NUM_THREADS``, else
-    ``max(1, cores − 1)``; ``rmp_gym.sim.threads``), which changes no result.
+    substeps are still subdivided for clearance and finiteness); num_threads: the threads a
+    batch of a tree with compiled edges is integrated on (``None``: ``RMP_GYM_NUM_THREADS``,
+    else ``max(1, cores − 1)``; ``rmp_gym.sim.threads``), which changes no result.
     """
 
     def __init__(
@@ -108,7 +111,7 @@ class Simulator:
         if max_depth < 0:
             raise ValueError(f"max_depth must be ≥ 0, got {max_depth}")
         if chunk is None:
-            chunk = max(64, 2**17 // tree.dim**2)
+            chunk = max(64, 2**19 // tree.dim**2)
         if int(chunk) != chunk or chunk < 1:
             raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
         self.tree, self.dt, self.clearance = tree, float(dt), clearance
@@ -166,23 +169,28 @@ class Simulator:
         t = _per_instance(t, B)
         acts = {k: np.asarray(v, dtype=float).reshape(B, -1) for k, v in (actions or {}).items()}
         V0 = None if lyapunov is None else _per_instance(lyapunov, B)
-        if B <= self.chunk:
+        cuts, threads = parts(B, q.shape[1], self.chunk, self._threads_for(self.tree))
+        if len(cuts) == 1:
             return self._step(self.tree, self.clearance, q, qd, t, acts, V0)
-        parts = []
-        for lo in range(0, B, self.chunk):
-            part = slice(lo, min(lo + self.chunk, B))
-            parts.append(
-                self._step(
-                    self.tree.take(part),
-                    _take(self.clearance, part),
-                    q[part],
-                    qd[part],
-                    t[part],
-                    {k: v[part] for k, v in acts.items()},
-                    None if V0 is None else V0[part],
-                )
+
+        def one(index):
+            part = cuts[index]
+            return self._step(
+                self.tree.take(part),
+                _take(self.clearance, part),
+                q[part],
+                qd[part],
+                t[part],
+                {k: v[part] for k, v in acts.items()},
+                None if V0 is None else V0[part],
             )
-        return _concat(parts)
+
+        return _concat(map_parts(one, len(cuts), threads))
+
+    def _threads_for(self, tree) -> int:
+        """``num_threads`` for a tree with compiled edges (whose kernels release the GIL), 1
+        for any other (numpy's threads are BLAS's business)."""
+        return self.num_threads if getattr(tree, "compiled", False) else 1
 
     def _step(self, tree, clearance, q, qd, t, acts, V0) -> StepResult:
         start = tree.evaluate(q, qd, t, acts, strict=False)
@@ -200,9 +208,7 @@ class Simulator:
         Returns ``(q, qd, V, min_clearance, substeps, depth_limit_hit, bound_integral,
         stopped)`` after ``h``; ``stage0`` is ``(a, bound)`` at the start if already known.
         """
-        q1, qd1, bound, V1, lost, clear = _substep(
-            tree, clearance, q, qd, t, h, acts, stage0, self.num_threads
-        )
+        q1, qd1, bound, V1, lost, clear = _substep(tree, clearance, q, qd, t, h, acts, stage0)
         # where resolve was undefined at some stage (a robot all but touching another, which
         # only an uncertified controller or a stage of a far too long substep reaches) the
         # substep fails: the instance stays put, in contact (clearance 0), and is halved or,
@@ -258,9 +264,7 @@ class Simulator:
         kinetic terms being ≥ 0).
         """
         zero = {k: np.zeros_like(v) for k, v in acts.items()}
-        q1, qd1, bound, V1, lost, clear = _substep(
-            tree, clearance, q, qd, t, h, zero, None, self.num_threads
-        )
+        q1, qd1, bound, V1, lost, clear = _substep(tree, clearance, q, qd, t, h, zero, None)
         clear[lost] = 0.0
         stopped = ~((clear > 0.0) & np.isfinite(V1) & (V1 <= V + budget * (h / self.dt)))
         stop = np.flatnonzero(stopped)
@@ -307,9 +311,8 @@ def _per_instance(x, B: int) -> np.ndarray:
     raise ValueError(f"expected a scalar or shape ({B},), got shape {x.shape}")
 
 
-def _substep(tree, clearance, q, qd, t, h, acts, stage0, threads=1):
-    """One RK4 substep of ``h`` s, by the compiled kernel where the tree has one (on up to
-    ``threads`` threads, ``rmp_gym.sim.threads``), else numpy.
+def _substep(tree, clearance, q, qd, t, h, acts, stage0):
+    """One RK4 substep of ``h`` s, by the compiled kernel where the tree has one, else numpy.
 
     Returns ``(q1, qd1, bound_integral, V1, lost, clearance)`` ``(B, n)``, ``(B,)``…: the
     state after ``h`` (an instance whose stages left the finite numbers, ``lost``, stays put
@@ -326,39 +329,16 @@ def _substep(tree, clearance, q, qd, t, h, acts, stage0, threads=1):
         V1 = tree.lyapunov(q1, qd1)
         return q1, qd1, bound, V1, lost, _path_clearance(clearance, q, qd, q1, qd1, h)
     q, qd, t = (np.ascontiguousarray(a, dtype=float) for a in (q, qd, t))
-    B, n = q.shape
-    count, threaded = spans(B, n, threads)
+    count = spans(*q.shape)
     if stage0 is None:
-        stage0 = np.empty((B, n)), np.empty(B)
-        run_spans(
-            lambda first, last: _kernels.tree_stage(
-                q, qd, t, *program, PIVOT_TOL, count, first, last, *stage0
-            ),
-            count,
-            threads,
-            threaded,
-        )
+        stage0 = _kernels.tree_stage(q, qd, t, *program, PIVOT_TOL, count)
     a, b = (np.ascontiguousarray(x, dtype=float) for x in stage0)
-    out = q1, qd1, bound, V1, lost, points = _substep_outputs(B, n)
-    run_spans(
-        lambda first, last: _kernels.rk4_substep(
-            q, qd, t, h, a, b, *program, PIVOT_TOL, _HERMITE, count, first, last, out
-        ),
-        count,
-        threads,
-        threaded,
+    q1, qd1, bound, V1, lost, points = _kernels.rk4_substep(
+        q, qd, t, h, a, b, *program, PIVOT_TOL, _HERMITE, count
     )
     if clearance is None:
         return q1, qd1, bound, V1, lost, np.full(len(q), np.inf)
     return q1, qd1, bound, V1, lost, clearance(points).reshape(-1, len(q)).min(axis=0)
-
-
-def _substep_outputs(B: int, n: int) -> tuple:
-    """The arrays ``_kernels.rk4_substep`` writes: ``q1, qd1 (B, n)``, ``bound, V1, lost
-    (B,)``, the sample points ``(S·B, n)``."""
-    S = len(_HERMITE)
-    arrays = np.empty((B, n)), np.empty((B, n)), np.empty(B), np.empty(B)
-    return (*arrays, np.empty(B, dtype=bool), np.empty((S * B, n)))
 
 
 def _path_clearance(clearance, q0, qd0, q1, qd1, h):

@@ -1,10 +1,11 @@
 """How many threads the compiled kernels of a batched step use, and how a batch is split.
 
-A batch's instances are independent: the simulator's kernels (``tree_stage``, ``rk4_substep``
-in ``rmp_gym.rmp._kernels``) split a batch into spans of consecutive instances and, with more
-than one thread, spread the spans over numba's thread pool.  Each instance's arithmetic is the
-same whatever the split and the thread count, so results are identical bit for bit
-(tests/test_threads.py).
+A batch's instances are independent: the simulator (``rmp_gym.sim.integrator``) integrates
+a large batch in consecutive parts, and with more than one thread spreads the parts over a
+thread pool (its kernels release the GIL); its kernels (``tree_stage``, ``rk4_substep`` in
+``rmp_gym.rmp._kernels``) cut each part into cache-sized spans.  Each instance's arithmetic
+is the same whatever the parts, the spans and the thread count, so results are identical bit
+for bit (tests/test_threads.py).
 
 The count is the simulator's ``num_threads`` (the vector envs' keyword), else the environment
 variable ``RMP_GYM_NUM_THREADS``, else ``max(1, cores − 1)``, which leaves a learner its core.
@@ -23,7 +24,8 @@ import numpy as np
 #: The environment variable of the default thread count.
 ENV_VAR = "RMP_GYM_NUM_THREADS"
 #: A batch runs on threads only where it has at least this much work (instances × n²): below
-#: it, starting the threads costs more than they save (B = 1, the 2D env's small batches).
+#: it, handing parts to threads costs more than they save (B = 1, the 2D env's small
+#: batches).
 MIN_THREADED_WORK = 2048
 #: Instances per span are at most this over n² (a span's root metrics, n² numbers each, then
 #: stay in the cache while its edges add into them and resolve factorises them).
@@ -63,43 +65,49 @@ def resolve_threads(num_threads) -> int:
     return default_threads() if num_threads is None else check_threads(num_threads)
 
 
-def spans(B: int, n: int, threads: int) -> tuple[int, bool]:
-    """How to split a batch of B instances of an n-dimensional root over ``threads``:
-    ``(spans, threaded)``, the number of spans (each at most ``SPAN_WORK / n²`` instances,
-    and at least one per thread when threaded) and whether to run them on threads."""
-    count = -(-B // max(1, SPAN_WORK // (n * n)))
-    threaded = threads > 1 and B > 1 and B * n * n >= MIN_THREADED_WORK
-    return (min(B, max(count, threads)) if threaded else count), threaded
+def spans(B: int, n: int) -> int:
+    """The spans a kernel cuts a batch of B instances of an n-dimensional root into (each at
+    most ``SPAN_WORK / n²`` instances)."""
+    return -(-B // max(1, SPAN_WORK // (n * n)))
 
 
-_POOL: list = [None]  # the shared ThreadPoolExecutor, grown to the largest count asked
+def parts(B: int, n: int, chunk: int, threads: int) -> tuple[list[slice], int]:
+    """How a simulator integrates a batch of B instances of an n-dimensional root: the
+    consecutive parts (at most ``chunk`` instances each; equal, and at least one per thread,
+    where threaded) and the threads to spread them over (1: one after the other)."""
+    if threads > 1 and B > 1 and B * n * n >= MIN_THREADED_WORK:
+        count = min(B, max(-(-B // chunk), threads))
+        cuts = [k * B // count for k in range(count + 1)]
+        return [slice(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:])], min(threads, count)
+    return [slice(lo, min(lo + chunk, B)) for lo in range(0, B, chunk)], 1
+
+
+_POOLS: dict = {}  # thread pools by size, made on first use and kept
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:
-    """A thread pool of at least ``workers`` threads (made on first use, shared)."""
-    pool = _POOL[0]
-    if pool is None or pool._max_workers < workers:
-        if pool is not None:
-            pool.shutdown(wait=False)
-        pool = _POOL[0] = ThreadPoolExecutor(workers, thread_name_prefix="rmp_gym")
-    return pool
+    """The shared pool of ``workers`` threads."""
+    if workers not in _POOLS:
+        _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="rmp_gym")
+    return _POOLS[workers]
 
 
-def run_spans(kernel, count: int, threads: int, threaded: bool) -> None:
-    """``kernel(first, last)`` over the spans ``0 … count − 1``: in one call, or, where
-    ``threaded``, in ``threads`` calls on disjoint consecutive groups of spans, all but the
-    first on the pool's threads (the kernels release the GIL), the first on this one."""
-    if not threaded:
-        kernel(0, count)
-        return
+def map_parts(step, count: int, threads: int) -> list:
+    """``[step(0), …, step(count − 1)]``: one after the other, or spread over ``threads``
+    threads in consecutive groups, the first group on this thread, the others on the pool's
+    (the kernels release the GIL)."""
+    if threads <= 1:
+        return [step(k) for k in range(count)]
     cuts = [g * count // threads for g in range(threads + 1)]
-    jobs = [
-        _pool(threads - 1).submit(kernel, cuts[g], cuts[g + 1])
-        for g in range(1, threads)
-        if cuts[g] < cuts[g + 1]
-    ]
+
+    def group(g):
+        return [step(k) for k in range(cuts[g], cuts[g + 1])]
+
+    jobs = [_pool(threads - 1).submit(group, g) for g in range(1, threads)]
     try:
-        kernel(cuts[0], cuts[1])
+        results = group(0)
     finally:
-        for job in jobs:
-            job.result()
+        done = [job.result() for job in jobs]
+    for more in done:
+        results.extend(more)
+    return results

@@ -26,6 +26,7 @@ from ..rmp import (
     Node,
     RMPTree,
     check_nominal,
+    fused,
 )
 from ..sim import Simulator, StepResult
 
@@ -86,6 +87,17 @@ def pairwise_distances(points: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     """``‖p_i − p_j‖`` for each pair: points ``(B, N, 2)``, pairs ``(P, 2)`` → ``(B, P)``."""
     delta = points[:, pairs[:, 0]] - points[:, pairs[:, 1]]
     return np.sqrt(np.einsum("bpi,bpi->bp", delta, delta))
+
+
+def pair_clearance(q: np.ndarray, pairs: np.ndarray, safety: float) -> np.ndarray:
+    """``min_p ‖p_i − p_j‖ − safety`` over the pairs ``(P, 2)`` of each configuration ``q
+    (B, 2N)``, ``(B,)``: the compiled kernel where it runs (the same numbers, one square root
+    per configuration instead of one per pair), else ``pairwise_distances``."""
+    if not fused.ENABLED:
+        points = q.reshape(q.shape[0], -1, 2)
+        return pairwise_distances(points, pairs).min(axis=1) - safety
+    q = np.ascontiguousarray(q, dtype=float)
+    return fused.K.pair_clearance(q, np.ascontiguousarray(pairs, dtype=np.int64), float(safety))
 
 
 def norms(x: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -323,8 +335,7 @@ class RobotTeamTask(Task):
         return np.minimum(np.minimum(x - x0, x1 - x), np.minimum(y - y0, y1 - y)).min(axis=1)
 
     def clearance(self, q):
-        d = pairwise_distances(self.positions(q), self.pairs)
-        robots = d.min(axis=1) - self.params.safety_distance
+        robots = pair_clearance(q, self.pairs, self.params.safety_distance)
         return robots if self.params.walls is None else np.minimum(robots, self.wall_clearance(q))
 
     def collision_message(self):
