@@ -20,7 +20,11 @@ Both accumulate the pullback into the root's ``F (B, n)`` and ``MM (B, n, n)``.
 bound; V) in one call, and ``rk4_substep`` does one substep of the simulator
 (``rmp_gym.sim.integrator``): the three later RK4 stages, the RK4 combination, the rollback of
 instances whose stages left the finite numbers, V at the end and the configurations where the
-clearance is sampled, with the numpy code's arithmetic operation for operation.
+clearance is sampled, with the numpy code's arithmetic operation for operation.  Both cut the
+batch into cache-sized spans of consecutive instances (no instance's arithmetic depends on
+the cut), and the kernels release the GIL, so that the simulator can step parts of a batch
+on several threads (``rmp_gym.sim.threads``); ``pair_clearance`` is the robot teams'
+clearance at those configurations.
 """
 
 from __future__ import annotations
@@ -258,9 +262,14 @@ def distance_edge(
                     nrm[c] = delta[c] / r
                     vn += v[c] * nrm[c]
                     vv += v[c] * v[c]
-                jd = (vv - vn * vn) / (r * R)
-                s = (r - offset[q]) / R if pair else r / R - 1.0
-            sd = vn / R
+                jd = vv - vn * vn
+                s = r - offset[q] if pair else r
+                if R != 1.0:  # x / 1 is x: the divisions only where they change something
+                    jd, s = jd / (r * R), s / R
+                else:
+                    jd = jd / r
+                s = s if pair else s - 1.0
+            sd = vn / R if R != 1.0 else vn
             m, xq, gq, en, dq = _scalar_leaf(s, sd, kind, p)
             fq = -gq - dq - xq
             f[b, q], M[b, q] = fq, m
@@ -493,7 +502,13 @@ def resolve(F, MM, tol):
 @njit(cache=True, error_model="numpy")
 def _cholesky(M, L, tol):
     """Lower Cholesky factor of ``M (n, n)`` into ``L``; False where M is not finite or a
-    pivot is not above ``tol`` of its diagonal entry (or not positive)."""
+    pivot is not above ``tol`` of its diagonal entry (or not positive).
+
+    Column by column, each entry ``L[i, j] = (M[i, j] − Σ_k L[i, k] L[j, k]) / L[j, j]`` a
+    sum in the order k = 0, 1, …; four rows of a column are summed side by side (four
+    independent chains of dependent subtractions instead of one), which changes no entry's
+    arithmetic.
+    """
     n = M.shape[0]
     for j in range(n):
         for k in range(n):
@@ -508,23 +523,39 @@ def _cholesky(M, L, tol):
         ljj = math.sqrt(s)
         L[j, j] = ljj
         inv = 1.0 / ljj  # one division per column (a product per entry)
-        for i in range(j + 1, n):
-            t = M[i, j]
+        i = j + 1
+        while i + 3 < n:
+            t0, t1, t2, t3 = M[i, j], M[i + 1, j], M[i + 2, j], M[i + 3, j]
             for k in range(j):
-                t -= L[i, k] * L[j, k]
-            L[i, j] = t * inv
+                ljk = L[j, k]
+                t0 -= L[i, k] * ljk
+                t1 -= L[i + 1, k] * ljk
+                t2 -= L[i + 2, k] * ljk
+                t3 -= L[i + 3, k] * ljk
+            L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = t0 * inv, t1 * inv, t2 * inv, t3 * inv
+            i += 4
+        for r in range(i, n):
+            t = M[r, j]
+            for k in range(j):
+                t -= L[r, k] * L[j, k]
+            L[r, j] = t * inv
     return True
 
 
 @njit(cache=True, error_model="numpy")
 def _substitute(L, f, a):
-    """``a`` with ``L Lᵀ a = f`` (forward, then back substitution)."""
+    """``a`` with ``L Lᵀ a = f`` (forward, then back substitution).  The forward pass goes
+    by columns (once ``a[j]`` is known, ``L[i, j] a[j]`` leaves every later entry, independent
+    updates): each entry sees the same subtractions in the same order (j = 0, 1, …) as by
+    rows."""
     n = f.shape[0]
     for i in range(n):
-        t = f[i]
-        for j in range(i):
-            t -= L[i, j] * a[j]
-        a[i] = t / L[i, i]
+        a[i] = f[i]
+    for j in range(n):
+        aj = a[j] / L[j, j]
+        a[j] = aj
+        for i in range(j + 1, n):
+            a[i] -= L[i, j] * aj
     for i in range(n - 1, -1, -1):
         t = a[i]
         for j in range(i + 1, n):
