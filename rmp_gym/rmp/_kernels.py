@@ -232,10 +232,15 @@ def distance_edge(
     nrm = np.empty(dim)
     cb_rows, sb_rows = centers.shape[0], scales.shape[0]
     pair = geo == POINT
+    # pairs: the points' own (diagonal) blocks of the metric, in and out of a small buffer
+    # that stays in the cache (the same additions in the same order as in the metric)
+    own = np.empty((x.shape[1] // dim if pair else 0, dim, dim))
     for b in range(B):
         cb = b if cb_rows > 1 else 0
         sb = b if sb_rows > 1 else 0
         vdot[b] = 0.0
+        if pair:
+            _own_blocks(MM[b], own, True)
         for q in range(P):
             i, j = pi[q], pj[q]
             R = scales[sb, q]
@@ -286,12 +291,28 @@ def distance_edge(
                 mc = m * nrm[c]
                 for e in range(dim):
                     wce = mc * nrm[e]
-                    MM[b, ri, dim * i + e] += wce
                     if pair:
-                        rj = dim * j + c
-                        MM[b, rj, dim * j + e] += wce
+                        own[i, c, e] += wce
+                        own[j, c, e] += wce
                         MM[b, ri, dim * j + e] -= wce
-                        MM[b, rj, dim * i + e] -= wce
+                        MM[b, dim * j + c, dim * i + e] -= wce
+                    else:
+                        MM[b, ri, dim * i + e] += wce
+        if pair:
+            _own_blocks(MM[b], own, False)
+
+
+@njit(cache=True, error_model="numpy")
+def _own_blocks(MM, own, load):
+    """Copy the diagonal blocks of ``MM (n, n)`` into ``own (n/d, d, d)`` (``load``), or back."""
+    d = own.shape[1]
+    for k in range(own.shape[0]):
+        for c in range(d):
+            for e in range(d):
+                if load:
+                    own[k, c, e] = MM[d * k + c, d * k + e]
+                else:
+                    MM[d * k + c, d * k + e] = own[k, c, e]
 
 
 @njit(cache=True, error_model="numpy")
