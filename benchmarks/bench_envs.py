@@ -139,7 +139,9 @@ def measure(env_id, kwargs, B, budget):
     def reference():
         ref[0] = min(ref[0], reference_solve_s(repeats=1))
 
-    native = gym.make_vec(env_id, num_envs=B, vectorization_mode="vector_entry_point", **kwargs)
+    native = gym.make_vec(
+        env_id, num_envs=B, vectorization_mode="vector_entry_point", num_threads=1, **kwargs
+    )
     native_sps = time_env(native, steps_for(B, budget, 2e-5), repeats=3, between=reference)
     native.close()
     sync = gym.make_vec(env_id, num_envs=B, vectorization_mode="sync", **kwargs)
@@ -288,18 +290,16 @@ same rule in `r` (16 coefficients per panel, panels at most `min(σ, 1/α)/2` wi
 per `(σ, α)`), within 1e-14 of the potential's scale (tests/test_compiled.py). The rest is numpy
 over the batch: the reward, the observation and the `info` arrays, about a hundred array
 operations per step. One env-step per instance is about 0.011 of a reference-style solve
-against the target's 0.01: the kernels run on one core. Their loops over instances are
-independent, so numba's `prange` could split them over both cores; that was left out because
-the training stacks already use the cores (SB3's learner between rollouts, Ray's workers in
-the study), where a second thread pool would compete.
+against the target's 0.01, these tables on one thread (`num_threads=1`); with more threads a
+large batch's parts step on them (docs/performance.md, `benchmarks/bench_threads.py`).
 
 For robot teams each evaluation does N(N − 1)/2 pairs (a few divisions each, which dominate)
 and one 2N × 2N Cholesky factorisation per instance; V is cheap while robots are farther than
 10σ from their goals (the potential's Gaussian part is then one constant). The clearance
-(all-pairs distances at the five sample points, numpy) and the simulator's and env layer's
+(all-pairs distances at the five sample points, a kernel) and the simulator's and env layer's
 numpy are the rest; the observation's k nearest neighbours are a kernel. For 50 and 100
 robots the pairs (1 225 and 4 950) and the factorisations dominate. Batches larger than the
-simulator's `chunk` (about 330 instances for the 10-robot tree) are integrated chunk by
+simulator's `chunk` (about 1 300 instances for the 10-robot tree) are integrated chunk by
 chunk, with the same results. At N = 10 the substep kernel (45 pairs, 10 goal blocks and a
 20 × 20 Cholesky factorisation per instance and stage, exact and dense) takes most of the
 batched step. With the single 10-robot env itself compiled, the sync column above is some
