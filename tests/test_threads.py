@@ -201,3 +201,13 @@ def test_a_failing_part_raises_on_the_calling_thread():
     assert threads.map_parts(step, 3, 2) == [0, 1, 2]
     with pytest.raises(ArithmeticError, match="part 3"):
         threads.map_parts(step, 5, 2)
+
+
+def test_a_forked_child_steps_on_threads_of_its_own(small_spans):
+    """A pool made before ``fork`` has no threads in the child: the child makes its own."""
+    import multiprocessing
+
+    first = _rollout("rmp_gym/GoalReaching2D-v0", {}, 2)  # the parent's pool now exists
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        child = pool.apply_async(_rollout, ("rmp_gym/GoalReaching2D-v0", {}, 2)).get(120)
+    _same(first, child)

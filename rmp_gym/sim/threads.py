@@ -83,6 +83,8 @@ def parts(B: int, n: int, chunk: int, threads: int) -> tuple[list[slice], int]:
 
 
 _POOLS: dict = {}  # thread pools by size, made on first use and kept
+if hasattr(os, "register_at_fork"):  # a forked child has none of its parent's threads
+    os.register_at_fork(after_in_child=_POOLS.clear)
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:
