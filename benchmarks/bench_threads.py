@@ -11,7 +11,7 @@ before (the clearance's all-pairs distances in numpy, one square root per pair; 
 ``max(64, 2¹⁷ // n²)`` instances); the kernels, the same in both, cut the chunks into spans
 in both, so the ratio leaves out what the spans gain.  The run checks the two bit for bit.
 
-    .venv/bin/python -m benchmarks.bench_threads            # about 2 minutes
+    .venv/bin/python -m benchmarks.bench_threads            # a few minutes
     .venv/bin/python -m benchmarks.bench_threads --rounds 3 # shorter, noisier
 """
 
