@@ -20,7 +20,11 @@ Both accumulate the pullback into the root's ``F (B, n)`` and ``MM (B, n, n)``.
 bound; V) in one call, and ``rk4_substep`` does one substep of the simulator
 (``rmp_gym.sim.integrator``): the three later RK4 stages, the RK4 combination, the rollback of
 instances whose stages left the finite numbers, V at the end and the configurations where the
-clearance is sampled, with the numpy code's arithmetic operation for operation.
+clearance is sampled, with the numpy code's arithmetic operation for operation.  Both cut the
+batch into cache-sized spans of consecutive instances (no instance's arithmetic depends on
+the cut), and the kernels release the GIL, so that the simulator can step parts of a batch
+on several threads (``rmp_gym.sim.threads``); ``pair_clearance`` is the robot teams'
+clearance at those configurations.
 """
 
 from __future__ import annotations
@@ -61,7 +65,7 @@ def _goal_scalars(z, zd, p):
     return w, coef, gw, speed2, gwzd
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot):
     """A coordinate map ``z_k = x[idx_k] − g_k`` into a block leaf, for every instance.
 
@@ -202,7 +206,7 @@ def _scalar_leaf(s, sd, kind, p):
     return _collision(s, sd, kind, p)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def distance_edge(
     x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p, F, MM, out, vdot
 ):
@@ -228,10 +232,15 @@ def distance_edge(
     nrm = np.empty(dim)
     cb_rows, sb_rows = centers.shape[0], scales.shape[0]
     pair = geo == POINT
+    # pairs: the points' own (diagonal) blocks of the metric, in and out of a small buffer
+    # that stays in the cache (the same additions in the same order as in the metric)
+    own = np.empty((x.shape[1] // dim if pair else 0, dim, dim))
     for b in range(B):
         cb = b if cb_rows > 1 else 0
         sb = b if sb_rows > 1 else 0
         vdot[b] = 0.0
+        if pair:
+            _own_blocks(MM[b], own, True)
         for q in range(P):
             i, j = pi[q], pj[q]
             R = scales[sb, q]
@@ -258,9 +267,14 @@ def distance_edge(
                     nrm[c] = delta[c] / r
                     vn += v[c] * nrm[c]
                     vv += v[c] * v[c]
-                jd = (vv - vn * vn) / (r * R)
-                s = (r - offset[q]) / R if pair else r / R - 1.0
-            sd = vn / R
+                jd = vv - vn * vn
+                s = r - offset[q] if pair else r
+                if R != 1.0:  # x / 1 is x: the divisions only where they change something
+                    jd, s = jd / (r * R), s / R
+                else:
+                    jd = jd / r
+                s = s if pair else s - 1.0
+            sd = vn / R if R != 1.0 else vn
             m, xq, gq, en, dq = _scalar_leaf(s, sd, kind, p)
             fq = -gq - dq - xq
             f[b, q], M[b, q] = fq, m
@@ -277,12 +291,28 @@ def distance_edge(
                 mc = m * nrm[c]
                 for e in range(dim):
                     wce = mc * nrm[e]
-                    MM[b, ri, dim * i + e] += wce
                     if pair:
-                        rj = dim * j + c
-                        MM[b, rj, dim * j + e] += wce
+                        own[i, c, e] += wce
+                        own[j, c, e] += wce
                         MM[b, ri, dim * j + e] -= wce
-                        MM[b, rj, dim * i + e] -= wce
+                        MM[b, dim * j + c, dim * i + e] -= wce
+                    else:
+                        MM[b, ri, dim * i + e] += wce
+        if pair:
+            _own_blocks(MM[b], own, False)
+
+
+@njit(cache=True, error_model="numpy")
+def _own_blocks(MM, own, load):
+    """Copy the diagonal blocks of ``MM (n, n)`` into ``own (n/d, d, d)`` (``load``), or back."""
+    d = own.shape[1]
+    for k in range(own.shape[0]):
+        for c in range(d):
+            for e in range(d):
+                if load:
+                    own[k, c, e] = MM[d * k + c, d * k + e]
+                else:
+                    MM[d * k + c, d * k + e] = own[k, c, e]
 
 
 @njit(cache=True, error_model="numpy")
@@ -375,7 +405,7 @@ def _panel(lo, width, sigma, alpha, gl_x, gl_w):
     return width * acc
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def block_potential(x, xd, idx, goal, d, kind, p, table, far):
     """``V = Σ_k ½ ż_kᵀ G ż_k + Φ_k`` of a block edge (as ``block_edge``; the goal's
     ``table, far`` as ``_goal_potential``), shape ``(B,)``."""
@@ -421,7 +451,7 @@ def _scalar_potential(s, sd, kind, p):
     return 0.5 * (sd * ((u / (s2 * s2)) * sd)) + (0.5 * p[1]) / (s4 * s4)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p):
     """``V = Σ_p ½ g ṡ² + Φ`` of a distance edge (as ``distance_edge``), shape ``(B,)``."""
     B = x.shape[0]
@@ -457,7 +487,7 @@ def distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim
     return V
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def resolve(F, MM, tol):
     """``a = M⁻¹ f`` per instance and whether it is defined: ``F (B, n)``, ``MM (B, n, n)``.
 
@@ -493,7 +523,13 @@ def resolve(F, MM, tol):
 @njit(cache=True, error_model="numpy")
 def _cholesky(M, L, tol):
     """Lower Cholesky factor of ``M (n, n)`` into ``L``; False where M is not finite or a
-    pivot is not above ``tol`` of its diagonal entry (or not positive)."""
+    pivot is not above ``tol`` of its diagonal entry (or not positive).
+
+    Column by column, each entry ``L[i, j] = (M[i, j] − Σ_k L[i, k] L[j, k]) / L[j, j]`` a
+    sum in the order k = 0, 1, …; four rows of a column are summed side by side (four
+    independent chains of dependent subtractions instead of one), which changes no entry's
+    arithmetic.
+    """
     n = M.shape[0]
     for j in range(n):
         for k in range(n):
@@ -508,23 +544,39 @@ def _cholesky(M, L, tol):
         ljj = math.sqrt(s)
         L[j, j] = ljj
         inv = 1.0 / ljj  # one division per column (a product per entry)
-        for i in range(j + 1, n):
-            t = M[i, j]
+        i = j + 1
+        while i + 3 < n:
+            t0, t1, t2, t3 = M[i, j], M[i + 1, j], M[i + 2, j], M[i + 3, j]
             for k in range(j):
-                t -= L[i, k] * L[j, k]
-            L[i, j] = t * inv
+                ljk = L[j, k]
+                t0 -= L[i, k] * ljk
+                t1 -= L[i + 1, k] * ljk
+                t2 -= L[i + 2, k] * ljk
+                t3 -= L[i + 3, k] * ljk
+            L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = t0 * inv, t1 * inv, t2 * inv, t3 * inv
+            i += 4
+        for r in range(i, n):
+            t = M[r, j]
+            for k in range(j):
+                t -= L[r, k] * L[j, k]
+            L[r, j] = t * inv
     return True
 
 
 @njit(cache=True, error_model="numpy")
 def _substitute(L, f, a):
-    """``a`` with ``L Lᵀ a = f`` (forward, then back substitution)."""
+    """``a`` with ``L Lᵀ a = f`` (forward, then back substitution).  The forward pass goes
+    by columns (once ``a[j]`` is known, ``L[i, j] a[j]`` leaves every later entry, independent
+    updates): each entry sees the same subtractions in the same order (j = 0, 1, …) as by
+    rows."""
     n = f.shape[0]
     for i in range(n):
-        t = f[i]
-        for j in range(i):
-            t -= L[i, j] * a[j]
-        a[i] = t / L[i, i]
+        a[i] = f[i]
+    for j in range(n):
+        aj = a[j] / L[j, j]
+        a[j] = aj
+        for i in range(j + 1, n):
+            a[i] -= L[i, j] * aj
     for i in range(n - 1, -1, -1):
         t = a[i]
         for j in range(i + 1, n):
@@ -532,7 +584,7 @@ def _substitute(L, f, a):
         a[i] = t / L[i, i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def cholesky_solve(L, F):
     """``a`` with ``L Lᵀ a = f`` per instance: ``L (B, n, n)`` lower, ``F (B, n)``."""
     B, n = F.shape
@@ -542,8 +594,85 @@ def cholesky_solve(L, F):
     return a
 
 
+@njit(cache=True, error_model="numpy", nogil=True)
+def pair_clearance(points, pairs, safety):
+    """``min_p ‖x_i − x_j‖ − safety`` over the pairs ``(i, j)`` of ``pairs (P, 2)`` for each
+    configuration of planar robots ``points (M, 2N)``, shape ``(M,)`` (NaN where a distance
+    is).  The smallest squared distance, then one square root: ``√`` is monotone and
+    correctly rounded, so this is ``min_p √d_p²`` bit for bit."""
+    M = points.shape[0]
+    out = np.empty(M)
+    for r in range(M):
+        best, nan = np.inf, False
+        for p in range(pairs.shape[0]):
+            i, j = 2 * pairs[p, 0], 2 * pairs[p, 1]
+            dx = points[r, i] - points[r, j]
+            dy = points[r, i + 1] - points[r, j + 1]
+            d2 = dx * dx + dy * dy
+            nan = nan or d2 != d2
+            best = min(best, d2)
+        out[r] = np.nan if nan else math.sqrt(best) - safety
+    return out
+
+
 @njit(cache=True, error_model="numpy")
-def tree_stage(x, xd, t, blocks, distances, tol):
+def _rows(a, lo, hi):
+    """Rows ``lo … hi − 1`` of a per-instance edge array ``(B, …)``, or the array itself as
+    a slice where it has one row shared by the batch (or none: no action)."""
+    return a[lo:hi] if a.shape[0] > 1 else a[0 : a.shape[0]]
+
+
+@njit(cache=True, error_model="numpy")
+def _stage(x, xd, t, blocks, distances, tol, lo):
+    """The root acceleration ``a (m, n)`` and the certified rate ``bound (m,)`` of instances
+    ``lo … lo + m − 1`` of the batch, at their ``x, xd (m, n)``, times ``t (1 or m,)`` s (the
+    edges' per-instance arrays are read at those rows; see ``tree_stage``)."""
+    m, n = x.shape
+    hi = lo + m
+    F = np.zeros((m, n))
+    MM = np.zeros((m, n, n))
+    bound = np.zeros(m)
+    for edge in blocks:
+        idx, goal, act, kind, p, flags, d, _, _ = edge
+        K = idx.shape[0] // d
+        vec, M = np.empty((5, m, K, d)), np.empty((m, K, d, d))
+        blk, tot = np.empty((4, m, K)), np.empty((2, m))
+        goal, act = _rows(goal, lo, hi), _rows(act, lo, hi)
+        block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot)
+        bound += tot[1]
+    for edge in distances:
+        pi, pj, geo, centers, normals, offset, scales, dim, kind, p = edge
+        centers, scales = _rows(centers, lo, hi), _rows(scales, lo, hi)
+        out, vdot = np.empty((6, m, pi.shape[0])), np.empty(m)
+        distance_edge(
+            x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p, F, MM, out, vdot
+        )
+        bound += vdot
+    a, ok, failed = resolve(F, MM, tol)
+    if failed:
+        for b in range(m):
+            if not ok[b]:
+                a[b, :] = np.nan
+    return a, bound
+
+
+@njit(cache=True, error_model="numpy")
+def _span(B, s, spans):
+    """The instances ``lo … hi − 1`` of span ``s`` of ``spans`` equal parts of a batch of B."""
+    return s * B // spans, (s + 1) * B // spans
+
+
+@njit(cache=True, error_model="numpy")
+def _stage_span(x, xd, t, blocks, distances, tol, s, spans, a, bound):
+    """``_stage`` of span ``s`` of ``spans`` of the batch, written into ``a, bound``."""
+    lo, hi = _span(x.shape[0], s, spans)
+    a[lo:hi], bound[lo:hi] = _stage(
+        x[lo:hi], xd[lo:hi], _rows(t, lo, hi), blocks, distances, tol, lo
+    )
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def tree_stage(x, xd, t, blocks, distances, tol, spans):
     """The root acceleration ``a (B, n)`` and the certified rate ``bound (B,)`` of a whole
     compiled tree at ``x, xd (B, n)``, time ``t (1 or B,)`` s, as ``RMPTree.evaluate`` with
     ``strict=False`` (NaN where resolve is undefined), for ``n ≤ 64``.
@@ -551,84 +680,95 @@ def tree_stage(x, xd, t, blocks, distances, tol):
     ``blocks``: per block edge ``(idx, goal, act, kind, p, flags, d, table, far)`` (see
     ``block_edge``; ``table, far``: the goal potential's, see ``block_potential``);
     ``distances``: per distance edge ``(pi, pj, geo, centers, normals, offset, scales, dim,
-    kind, p)`` (see ``distance_edge``); ``tol``: resolve's pivot tolerance.
+    kind, p)`` (see ``distance_edge``); ``tol``: resolve's pivot tolerance.  The batch is
+    evaluated in ``spans`` consecutive equal parts, one after the other (parts whose root
+    metrics stay in the cache while the edges add into them and resolve factorises them);
+    each instance's arithmetic is the same whatever the parts, and so are the results.
     """
     B, n = x.shape
-    F = np.zeros((B, n))
-    MM = np.zeros((B, n, n))
-    bound = np.zeros(B)
-    for edge in blocks:
-        idx, goal, act, kind, p, flags, d, _, _ = edge
-        K = idx.shape[0] // d
-        vec, M = np.empty((5, B, K, d)), np.empty((B, K, d, d))
-        blk, tot = np.empty((4, B, K)), np.empty((2, B))
-        block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot)
-        bound += tot[1]
-    for edge in distances:
-        out, vdot = np.empty((6, B, edge[0].shape[0])), np.empty(B)
-        distance_edge(x, xd, *edge, F, MM, out, vdot)
-        bound += vdot
-    a, ok, failed = resolve(F, MM, tol)
-    if failed:
-        for b in range(B):
-            if not ok[b]:
-                a[b, :] = np.nan
+    a, bound = np.empty((B, n)), np.empty(B)
+    for s in range(spans):
+        _stage_span(x, xd, t, blocks, distances, tol, s, spans, a, bound)
     return a, bound
 
 
 @njit(cache=True, error_model="numpy")
-def tree_potential(x, xd, blocks, distances):
-    """``V (B,)`` of a whole compiled tree at ``x, xd (B, n)`` (edges as ``tree_stage``)."""
-    V = np.zeros(x.shape[0])
+def tree_potential(x, xd, blocks, distances, lo):
+    """``V (m,)`` of instances ``lo … lo + m − 1`` of a whole compiled tree at their ``x, xd
+    (m, n)`` (edges as ``tree_stage``)."""
+    m = x.shape[0]
+    V = np.zeros(m)
     for edge in blocks:
         idx, goal, _, kind, p, _, d, table, far = edge
-        V += block_potential(x, xd, idx, goal, d, kind, p, table, far)
+        V += block_potential(x, xd, idx, _rows(goal, lo, lo + m), d, kind, p, table, far)
     for edge in distances:
-        V += distance_potential(x, xd, *edge)
+        pi, pj, geo, centers, normals, offset, scales, dim, kind, p = edge
+        centers, scales = _rows(centers, lo, lo + m), _rows(scales, lo, lo + m)
+        V += distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p)
     return V
 
 
-# The simulator's kernel lives here, beside the kernels it calls: numba's on-disk cache of a
-# function is invalidated by edits to its own file only, so a kernel in another file would
-# keep running stale copies of these.
 @njit(cache=True, error_model="numpy")
-def rk4_substep(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite):
-    """One RK4 substep of ``h`` s from ``q, qd (B, n)`` at times ``t (B,)``.
-
-    ``k1a (B, n)``, ``b1 (B,)``: the acceleration and rate bound at the start (the first
-    stage); ``blocks, distances, tol``: the tree as ``tree_stage`` takes it; ``hermite (S,
-    4)``: the cubic Hermite weights of the clearance's sample points.
-
-    Returns ``q1, qd1 (B, n)``, ``bound (B,)`` (RK4's ``h/6·(b₁ + 2b₂ + 2b₃ + b₄)``), ``V1
-    (B,)``, ``lost (B,)`` (a stage left the finite numbers: the instance stays put with
-    bound 0) and the sample points ``(S·B, n)`` (row ``s·B + b``: point s of instance b).
-    """
+def _substep_span(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite, s, spans, out):
+    """``rk4_substep`` of span ``s`` of ``spans`` of the batch, written into ``out``."""
+    q1_out, qd1_out, bound_out, V1_out, lost_out, points = out
+    B, n = q.shape
+    lo, hi = _span(B, s, spans)
+    q, qd, t, k1a, b1 = q[lo:hi], qd[lo:hi], t[lo:hi], k1a[lo:hi], b1[lo:hi]
     k2v = qd + 0.5 * h * k1a
-    k2a, b2 = tree_stage(q + 0.5 * h * qd, k2v, t + 0.5 * h, blocks, distances, tol)
+    k2a, b2 = _stage(q + 0.5 * h * qd, k2v, t + 0.5 * h, blocks, distances, tol, lo)
     k3v = qd + 0.5 * h * k2a
-    k3a, b3 = tree_stage(q + 0.5 * h * k2v, k3v, t + 0.5 * h, blocks, distances, tol)
+    k3a, b3 = _stage(q + 0.5 * h * k2v, k3v, t + 0.5 * h, blocks, distances, tol, lo)
     k4v = qd + h * k3a
-    k4a, b4 = tree_stage(q + h * k3v, k4v, t + h, blocks, distances, tol)
+    k4a, b4 = _stage(q + h * k3v, k4v, t + h, blocks, distances, tol, lo)
     q1 = q + h / 6.0 * (qd + 2 * k2v + 2 * k3v + k4v)
     qd1 = qd + h / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
     bound = h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
-    B, n = q.shape
-    lost = np.zeros(B, dtype=np.bool_)
-    for b in range(B):
+    m = hi - lo
+    lost = np.zeros(m, dtype=np.bool_)
+    for b in range(m):
         finite = True
         for i in range(n):
             finite = finite and math.isfinite(q1[b, i]) and math.isfinite(qd1[b, i])
         if not finite:
             lost[b] = True
             q1[b, :], qd1[b, :], bound[b] = q[b, :], qd[b, :], 0.0
-    V1 = tree_potential(q1, qd1, blocks, distances)
-    S = hermite.shape[0]
-    points = np.empty((S * B, n))
-    for s in range(S):
-        w0, w1, w2, w3 = hermite[s, 0], hermite[s, 1], hermite[s, 2], hermite[s, 3]
-        for b in range(B):
+    V1_out[lo:hi] = tree_potential(q1, qd1, blocks, distances, lo)
+    q1_out[lo:hi], qd1_out[lo:hi], bound_out[lo:hi], lost_out[lo:hi] = q1, qd1, bound, lost
+    for p in range(hermite.shape[0]):
+        w0, w1, w2, w3 = hermite[p, 0], hermite[p, 1], hermite[p, 2], hermite[p, 3]
+        for b in range(m):
             for i in range(n):
-                points[s * B + b, i] = (
+                points[p * B + lo + b, i] = (
                     w0 * q[b, i] + w1 * (h * qd[b, i]) + w2 * q1[b, i] + w3 * (h * qd1[b, i])
                 )
-    return q1, qd1, bound, V1, lost, points
+
+
+# The simulator's kernel lives here, beside the kernels it calls: numba's on-disk cache of a
+# function is invalidated by edits to its own file only, so a kernel in another file would
+# keep running stale copies of these.
+@njit(cache=True, error_model="numpy", nogil=True)
+def rk4_substep(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite, spans):
+    """One RK4 substep of ``h`` s from ``q, qd (B, n)`` at times ``t (B,)``.
+
+    ``k1a (B, n)``, ``b1 (B,)``: the acceleration and rate bound at the start (the first
+    stage); ``blocks, distances, tol``: the tree as ``tree_stage`` takes it; ``hermite (S,
+    4)``: the cubic Hermite weights of the clearance's sample points; ``spans``: the batch's
+    parts, as ``tree_stage``.
+
+    Returns ``q1, qd1 (B, n)``, ``bound (B,)`` (RK4's ``h/6·(b₁ + 2b₂ + 2b₃ + b₄)``), ``V1
+    (B,)``, ``lost (B,)`` (a stage left the finite numbers: the instance stays put with
+    bound 0) and the sample points ``(S·B, n)`` (row ``s·B + b``: point s of instance b).
+    """
+    B, n = q.shape
+    out = (
+        np.empty((B, n)),
+        np.empty((B, n)),
+        np.empty(B),
+        np.empty(B),
+        np.empty(B, dtype=np.bool_),
+        np.empty((hermite.shape[0] * B, n)),
+    )
+    for s in range(spans):
+        _substep_span(q, qd, t, h, k1a, b1, blocks, distances, tol, hermite, s, spans, out)
+    return out

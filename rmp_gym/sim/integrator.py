@@ -7,7 +7,9 @@ Step control keeps the discrete Lyapunov function non-increasing: a substep that
 ``lyapunov_control``), reach zero clearance, or leave the finite numbers is halved, down to
 ``max_depth`` halvings; an instance that still fails at the depth limit is accepted and
 reported in ``StepResult.depth_limit_hit``, never silently.  Batches larger than the
-simulator's ``chunk`` are integrated chunk by chunk (same results, better cache use).
+simulator's ``chunk`` are integrated chunk by chunk, and with ``num_threads`` > 1 a large
+batch is cut into parts integrated on that many threads (``rmp_gym.sim.threads``); neither
+changes a result, bit for bit.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 from ..rmp.tree import _PIVOT_TOL as PIVOT_TOL
 from ..rmp.tree import RMPTree, TreeEval
 from .certificate import LYAPUNOV_TOL
+from .threads import map_parts, parts, resolve_threads, spans
 
 try:  # numba is optional: without it every substep runs numpy
     from ..rmp import _kernels
@@ -80,12 +83,15 @@ class Simulator:
     ``(m·B, n)``: m configurations of each of its B instances, stacked);
     max_depth: the most halvings of one control period; tol: relative V tolerance; chunk:
     the most instances integrated at once (larger batches are integrated in consecutive
-    chunks, whose arrays stay in cache; ``None``: ``max(64, 2¹⁷ // n²)``, about 330 for a
-    10-robot tree, more than any batch for the 2D one).  Chunking does not change results;
+    chunks; ``None``: ``max(64, 2¹⁹ // n²)``, about 1 300 for a 10-robot tree, more than any
+    batch for the 2D one; the kernels cut a chunk into cache-sized spans themselves).
+    Chunking does not change results;
     lyapunov_control: subdivide substeps that raise V (``None``: only for a certified tree,
     i.e. unless a CLF leaf has its projection off — the unfiltered baseline's V rises in
     continuous time, where halving cannot help and would only run to the depth limit; its
-    substeps are still subdivided for clearance and finiteness).
+    substeps are still subdivided for clearance and finiteness); num_threads: the threads a
+    batch of a tree with compiled edges is integrated on (``None``: ``RMP_GYM_NUM_THREADS``,
+    else ``max(1, cores − 1)``; ``rmp_gym.sim.threads``), which changes no result.
     """
 
     def __init__(
@@ -97,13 +103,15 @@ class Simulator:
         tol: float = LYAPUNOV_TOL,
         chunk: int | None = None,
         lyapunov_control: bool | None = None,
+        num_threads: int | None = None,
     ):
+        self.num_threads = resolve_threads(num_threads)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt}")
         if max_depth < 0:
             raise ValueError(f"max_depth must be ≥ 0, got {max_depth}")
         if chunk is None:
-            chunk = max(64, 2**17 // tree.dim**2)
+            chunk = max(64, 2**19 // tree.dim**2)
         if int(chunk) != chunk or chunk < 1:
             raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
         self.tree, self.dt, self.clearance = tree, float(dt), clearance
@@ -111,6 +119,16 @@ class Simulator:
         if lyapunov_control is None:
             lyapunov_control = _certified(tree)
         self.lyapunov_control = bool(lyapunov_control)
+
+    @property
+    def num_threads(self) -> int:
+        """The threads the compiled substeps of a batch may use (set: a positive int, or
+        ``None`` for the default; ``ValueError`` otherwise)."""
+        return self._num_threads
+
+    @num_threads.setter
+    def num_threads(self, value):
+        self._num_threads = resolve_threads(value)
 
     def like(
         self,
@@ -136,6 +154,7 @@ class Simulator:
             self.tol,
             self.chunk,
             self.lyapunov_control if lyapunov_control is None else lyapunov_control,
+            self.num_threads,
         )
 
     def step(self, q, qd, t, actions: dict | None = None, lyapunov=None) -> StepResult:
@@ -150,23 +169,28 @@ class Simulator:
         t = _per_instance(t, B)
         acts = {k: np.asarray(v, dtype=float).reshape(B, -1) for k, v in (actions or {}).items()}
         V0 = None if lyapunov is None else _per_instance(lyapunov, B)
-        if B <= self.chunk:
+        cuts, threads = parts(B, q.shape[1], self.chunk, self._threads_for(self.tree))
+        if len(cuts) == 1:
             return self._step(self.tree, self.clearance, q, qd, t, acts, V0)
-        parts = []
-        for lo in range(0, B, self.chunk):
-            part = slice(lo, min(lo + self.chunk, B))
-            parts.append(
-                self._step(
-                    self.tree.take(part),
-                    _take(self.clearance, part),
-                    q[part],
-                    qd[part],
-                    t[part],
-                    {k: v[part] for k, v in acts.items()},
-                    None if V0 is None else V0[part],
-                )
+
+        def one(index):
+            part = cuts[index]
+            return self._step(
+                self.tree.take(part),
+                _take(self.clearance, part),
+                q[part],
+                qd[part],
+                t[part],
+                {k: v[part] for k, v in acts.items()},
+                None if V0 is None else V0[part],
             )
-        return _concat(parts)
+
+        return _concat(map_parts(one, len(cuts), threads))
+
+    def _threads_for(self, tree) -> int:
+        """``num_threads`` for a tree with compiled edges (whose kernels release the GIL), 1
+        for any other (numpy's threads are BLAS's business)."""
+        return self.num_threads if getattr(tree, "compiled", False) else 1
 
     def _step(self, tree, clearance, q, qd, t, acts, V0) -> StepResult:
         start = tree.evaluate(q, qd, t, acts, strict=False)
@@ -305,11 +329,12 @@ def _substep(tree, clearance, q, qd, t, h, acts, stage0):
         V1 = tree.lyapunov(q1, qd1)
         return q1, qd1, bound, V1, lost, _path_clearance(clearance, q, qd, q1, qd1, h)
     q, qd, t = (np.ascontiguousarray(a, dtype=float) for a in (q, qd, t))
+    count = spans(*q.shape)
     if stage0 is None:
-        stage0 = _kernels.tree_stage(q, qd, t, *program, PIVOT_TOL)
+        stage0 = _kernels.tree_stage(q, qd, t, *program, PIVOT_TOL, count)
     a, b = (np.ascontiguousarray(x, dtype=float) for x in stage0)
     q1, qd1, bound, V1, lost, points = _kernels.rk4_substep(
-        q, qd, t, h, a, b, *program, PIVOT_TOL, _HERMITE
+        q, qd, t, h, a, b, *program, PIVOT_TOL, _HERMITE, count
     )
     if clearance is None:
         return q1, qd1, bound, V1, lost, np.full(len(q), np.inf)

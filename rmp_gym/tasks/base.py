@@ -26,6 +26,7 @@ from ..rmp import (
     Node,
     RMPTree,
     check_nominal,
+    fused,
 )
 from ..sim import Simulator, StepResult
 
@@ -88,6 +89,17 @@ def pairwise_distances(points: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("bpi,bpi->bp", delta, delta))
 
 
+def pair_clearance(q: np.ndarray, pairs: np.ndarray, safety: float) -> np.ndarray:
+    """``min_p ‖p_i − p_j‖ − safety`` over the pairs ``(P, 2)`` of each configuration ``q
+    (B, 2N)``, ``(B,)``: the compiled kernel where it runs (the same numbers, one square root
+    per configuration instead of one per pair), else ``pairwise_distances``."""
+    if not fused.ENABLED:
+        points = q.reshape(q.shape[0], -1, 2)
+        return pairwise_distances(points, pairs).min(axis=1) - safety
+    q = np.ascontiguousarray(q, dtype=float)
+    return fused.K.pair_clearance(q, np.ascontiguousarray(pairs, dtype=np.int64), float(safety))
+
+
 def norms(x: np.ndarray, axis: int = -1) -> np.ndarray:
     """Euclidean norms of ``x`` along ``axis``: ``np.linalg.norm``'s values bit for bit, at a
     fraction of its overhead on the small arrays of a single env."""
@@ -118,6 +130,7 @@ class Task(ABC):
     num_robots: int
     num_goals: int
     params: object
+    num_threads: int | None = None  # the simulator's (``set_num_threads``)
 
     def __init__(
         self,
@@ -192,7 +205,15 @@ class Task(ABC):
         ``max_depth``: the task's)."""
         c = self.params.control
         options.setdefault("max_depth", c.max_depth)
+        options.setdefault("num_threads", self.num_threads)
         self.simulator = Simulator(controller, c.dt, self.clearance, **options)
+
+    def set_num_threads(self, num_threads: int | None):
+        """The threads the simulator's compiled substeps may use from now on, this
+        simulator's and those of later ``use_controller`` calls (``None``: the default,
+        ``rmp_gym.sim.threads``); ``ValueError`` unless a positive int or ``None``."""
+        self.simulator.num_threads = num_threads
+        self.num_threads = num_threads
 
     def goal_view(self) -> np.ndarray:
         """``task.goal`` as the flat ``(B, 2G)`` array the goal map reads (a view)."""
@@ -314,8 +335,7 @@ class RobotTeamTask(Task):
         return np.minimum(np.minimum(x - x0, x1 - x), np.minimum(y - y0, y1 - y)).min(axis=1)
 
     def clearance(self, q):
-        d = pairwise_distances(self.positions(q), self.pairs)
-        robots = d.min(axis=1) - self.params.safety_distance
+        robots = pair_clearance(q, self.pairs, self.params.safety_distance)
         return robots if self.params.walls is None else np.minimum(robots, self.wall_clearance(q))
 
     def collision_message(self):
