@@ -20,10 +20,15 @@ if fused.K is not None:  # numba is installed
     from ._observation_kernels import team_observation
 
 
-def time_features(t: np.ndarray) -> np.ndarray:
-    """``(sin(t/4), cos(t/4))`` ``(n, 2)`` at times ``t (n,)`` (s): the sinusoid's phase."""
+def time_features(t: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``(sin(t/4), cos(t/4))`` ``(n, 2)`` at times ``t (n,)`` (s): the sinusoid's phase,
+    written into ``out (n, 2)`` (a view of an observation, say) when given."""
     phase = sinusoid_phase(t)
-    return np.stack([np.sin(phase), np.cos(phase)], axis=1)
+    if out is None:
+        out = np.empty((len(phase), 2))
+    # contiguous results first: numpy's SIMD sin and cos may round otherwise into strides
+    out[:, 0], out[:, 1] = np.sin(phase), np.cos(phase)
+    return out
 
 
 def formation_observation(task, q, qd, t, goal) -> np.ndarray:
@@ -53,7 +58,7 @@ def multi_robot_observation(task, q, qd, t, goal, k: int) -> np.ndarray:
         team_observation(
             np.ascontiguousarray(p), np.ascontiguousarray(v), np.ascontiguousarray(goal), k, robots
         )
-        obs[:, -2:] = time_features(t)
+        time_features(t, obs[:, -2:])
         return obs.astype(np.float32)
     parts = [p, goal - p, v]
     if k:

@@ -71,6 +71,15 @@ RESET_OPTIONS = ("start", "start_velocity", "goal")
 DYNAMICS = ("double_integrator", "robotarium")
 
 
+def escaped_instances(q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """Where a coordinate or speed of the finite states ``q, qd (B, n)`` reached ``ESCAPE``,
+    bool ``(B,)``; one pass over the whole batch when none did (the common case: per-row
+    reductions over a short axis cost numpy a loop per row)."""
+    if max(q.max(), -q.min(), qd.max(), -qd.min()) < ESCAPE:
+        return np.zeros(len(q), dtype=bool)
+    return ~((np.abs(q) < ESCAPE).all(axis=1) & (np.abs(qd) < ESCAPE).all(axis=1))
+
+
 def real_array(name: str, value, shape) -> np.ndarray:
     """``value`` as a float array if it holds real numbers (bool, int or float dtype), else
     ``ValueError`` naming ``name`` and the expected ``shape`` (complex values would lose their
@@ -570,7 +579,7 @@ class TaskCore(ABC):
         reward = self.reward(q, r.q, success)
         collision = r.min_clearance <= 0.0
         # only an uncertified controller gets here: a near-contact fling sent a robot off
-        escaped = ~((np.abs(r.q) < ESCAPE).all(axis=1) & (np.abs(r.qd) < ESCAPE).all(axis=1))
+        escaped = escaped_instances(r.q, r.qd)
         self.q, self.qd, self.t, self.V = r.q, r.qd, np.array(r.t, dtype=float), r.lyapunov_after
         if self.dynamics is not None:
             self.dynamics.commit(profile)
@@ -618,9 +627,10 @@ class TaskCore(ABC):
         )
 
     @staticmethod
-    def time_features(t: np.ndarray) -> np.ndarray:
-        """``(sin(t/4), cos(t/4))`` ``(n, 2)``: the phase of the sinusoidal nominal."""
-        return time_features(t)
+    def time_features(t: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``(sin(t/4), cos(t/4))`` ``(n, 2)``: the phase of the sinusoidal nominal (written
+        into ``out (n, 2)`` when given)."""
+        return time_features(t, out)
 
 
 def single_info(info: dict, i: int = 0) -> dict:

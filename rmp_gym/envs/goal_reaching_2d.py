@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..tasks import GoalReaching2D, GoalReaching2DParams
+from ..tasks.base import distance_to
 from .base import RMPEnv, RMPVectorEnv
 from .core import TaskCore
 from .scene import Scene
@@ -28,15 +29,20 @@ class GoalReaching2DCore(TaskCore):
     def observe(self, index=None):
         index = slice(None) if index is None else index
         q, qd, t = self.q[index], self.qd[index], self.t[index]
-        obs = np.empty((q.shape[0], 9))
-        obs[:, 0:2] = self.task.goal[index][:, 0] - q
-        obs[:, 2:4] = qd
-        to_obstacle = obs[:, 4:6]
-        np.subtract(self.task.center, q, out=to_obstacle)
-        obs[:, 6] = np.sqrt(np.einsum("bi,bi->b", to_obstacle, to_obstacle))
-        obs[:, 6] -= self.params.obstacle_radius
-        obs[:, 7:9] = self.time_features(t)
-        return obs.astype(np.float32)
+        goal, center = self.task.goal[index][:, 0], self.task.center
+        # column by column into the float32 result, each column computed in float64 and
+        # rounded once as a float64 observation cast to float32 would be (numpy loops per
+        # row when a (B, 2) block is written into a wider array)
+        obs = np.empty((q.shape[0], 9), dtype=np.float32)
+        for i in (0, 1):
+            obs[:, i] = goal[:, i] - q[:, i]
+            obs[:, 2 + i] = qd[:, i]
+            obs[:, 4 + i] = center[i] - q[:, i]
+        # ‖centre − q‖ = ‖q − centre‖ bit for bit
+        obs[:, 6] = distance_to(q, center) - self.params.obstacle_radius
+        phase = self.time_features(t)
+        obs[:, 7], obs[:, 8] = phase[:, 0], phase[:, 1]
+        return obs
 
     def scene(self, i):
         p = self.params

@@ -82,6 +82,14 @@ class ControlParams:
             )
 
 
+def distance_to(points: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """``‖p − center‖`` of planar points ``(M, 2)`` from one ``center (2,)``, ``(M,)``: the
+    values of ``sqrt(Σ_i (p − c)_i²)``, computed column by column (a ``(2,)`` broadcast over
+    ``(M, 2)`` rows costs numpy a loop per row)."""
+    dx, dy = points[:, 0] - center[0], points[:, 1] - center[1]
+    return np.sqrt(dx * dx + dy * dy)
+
+
 def pairwise_distances(points: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     """``‖p_i − p_j‖`` for each pair: points ``(B, N, 2)``, pairs ``(P, 2)`` → ``(B, P)``."""
     delta = points[:, pairs[:, 0]] - points[:, pairs[:, 1]]
@@ -90,7 +98,13 @@ def pairwise_distances(points: np.ndarray, pairs: np.ndarray) -> np.ndarray:
 
 def norms(x: np.ndarray, axis: int = -1) -> np.ndarray:
     """Euclidean norms of ``x`` along ``axis``: ``np.linalg.norm``'s values bit for bit, at a
-    fraction of its overhead on the small arrays of a single env."""
+    fraction of its overhead on the small arrays of a single env.  Planar vectors (an axis of
+    length 2) add their two squares column by column, the sum that numpy's reduction forms,
+    without its per-row loop over a short axis."""
+    if x.shape[axis] == 2:
+        lead = (slice(None),) * (axis % x.ndim)
+        u, v = x[lead + (0,)], x[lead + (1,)]
+        return np.sqrt(u * u + v * v)
     return np.sqrt((x * x).sum(axis=axis))
 
 
@@ -256,6 +270,8 @@ class Task(ABC):
     def goal_distance(self, q: np.ndarray) -> np.ndarray:
         """Mean of ``goal_distances`` over the goal blocks, ``(B,)``."""
         d = self.goal_distances(q)
+        if d.shape[1] == 1:  # the mean of one (a sum over a short axis loops per row)
+            return d[:, 0]
         return d.sum(axis=1) / d.shape[1]  # the mean, as ``mean`` computes it
 
     def goal_directions(self, q: np.ndarray, step: float = 1e-6) -> np.ndarray:

@@ -18,7 +18,7 @@ from ..rmp import (
     Node,
     Offset,
 )
-from .base import ControlParams, Task, norms, rejection_sample
+from .base import ControlParams, Task, distance_to, norms, rejection_sample
 
 
 @dataclass(frozen=True)
@@ -77,10 +77,7 @@ class GoalReaching2D(Task):
         )
 
     def clearance(self, q):
-        return (
-            np.sqrt(np.einsum("bi,bi->b", q - self.center, q - self.center))
-            - self.params.obstacle_radius
-        )
+        return distance_to(q, self.center) - self.params.obstacle_radius
 
     def collision_message(self):
         return "start position is inside (or on) the obstacle"
