@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import rmp_gym  # noqa: E402, F401  (registers the environments)
-from benchmarks import reference_style  # noqa: E402
+from benchmarks import bench_peer, reference_style  # noqa: E402
 from benchmarks.bench_tree import time_interleaved  # noqa: E402
 from rmp_gym.rmp import fused  # noqa: E402
 from rmp_gym.tasks import MultiRobotParams  # noqa: E402
@@ -217,7 +217,9 @@ def main(argv=None):
         f"compiled path {'on' if fused.ENABLED else 'off'}"
     )
     text = HEADER.format(machine=machine, single=single) + vector + "\n" + FOOTER + train
-    if args.write:
+    if args.write:  # the side-by-side section is bench_peer's: kept as it is
+        kept = bench_peer.kept_section(args.write)
+        text = text.rstrip("\n") + "\n" + kept if kept else text
         with open(args.write, "w") as fh:
             fh.write(text)
     print(text)
