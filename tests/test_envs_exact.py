@@ -37,7 +37,9 @@ MODES = [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLE
 def same(a, b, what: str):
     """Bit-for-bit equality of two arrays (dtype, shape and every byte)."""
     a, b = np.asarray(a), np.asarray(b)
-    assert a.dtype == b.dtype and a.shape == b.shape, f"{what}: {a.dtype}{a.shape} {b.dtype}{b.shape}"
+    assert a.dtype == b.dtype and a.shape == b.shape, (
+        f"{what}: {a.dtype}{a.shape} {b.dtype}{b.shape}"
+    )
     assert a.tobytes() == b.tobytes(), f"{what}: values differ"
 
 
