@@ -47,9 +47,9 @@ CASES = [
     ),
     ("rmp_gym/FormationPreservation-v0", {}, "formation (5 robots)", (1, 64, 1024, 4096)),
     ("rmp_gym/ClutteredGoalReaching2D-v0", {}, "cluttered 2D", (1, 16, 64, 1024)),
-    (
+    (  # the default ring (radius 15) holds at most 46 robots (check_feasible)
         "rmp_gym/MultiRobotGoalReaching-v0",
-        {"num_robots": 50},
+        {"params": MultiRobotParams(num_robots=50, radius=20.0)},
         "50-robot goal reaching",
         (1, 16, 64),
     ),

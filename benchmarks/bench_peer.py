@@ -40,14 +40,23 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import rmp_gym  # noqa: E402, F401  (registers the environments)
+from rmp_gym.tasks import MultiRobotParams  # noqa: E402
 
-#: N → (our id, its keywords, the batch sizes of the full grid).  N = 50 stops at B = 64:
-#: beyond it one VMAS step alone takes seconds on a small machine.
+#: N → (our id, its keywords, the batch sizes of the full grid).  50 robots need a wider
+#: ring than the default's 15 (``check_feasible``: at most 46 fit there); N = 50 stops at
+#: B = 64: beyond it one VMAS step alone takes seconds on a small machine.
 CASES = {
     1: ("rmp_gym/GoalReaching2D-v0", {}, (1, 16, 64, 256, 1024, 4096)),
     10: ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 10}, (1, 16, 64, 256, 1024, 4096)),
-    50: ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 50}, (1, 16, 64)),
+    50: (
+        "rmp_gym/MultiRobotGoalReaching-v0",
+        {"params": MultiRobotParams(num_robots=50, radius=20.0)},
+        (1, 16, 64),
+    ),
 }
+#: VMAS's keywords beyond ``n_agents``: its default spawning box (±1) cannot hold 50 agents
+#: and their goals 0.25 apart (its rejection sampling never ends), so N = 50 spawns in ±3.
+VMAS_KWARGS = {50: {"world_spawning_x": 3, "world_spawning_y": 3}}
 QUICK = {1: (1, 64)}
 #: How the docs' section starts and ends (``--write`` replaces what lies between).
 BEGIN, END = "<!-- bench_peer: begin -->", "<!-- bench_peer: end -->"
@@ -103,7 +112,13 @@ def vmas_navigation(N: int, B: int, seed: int = 0):
     import vmas
 
     env = vmas.make_env(
-        "navigation", num_envs=B, device="cpu", continuous_actions=True, seed=seed, n_agents=N
+        "navigation",
+        num_envs=B,
+        device="cpu",
+        continuous_actions=True,
+        seed=seed,
+        n_agents=N,
+        **VMAS_KWARGS.get(N, {}),
     )
     env.reset()
     g = torch.Generator().manual_seed(seed)
