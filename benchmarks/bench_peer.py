@@ -163,18 +163,22 @@ def grid(cases: dict, modes: list, rounds: int, seconds: float) -> list:
         for N, sizes in cases.items():
             keyword = takes_num_threads(CASES[N][0], CASES[N][1])
             for B in sizes:
-                mine, a = ours(N, B, threads if keyword else None)
-                peer, b = vmas_navigation(N, B)
-                rate = interleaved({"ours": mine, "vmas": peer}, B, rounds, seconds)
-                a.close()
-                rows.append((mode, keyword, N, B, rate["ours"], rate["vmas"]))
+                mine, env = ours(N, B, threads if keyword else None)
+                peer, _ = vmas_navigation(N, B)
+                rates = interleaved({"ours": mine, "vmas": peer}, B, rounds, seconds)
+                env.close()
+                rows.append((mode, keyword, N, B, rates["ours"], rates["vmas"]))
                 print(
-                    f"{mode:9s} N={N:2d} B={B:5d}  rmp_gym {rate['ours']:12,.0f}/s  "
-                    f"VMAS {rate['vmas']:12,.0f}/s  ratio {rate['ours'] / rate['vmas']:6.2f}x",
+                    f"{mode:9s} N={N:2d} B={B:5d}  rmp_gym {rates['ours']:12,.1f}/s  "
+                    f"VMAS {rates['vmas']:12,.1f}/s  ratio {rates['ours'] / rates['vmas']:6.2f}x",
                     flush=True,
                 )
-                del b
     return rows
+
+
+def rate(x: float) -> str:
+    """Env-steps/s for the table: thousands separated, three digits below 100."""
+    return f"{x:,.0f}" if x >= 100 else f"{x:.3g}"
 
 
 def table(rows: list) -> str:
@@ -184,7 +188,7 @@ def table(rows: list) -> str:
     ]
     for mode, keyword, N, B, mine, peer in rows:
         label = mode if keyword or mode == "one core" else f"{mode} (VMAS; ours 1 thread)"
-        lines.append(f"| {label} | {N} | {B} | {mine:,.0f} | {peer:,.0f} | {mine / peer:.2f}× |")
+        lines.append(f"| {label} | {N} | {B} | {rate(mine)} | {rate(peer)} | {mine / peer:.2f}× |")
     return "\n".join(lines)
 
 
