@@ -192,7 +192,7 @@ def table(rows: list) -> str:
     return "\n".join(lines)
 
 
-def section(rows: list, seconds: float, rounds: int, elapsed: float) -> str:
+def section(rows: list, seconds: float, rounds: int, elapsed: float, load: tuple) -> str:
     import numba
     import torch
     import vmas
@@ -205,8 +205,9 @@ def section(rows: list, seconds: float, rounds: int, elapsed: float) -> str:
     )
     return (
         f"{BEGIN}\n"
-        f"Machine: {machine}; {rounds} interleaved rounds of about {seconds:g} s per system "
-        f"and cell, medians; the run took {elapsed / 60:.1f} min.\n\n{table(rows)}\n{END}"
+        f"Machine: {machine}; load average (1 min) {load[0]:.1f} at the start and "
+        f"{load[1]:.1f} at the end; {rounds} interleaved rounds of about {seconds:g} s per "
+        f"system and cell, medians; the run took {elapsed / 60:.1f} min.\n\n{table(rows)}\n{END}"
     )
 
 
@@ -247,9 +248,10 @@ def main(argv=None):
     cores = os.cpu_count() or 1
     modes = [("one core", 1)] + ([] if args.quick else [("all cores", cores)])
     cases = QUICK if args.quick else {N: sizes for N, (_, _, sizes) in CASES.items()}
-    start = time.perf_counter()
+    start, load = time.perf_counter(), os.getloadavg()[0]
     rows = grid(cases, modes, rounds, seconds)
-    text = section(rows, seconds, rounds, time.perf_counter() - start)
+    load = (load, os.getloadavg()[0])
+    text = section(rows, seconds, rounds, time.perf_counter() - start, load)
     print(text)
     if args.write:
         write(args.write, text)
