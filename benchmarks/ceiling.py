@@ -451,6 +451,35 @@ def table(result: dict) -> str:
     return "\n".join(lines) + f"\n\nRescued by stage: {by}.\n"
 
 
+def headroom_table(result: dict, rows: list[dict]) -> str:
+    """The ceiling's bounds and, beside them, each controller's success on the same episodes
+    (``rows``: ``train.evaluate`` result rows, with ``projection`` and ``success_rate_ci``):
+    its gap to the certified lower bound (the certified headroom it leaves) and, for an
+    uncertified controller, its excess over the upper bound (successes no certified policy
+    can have: what the certificate costs)."""
+    s = result["summary"]
+    low, up = s["lower"]["rate"], s["upper"]["rate"]
+
+    def interval(rate, ci):
+        return f"{rate:.3g} [{ci[0]:.3g}, {ci[1]:.3g}]"
+
+    lines = [
+        "| controller | certified | success | certified lower bound − success "
+        "| success − upper bound |",
+        "|---|---|---|---|---|",
+        f"| upper bound (sublevel set) | – | {interval(up, s['upper']['ci'])} | – | – |",
+        f"| certified lower bound (search) | yes | {interval(low, s['lower']['ci'])} | 0 | – |",
+    ]
+    for row in rows:
+        rate, certified = row["success_rate"], bool(row["projection"])
+        excess = "–" if certified else f"{rate - up:+.3g}"
+        lines.append(
+            f"| {row['controller']} | {'yes' if certified else 'no'} "
+            f"| {interval(rate, row['success_rate_ci'])} | {low - rate:+.3g} | {excess} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", required=True, choices=ENVS)

@@ -184,3 +184,43 @@ def test_the_command_end_to_end(tmp_path, env_id):
     assert s["lower"]["count"] == k and s["lower"]["ci"] == list(wilson_interval(k, 2))
     assert s["rescued"] == sum(r["lower"] and not r["path_steer"] for r in rows)
     assert "certified lower bound" in (tmp_path / "ceiling.md").read_text()
+
+
+def test_the_report_sets_the_ceiling_beside_the_controllers(tmp_path):
+    """``train.report.ceiling_section`` reads the study's ceiling JSON: the bounds' table, and
+    each row's gap to the lower bound (and, uncertified, its excess over the upper bound)."""
+    from train.report import ceiling_section
+
+    result = {"first": 4, "budget": {"rollouts_per_failed_episode": 8}}
+    result["summary"] = {
+        "episodes": 4,
+        "rescued": 1,
+        "impossible": 1,
+        "searched": 2,
+        "rollouts": 12,
+        "contradictions": 0,
+        "rescued_by_stage": {s: int(s == "cem") for s in ceiling.STAGES},
+    }
+    for key, k in (("path_steer", 2), ("lower", 3), ("upper", 3)):
+        result["summary"][key] = {"count": k, "rate": k / 4, "ci": list(wilson_interval(k, 4))}
+    (tmp_path / "ceiling").mkdir()
+    (tmp_path / "ceiling" / "ClutteredGoalReaching2D.json").write_text(json.dumps(result))
+    rows = [
+        {
+            "controller": "potential",
+            "projection": True,
+            "success_rate": 0.5,
+            "success_rate_ci": [0.15, 0.85],
+        },
+        {
+            "controller": "qp-clf",
+            "projection": False,
+            "success_rate": 1.0,
+            "success_rate_ci": [0.51, 1.0],
+        },
+    ]
+    text = "\n".join(ceiling_section(tmp_path, CLUTTERED, {}, rows))
+    assert "| potential | yes | 0.5 [0.15, 0.85] | +0.25 | – |" in text
+    assert "| qp-clf | no | 1 [0.51, 1] | -0.25 | +0.25 |" in text
+    assert "0.75 [" in text and "first 4 of these episodes" in text
+    assert ceiling_section(tmp_path, CROWD, {}, rows) == []

@@ -306,6 +306,7 @@ def env_section(
         markdown_table(baselines),
     ]
     lines += paired_section(env_id, first_runs, baselines)
+    lines += ceiling_section(out, env_id, first_runs, baselines)
     lines += [
         "Safety during training (every step of every seed):",
         "",
@@ -331,6 +332,28 @@ def env_section(
     lines += ["", wall_clock_line(speed, variants, env_id)]
     lines += ["", "What this shows:", "", *summary_lines(summaries, safety, baselines), ""]
     return lines
+
+
+def ceiling_section(out: Path, env_id: str, runs: dict[str, dict], baselines: list[dict]):
+    """The certified ceiling of ``env_id`` (``benchmarks.ceiling``, written by the study's
+    ceiling step) beside each variant's seed-0 run and the baselines; nothing without it."""
+    from benchmarks.ceiling import headroom_table, table
+
+    path = out / "ceiling" / f"{ENVS[env_id].name}.json"
+    if not path.exists():
+        return []
+    result = json.loads(path.read_text())
+    rows = [dict(r, controller=f"{v} (seed 0)") for v, r in runs.items()] + baselines
+    budget = result["budget"]["rollouts_per_failed_episode"]
+    return [
+        "",
+        f"The certified ceiling on the first {result['first']} of these episodes "
+        f"(`benchmarks.ceiling`, at most {budget} searched rollouts per episode that "
+        'path-steer fails; docs/results.md, "The certified ceiling"):',
+        "",
+        table(result),
+        headroom_table(result, rows),
+    ]
 
 
 def run_note(diverged: str | None, kind: str | None) -> str:

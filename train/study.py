@@ -2,7 +2,7 @@
 
     python -m train.study --out runs/study --doc docs/results.md [--seeds 5]
         [--envs GoalReaching2D,...] [--variants projected,residual,...] [--timesteps N]
-        [--address ray://host:10001] [--num-cpus 1]
+        [--address ray://host:10001] [--num-cpus 1] [--ceiling-budget 192]
 
 Jobs: for every registered env with a training config, one PPO training per variant
 (``train.ppo.VARIANTS``) and seed; then one evaluation per trained run, per hand-designed
@@ -12,7 +12,9 @@ returns its files or its result row to the driver, which writes them under ``--o
 results do not depend on where a job ran (every job is seeded, one torch thread), and a job
 whose files exist is not run again, so an interrupted study resumes.  Progress is printed as
 jobs finish.  ``--ship`` copies the seed-0 runs into ``agents/pretrained`` (a variant whose
-seed 0 has no model: its lowest seed that has one).
+seed 0 has no model: its lowest seed that has one).  Last, for the two hard presets, the
+certified ceiling (``benchmarks.ceiling``, ``--ceiling-budget`` searched rollouts per failed
+episode; 0 skips it) on the same episodes, which the report sets beside the controllers.
 """
 
 from __future__ import annotations
@@ -272,6 +274,24 @@ def ship(out: Path, envs: list[str], variants: list[str], seeds: int) -> None:
             print(f"shipped {src} -> {dst}")
 
 
+def run_ceilings(out: Path, envs: list[str], episodes: int | None, seed: int, budget: int):
+    """The certified ceiling (``benchmarks.ceiling``) of each env among ``envs`` that has one,
+    on the evaluation's episodes, into ``out/ceiling/<name>.json`` (kept if it exists)."""
+    from benchmarks import ceiling
+
+    for env_id in (e for e in envs if e in ceiling.ENVS):
+        path = out / "ceiling" / f"{ENVS[env_id].name}.json"
+        if path.exists():
+            continue
+        n = episodes or ENVS[env_id].eval_episodes
+        start = time.time()
+        result = ceiling.ceiling(env_id, n, seed, budget, batch=32)
+        result["seconds"]["total_s"] = time.time() - start
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=1))
+        print(f"ceiling {env_id}: {time.time() - start:.0f} s", flush=True)
+
+
 def main(argv=None):
     from train.ppo import VARIANTS
 
@@ -291,6 +311,12 @@ def main(argv=None):
         "--ship", action="store_true", help="ship the seed-0 runs (else the lowest with a model)"
     )
     ap.add_argument("--num-cpus", type=int, default=None, help="local Ray: jobs at a time")
+    ap.add_argument(
+        "--ceiling-budget",
+        type=int,
+        default=192,
+        help="the certified ceiling's rollouts per failed episode (benchmarks.ceiling; 0: none)",
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -305,6 +331,8 @@ def main(argv=None):
     if args.ship:
         ship(out, envs, variants, args.seeds)
     run_all(evaluable(evals, out), out, args.address, args.num_cpus, **options)
+    if args.ceiling_budget:
+        run_ceilings(out, envs, args.episodes, args.eval_seed, args.ceiling_budget)
     if args.doc:
         from train.report import write_results
 
