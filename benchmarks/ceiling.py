@@ -59,9 +59,10 @@ VARIANTS = {
         for n, g in (("spiral", 3.0), ("spiral", 6.0), ("sinusoidal", 3.0), ("spiral", 1.5))
     ],
 }
-#: the upper bound's cell sizes (m), coarse to fine: the crowd's per-robot grids cover the
-#: ring's box (``CROWD_BOX`` m about the origin; outside it counts as passable) eight times
-UPPER_CELLS = {CLUTTERED: sublevel.CELLS, CROWD: (0.16, 0.08)}
+#: the upper bound's cell sizes (m), coarse to fine.  The crowd's per-robot grids (eight per
+#: episode) cover the ring's box (``CROWD_BOX`` m about the origin; outside it counts as
+#: passable); their level is the whole team's V₀, so loose that the coarsest grid decides
+UPPER_CELLS = {CLUTTERED: sublevel.CELLS, CROWD: (0.16,)}
 CROWD_BOX = 7.0
 #: held biases: magnitudes (action units) and durations (s)
 BIAS_MAGNITUDES, BIAS_DURATIONS = (0.4, 1.0), (1.5, 4.0)
