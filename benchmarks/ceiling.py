@@ -230,12 +230,12 @@ def upper_bound(env_id: str, task, episode: Episode, steps: int, cells=None):
 
 
 # -- the search -----------------------------------------------------------------------------
-def held_biases(env_id: str, episode: Episode, steps_per_s: float, rng) -> np.ndarray:
-    """Plans ``(S, 2, A)``: a bias held for a while, then zero.  Cluttered: eight directions in
-    the frame of goal − start (two of them the sides) at each magnitude and duration; crowd:
-    each robot pushed to one side of its goal − start (all left, all right, and random
-    patterns of sides), at each magnitude and duration.  Held ``duration`` s: the plan's
-    first segment."""
+def held_biases(env_id: str, episode: Episode, steps_per_s: float, rng) -> list[tuple]:
+    """Biases of the action held for a while, then zero: ``(bias (A,), steps held, label)``
+    each.  Cluttered: eight directions in the frame of goal − start (0° at the goal, 90° to
+    its left) at each magnitude and duration; crowd: each robot pushed to one side of its
+    goal − start (all left, all right, and six random patterns of sides), at each magnitude
+    and duration."""
     o = episode.options
     delta = (o["goal"] - o["start"]).reshape(-1, 2)
     unit = delta / np.linalg.norm(delta, axis=1, keepdims=True)
@@ -244,22 +244,26 @@ def held_biases(env_id: str, episode: Episode, steps_per_s: float, rng) -> np.nd
         angles = np.arange(8) * np.pi / 4
         c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
         dirs = (c * unit + s * left)[:, None, :]  # (8, 1, 2)
+        names = [f"{45 * k}°" for k in range(8)]
     else:
         n = len(unit)
         signs = rng.choice([-1.0, 1.0], size=(6, n))
         signs = np.concatenate([np.ones((1, n)), -np.ones((1, n)), signs])
         dirs = signs[..., None] * left  # (8, N, 2)
+        names = ["all left", "all right"] + [f"sides {k}" for k in range(1, 7)]
     plans = []
     for m in BIAS_MAGNITUDES:
         for d in BIAS_DURATIONS:
-            for x in dirs:
-                plans.append((m * x.reshape(-1), int(round(d * steps_per_s))))
+            for x, name in zip(dirs, names):
+                steps = int(round(d * steps_per_s))
+                plans.append((m * x.reshape(-1), steps, f"{name} ×{m:g} for {d:g} s"))
     return plans
 
 
 def stages(env_id: str, episode: Episode, batch: int, steps: int, steps_per_s: float, rng):
-    """The search as a generator: yields ``(stage, kwargs, make, n)`` batches, ``make(m)`` the
-    policy of the batch's first ``m ≤ n`` rollouts, and receives each batch's ``Outcome``."""
+    """The search as a generator: yields ``(stage, kwargs, make, n, labels)`` batches,
+    ``make(m)`` the policy of the batch's first ``m ≤ n`` rollouts and ``labels`` what each
+    rollout holds (or ``None``), and receives each batch's ``Outcome``."""
     base = dict(PATH_STEER[env_id])
     A = np.asarray(episode.options["start"]).size
     # 1. path-steer variants, each with zero action and the held biases
@@ -267,24 +271,27 @@ def stages(env_id: str, episode: Episode, batch: int, steps: int, steps_per_s: f
     for variant in VARIANTS[env_id]:
         n = len(biases) + 1
         held = np.zeros((n, steps, A), dtype=np.float32)
-        for k, (bias, length) in enumerate(biases, start=1):
+        for k, (bias, length, _) in enumerate(biases, start=1):
             held[k, :length] = bias
-        kwargs = dict(base, **variant)
-        yield "path-steer-variants", kwargs, lambda m, held=held: piecewise(held[:m], 1), n
+        kwargs, labels = dict(base, **variant), ["zero action"] + [b[2] for b in biases]
+        make = lambda m, held=held: piecewise(held[:m], 1)  # noqa: E731
+        yield "path-steer-variants", kwargs, make, n, labels
     # 2. waypoints (cluttered): a random free point, then path-steer
     if env_id == CLUTTERED:
         obstacles = episode.options["obstacles"]
         points = rng.uniform(-4.5, 4.5, (64 * batch, 2))
         gap = np.linalg.norm(points[:, None] - obstacles[:, :2], axis=2) - obstacles[:, 2]
         points = points[gap.min(axis=1) > 0.5][:batch]
-        yield "waypoints", base, lambda m: waypoint_policy(points[:m], 0.5), len(points)
+        labels = [f"waypoint ({x:.2f}, {y:.2f})" for x, y in points]
+        yield "waypoints", base, lambda m: waypoint_policy(points[:m], 0.5), len(points), labels
     # 3. random shooting on top of path-steer
     seg = int(round(SHOOT_SEGMENT * steps_per_s))
     S = -(-steps // seg)
     for _ in range(SHOOT_ROUNDS):
         scale = rng.choice([0.25, 0.5, 1.0], size=(batch, 1, 1))
         plans = (scale * rng.uniform(-1, 1, (batch, S, A))).astype(np.float32)
-        yield "random-shooting", base, lambda m, plans=plans: piecewise(plans[:m], seg), batch
+        make = lambda m, plans=plans: piecewise(plans[:m], seg)  # noqa: E731
+        yield "random-shooting", base, make, batch, None
     # 4. CEM over piecewise-constant actions, scored by return
     seg = int(round(CEM_SEGMENT * steps_per_s))
     S = -(-steps // seg)
@@ -292,19 +299,22 @@ def stages(env_id: str, episode: Episode, batch: int, steps: int, steps_per_s: f
     while True:
         plans = np.clip(mean + std * rng.standard_normal((batch, S, A)), -1, 1)
         plans = plans.astype(np.float32)
-        outcome = yield "cem", base, lambda m, plans=plans: piecewise(plans[:m], seg), batch
+        make = lambda m, plans=plans: piecewise(plans[:m], seg)  # noqa: E731
+        outcome = yield "cem", base, make, batch, None
         elite = plans[: len(outcome.returns)][np.argsort(-outcome.returns)[:CEM_ELITE]]
         mean, std = elite.mean(axis=0), elite.std(axis=0) + 0.05
 
 
 @dataclass
 class Rescue:
-    """A certified success found by the search: its stage, the env keywords and the actions
-    it applied ``(T, A)`` (replayable through a fresh env, ``replay``)."""
+    """A certified success found by the search: its stage, the env keywords, the actions it
+    applied ``(T, A)`` (replayable through a fresh env, ``replay``) and what the rollout held
+    (a held bias, a waypoint; ``None`` for random and CEM plans)."""
 
     stage: str
     kwargs: dict
     actions: np.ndarray
+    label: str | None = None
 
 
 def search(replayer: Replayer, episode: Episode, budget: int, batch: int, seed: int):
@@ -318,7 +328,7 @@ def search(replayer: Replayer, episode: Episode, budget: int, batch: int, seed: 
     used, outcome = 0, None
     try:
         while True:
-            stage, kwargs, make, n = gen.send(outcome)
+            stage, kwargs, make, n, labels = gen.send(outcome)
             n = min(n, budget - used)
             if n <= 0:
                 return None, used
@@ -326,7 +336,8 @@ def search(replayer: Replayer, episode: Episode, budget: int, batch: int, seed: 
             used += n
             won = np.flatnonzero(outcome.certified_success)
             if len(won):
-                return Rescue(stage, kwargs, outcome.actions[:, won[0]]), used
+                label = None if labels is None else labels[won[0]]
+                return Rescue(stage, kwargs, outcome.actions[:, won[0]], label), used
     finally:
         gen.close()
 
@@ -390,7 +401,8 @@ def ceiling(
         if not ps and possible and budget:
             rescue, r["rollouts"] = search(replayer, e, budget, batch, seed)
             if rescue is not None:
-                r.update(lower=True, stage=rescue.stage)
+                r.update(lower=True, stage=rescue.stage, rescue=rescue.label)
+                r["rescue_env"] = {k: rescue.kwargs[k] for k in sorted(rescue.kwargs)}
             took = time.perf_counter() - t0
             log(
                 f"  episode {e.index}: {r['stage'] or 'not rescued'}, "

@@ -138,6 +138,7 @@ def test_a_rescue_replays_through_a_fresh_env_with_the_certificate_kept():
     rescue, used = ceiling.search(replayer, episode, budget=33, batch=33, seed=0)
     replayer.close()
     assert rescue is not None and rescue.stage == "path-steer-variants" and used == 33
+    assert rescue.label != "zero action" and "for" in rescue.label  # a held bias
     out = ceiling.replay(CLUTTERED, rescue, episode.options)
     assert out.success[0] and out.rises[0] == 0 and not out.collision[0]
     assert len(out.actions) <= STEPS
@@ -156,7 +157,8 @@ def test_the_stages_come_in_order_with_actions_in_the_box():
     seen, outcome = [], None
     obs = np.zeros((40, 15), dtype=np.float32)
     for _ in range(len(ceiling.VARIANTS[CLUTTERED]) + 5):
-        stage, kwargs, make, n = gen.send(outcome)
+        stage, kwargs, make, n, labels = gen.send(outcome)
+        assert labels is None or len(labels) == n
         policy = make(n)
         acts = np.stack([policy(obs[:n], k) for k in (0, 30, 99)])
         assert acts.shape[1:] == (n, 2) and np.abs(acts).max() <= 1.0
