@@ -22,8 +22,10 @@ the start digests are checked against ``path-steer``'s row).
   the per-robot relaxation.
 
 Writes a JSON with per-episode rows (``path_steer``, ``lower``, ``stage``, ``rollouts``,
-``upper``, ``upper_cell``, ``v0``) and a summary (rates with Wilson 95 % intervals), and
-prints the summary table.  ``--md`` also writes that table.
+``rescue``: the held bias or waypoint that rescued it, ``upper``, ``upper_cell``, ``v0``; on
+the cluttered preset, for each episode path-steer fails, ``pass``: a lower bound of the
+lowest pass of Φ between start and goal, to set beside ``v_max``) and a summary (rates
+with Wilson 95 % intervals), and prints the summary table.  ``--md`` also writes that table.
 """
 
 from __future__ import annotations
@@ -229,6 +231,15 @@ def upper_bound(env_id: str, task, episode: Episode, steps: int, cells=None):
     return True, cell
 
 
+def pass_height(task, episode: Episode) -> float:
+    """A lower bound of the lowest pass of Φ between a cluttered episode's start and its
+    success disc, on the finest grid (``sublevel.pass_level``)."""
+    phi, box = sublevel.cluttered_potential(task, episode.index)
+    o = episode.options
+    radius, cell = task.params.success_radius, UPPER_CELLS[CLUTTERED][-1]
+    return sublevel.pass_level(phi, o["start"], o["goal"], radius, box, cell)
+
+
 # -- the search -----------------------------------------------------------------------------
 def held_biases(env_id: str, episode: Episode, steps_per_s: float, rng) -> list[tuple]:
     """Biases of the action held for a while, then zero: ``(bias (A,), steps held, label)``
@@ -397,6 +408,9 @@ def ceiling(
         ps = bool(row["per_episode"]["success"][e.index])
         r = {"index": e.index, "start": e.digest, "v0": e.v0, "path_steer": ps}
         r.update(upper=possible, upper_cell=cell, lower=ps, stage="path-steer" if ps else None)
+        if env_id == CLUTTERED and not ps:  # how close the episode comes to impossible
+            r["pass"] = pass_height(task, e)
+            r["v_max"] = sublevel.level(e.v0, steps)
         r["rollouts"] = 0
         if not ps and possible and budget:
             rescue, r["rollouts"] = search(replayer, e, budget, batch, seed)

@@ -155,6 +155,28 @@ def reachable_at(
     return bool(np.any(labels[hits] == labels[i, j]))
 
 
+def pass_level(phi: RobotPotential, start, goal, radius: float, box, cell: float, iters=60):
+    """A lower bound of the lowest pass between ``start`` and the success disc: the largest
+    level at which the grid's passable cells (bound of Φ ≤ level) still do not join them,
+    by bisection of its logarithm (``iters`` halvings).  Every continuous path from the
+    start into the disc climbs to at least this Φ (its cells' bounds lie below its highest
+    Φ); ``V_max`` below it makes the episode impossible."""
+    centres, shape, low = _grid(np.asarray(box, float), cell)
+    bound, blocked = phi.cell_bound(centres, np.full(2, 0.5 * cell))
+    bound = np.where(blocked, np.inf, bound).reshape(shape)
+    i, j = np.floor((np.asarray(start, float) - low) / cell).astype(int)
+    gap = np.maximum(np.abs(centres - np.asarray(goal, float)) - 0.5 * cell, 0.0)
+    hits = (np.vecdot(gap, gap) <= radius**2).reshape(shape)
+    finite = bound[np.isfinite(bound)]
+    lo, hi = max(float(bound[i, j]), 1e-12), float(finite.max())
+    for _ in range(iters):
+        mid = np.sqrt(lo * hi)
+        labels, _ = ndimage.label(bound <= mid, structure=np.ones((3, 3), dtype=int))
+        joined = labels[i, j] > 0 and np.any(labels[hits] == labels[i, j])
+        lo, hi = (lo, mid) if joined else (mid, hi)
+    return lo
+
+
 def reachable(
     phi: RobotPotential,
     v_max: float,

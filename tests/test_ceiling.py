@@ -58,6 +58,19 @@ def test_a_goal_behind_a_high_pass_is_impossible_and_an_open_one_possible():
     assert ceiling.upper_bound(CLUTTERED, task, episode, STEPS) == (True, sublevel.CELLS[-1])
 
 
+def test_the_pass_level_bounds_the_fence_pass_from_below():
+    """The bisected pass lies below the fence's true lowest pass, far above V₀ (the bound is
+    loosest in gaps as narrow as these 0.1 m, a third of the sampled layouts' least); an open
+    layout's pass is no higher than the start's own Φ (Φ falls towards the goal)."""
+    task, episode = cluttered_episode(FENCE, (-3.0, 0.5), (3.0, 0.5))
+    height = fence_pass(task)
+    found = ceiling.pass_height(task, episode)
+    assert max(0.3 * height, 10 * episode.v0) < found <= height
+    task, episode = cluttered_episode(OPEN, (-3.0, 0.5), (3.0, 0.5))
+    phi, _ = sublevel.cluttered_potential(task, 0)
+    assert ceiling.pass_height(task, episode) <= phi.at(np.array([[-3.0, 0.5]]))[0] * (1 + 1e-9)
+
+
 def test_the_start_velocity_counts_in_the_level():
     """Fast enough at the start, V₀ (kinetic part included) lies above the pass: the goal is
     no longer provably out of reach."""
