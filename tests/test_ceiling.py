@@ -239,3 +239,19 @@ def test_the_report_sets_the_ceiling_beside_the_controllers(tmp_path):
     assert "| qp-clf | no | 1 [0.51, 1] | -0.25 | +0.25 |" in text
     assert "0.75 [" in text and "first 4 of these episodes" in text
     assert ceiling_section(tmp_path, CROWD, {}, rows) == []
+
+
+def test_the_study_step_writes_the_ceiling_once(tmp_path):
+    """``train.study.run_ceilings`` writes the ceiling of each hard preset among its envs, on
+    the evaluation's episodes, and leaves an existing one as it is (a resumed study)."""
+    from train.study import run_ceilings
+
+    run_ceilings(tmp_path, ["rmp_gym/GoalReaching2D-v0", CLUTTERED], 2, 3, 2)
+    path = tmp_path / "ceiling" / "ClutteredGoalReaching2D.json"
+    result = json.loads(path.read_text())
+    assert sorted(p.name for p in path.parent.iterdir()) == [path.name]
+    assert (result["episodes"], result["seed"], result["first"]) == (2, 3, 2)
+    assert result["budget"]["rollouts_per_failed_episode"] == 2
+    path.write_text("{}")
+    run_ceilings(tmp_path, [CLUTTERED], 2, 3, 2)
+    assert path.read_text() == "{}"
