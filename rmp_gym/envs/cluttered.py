@@ -9,14 +9,19 @@ import numpy as np
 from ..tasks import ClutteredGoalReaching2D, ClutteredParams
 from .base import RMPEnv, RMPVectorEnv
 from .core import RESET_OPTIONS, TaskCore, keeps_generators, positive_number
-from .path_distance import PathDistance
+from .path_distance import PathDistance, steer_towards
 from .reward import progress_and_time
 from .scene import Scene
 
 #: The robot is a point; frames draw it with this radius (m).
 DRAWN_ROBOT_RADIUS = 0.12
-#: the frames an action may be given in (see ``ClutteredGoalReaching2DEnv``)
-ACTION_FRAMES = ("world", "velocity")
+#: the frames an action may be given in (see ``ClutteredGoalReaching2DEnv``); ``"route"`` is
+#: the route-level action: which path field the steering follows, and a turn off it
+ACTION_FRAMES = ("world", "velocity", "route")
+#: the route action's path fields without ``route_clearances``: their clearances (m)
+ROUTE_CLEARANCES = (0.2, 0.3, 0.5)
+#: the route action's largest turn of the followed direction (rad), at ``a[1] = ±1``
+ROUTE_TURN = np.pi / 3
 #: the frames of the observation's relative vectors
 OBSERVATION_FRAMES = ("world", "goal", "velocity")
 
@@ -43,6 +48,22 @@ def _direction(v: np.ndarray, fallback: np.ndarray) -> tuple[np.ndarray, np.ndar
     return v[:, 0] / n, v[:, 1] / n
 
 
+def _clearances(value) -> tuple[float, ...]:
+    """``route_clearances`` as a tuple of increasing positive floats, else ``ValueError``."""
+    try:
+        values = tuple(value)
+    except TypeError:
+        raise ValueError(
+            f"route_clearances must be a sequence of positive numbers, got {value!r}"
+        ) from None
+    if not values:
+        raise ValueError("route_clearances must hold at least one clearance, got none")
+    values = tuple(positive_number("route_clearances", v) for v in values)
+    if any(b <= a for a, b in zip(values, values[1:])):
+        raise ValueError(f"route_clearances must be strictly increasing, got {value!r}")
+    return values
+
+
 def _count(name: str, value, low: int) -> int:
     """``value`` as an int ≥ ``low``, else ``ValueError``."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
@@ -67,14 +88,28 @@ class ClutteredCore(TaskCore):
         observation_frame: str = "world",
         path_clearance: float = 0.0,
         path_observation: bool = False,
+        route_clearances=None,
         params=None,
         **kwargs,
     ):
         self.action_frame = _choice("action_frame", action_frame, ACTION_FRAMES)
+        if route_clearances is not None and self.action_frame != "route":
+            raise ValueError(
+                f"route_clearances needs action_frame='route', got {self.action_frame!r}"
+            )
+        if self.action_frame == "route":
+            route_clearances = _clearances(
+                ROUTE_CLEARANCES if route_clearances is None else route_clearances
+            )
+            if not positive_number("steer_gain", kwargs.get("steer_gain", 0.0), zero=True) > 0:
+                raise ValueError("action_frame='route' needs a steer_gain > 0 (it steers)")
+        self.route_clearances = route_clearances or ()
         self.observation_frame = _choice("observation_frame", observation_frame, OBSERVATION_FRAMES)
         path_clearance = positive_number("path_clearance", path_clearance, zero=True)
-        if path_observation and not path_clearance > 0:
-            raise ValueError("path_observation needs a path_clearance > 0 (the path field)")
+        if path_observation and not (path_clearance > 0 or self.action_frame == "route"):
+            raise ValueError(
+                "path_observation needs a path_clearance > 0 or action_frame='route' (a path field)"
+            )
         self.path_observation = bool(path_observation)
         params = self.make_params(params)
         if num_obstacles is not None:
@@ -91,6 +126,13 @@ class ClutteredCore(TaskCore):
         super().__init__(batch, params=params, **kwargs)
         self.path_distance = (
             PathDistance(self.batch, params.arena, path_clearance) if path_clearance > 0 else None
+        )
+        #: the route action's path fields, one per route clearance (the reward's where equal)
+        self.routes = tuple(
+            self.path_distance
+            if self.path_distance is not None and c == path_clearance
+            else PathDistance(self.batch, params.arena, c)
+            for c in self.route_clearances
         )
 
     # -- reward ---------------------------------------------------------------------------
@@ -115,9 +157,16 @@ class ClutteredCore(TaskCore):
         near = np.tile([np.inf, np.inf, r], k)  # relative centre, surface distance ≥ −radius
         low = np.concatenate([-inf, -near, np.full(4, -np.inf), [-1.0, -1.0]])
         high = np.concatenate([inf, np.full(3 * k, np.inf), np.full(4, np.inf), [1.0, 1.0]])
-        if self.path_observation:  # path length ≥ 0, the path's unit direction
-            low, high = np.append(low, [0.0, -1.0, -1.0]), np.append(high, [np.inf, 1.0, 1.0])
+        if self.path_observation:  # per observed field: path length ≥ 0, its unit direction
+            n = len(self.route_clearances) or 1  # see observed_fields
+            low = np.append(low, np.tile([0.0, -1.0, -1.0], n))
+            high = np.append(high, np.tile([np.inf, 1.0, 1.0], n))
         return low, high
+
+    def observed_fields(self) -> tuple[PathDistance, ...]:
+        """The path fields that ``path_observation`` shows: the route action's (one per route
+        clearance) or else the reward's."""
+        return self.routes or (self.path_distance,)
 
     def observe(self, index=None):
         index = slice(None) if index is None else index
@@ -133,7 +182,9 @@ class ClutteredCore(TaskCore):
         walls = np.concatenate([q + a, a - q], axis=1)  # to the walls at −a (x, y), +a (x, y)
         path = []
         if self.path_observation:
-            path = [self.path_distance(q, index)[:, None], self.path_directions(index)[:, 0]]
+            fields = self.observed_fields()
+            lengths = np.stack([f(q, index) for f in fields], axis=1)
+            path = [lengths, np.stack([f.descent(q, index) for f in fields], axis=1)]
         if self.observation_frame != "world":  # x along goal − position (or ż), y to its left
             c, s = _direction(to_goal, np.array([1.0, 0.0]))
             if self.observation_frame == "velocity":  # at rest: the goal frame
@@ -142,6 +193,8 @@ class ClutteredCore(TaskCore):
             near[..., :2] = _rotate(near[..., :2], c, -s)
             if path:
                 path[1] = _rotate(path[1], c, -s)
+        if path:  # (length, direction) per field
+            path = [np.concatenate([path[0][..., None], path[1]], axis=2).reshape(len(q), -1)]
         parts = [q, to_goal, qd, near.reshape(len(q), -1), walls, self.time_features(t), *path]
         return np.concatenate(parts, axis=1).astype(np.float32)
 
@@ -161,11 +214,47 @@ class ClutteredCore(TaskCore):
     def step(self, action, restart=None):
         """As ``TaskCore.step``; an action in the velocity frame (``(along, left)`` of the
         velocity at the start of the period) is turned into the world frame first and held,
-        as a world-frame action is, over the period."""
+        as a world-frame action is, over the period; a route action ``(B, 1, 2)`` is replaced
+        by the steering along the route it picks (``route_steering``), held likewise."""
         if self.action_frame == "velocity":
             c, s = _direction(self.qd, np.array([1.0, 0.0]))  # at rest the gate is closed
             action = _rotate(action, c, s)
+        elif self.action_frame == "route":
+            action = self.route_steering(action)
         return super().step(action, restart)
+
+    def steering(self):
+        """As ``TaskCore.steering``; none added with the route action, which is the
+        steering itself (``route_steering``)."""
+        if self.action_frame == "route":
+            return np.zeros((self.batch, 1, 2))
+        return super().steering()
+
+    def route_index(self, action: np.ndarray) -> np.ndarray:
+        """The route field ``(B,)`` (an index into ``route_clearances``) that route actions
+        ``(B, 1, 2)`` pick: ``a[0]`` in ``[-1, 1]`` cut into as many equal bins as there are
+        fields, narrowest clearance first (a zero action picks the middle one)."""
+        n = len(self.routes)
+        return np.minimum(np.floor((action[:, 0, 0] + 1.0) / 2.0 * n).astype(int), n - 1)
+
+    def route_directions(self, action: np.ndarray) -> np.ndarray:
+        """The unit directions ``(B, 1, 2)`` that route actions ``(B, 1, 2)`` steer towards:
+        the descent of the picked field (``route_index``) turned left by
+        ``a[1] · ROUTE_TURN``."""
+        k = self.route_index(action)
+        u = np.zeros((self.batch, 2))
+        for i, field in enumerate(self.routes):
+            picked = np.flatnonzero(k == i)
+            if picked.size:
+                u[picked] = field.descent(self.q[picked], picked)
+        turn = ROUTE_TURN * action[:, 0, 1]
+        return _rotate(u, np.cos(turn), np.sin(turn))[:, None]
+
+    def route_steering(self, action: np.ndarray) -> np.ndarray:
+        """The world-frame action ``(B, 1, 2)`` of route actions ``(B, 1, 2)``: the steering
+        heuristic (``steer_towards``, gain ``steer_gain``) towards ``route_directions``; only
+        across the velocity, where the CLF leaves the nominal free."""
+        return steer_towards(self.route_directions(action), self.qd[:, None], self.steer_gain)
 
     # -- reset ----------------------------------------------------------------------------
     def _episodes(self, rng, n: int, given: dict, layout):
@@ -240,8 +329,8 @@ class ClutteredCore(TaskCore):
         self.check_state(index, q, qd, goal, options, obstacles=layout)
         self.task.set_layout(layout, index)
         self.commit(index, q, qd, goal)
-        if self.path_distance is not None:
-            self.path_distance.set(index, layout, self.task.goal[index][:, 0])
+        for field in {id(f): f for f in (self.path_distance, *self.routes) if f}.values():
+            field.set(index, layout, self.task.goal[index][:, 0])
 
 
 class ClutteredGoalReaching2DEnv(RMPEnv):
