@@ -358,9 +358,24 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     period ``dt``; ``f_d = f_base(z, ż, t) + γ(‖ż‖) · M · (action_scale · a)`` with
     ``γ(s) = min(s / v_ref, 1)``; out-of-range actions are clipped, NaN raises ``ValueError``.
 
+    With ``action_frame="route"`` the two entries choose a route instead, and the goal leaf's
+    action is the path-steering heuristic along it (``steer_gain`` > 0): ``a[0]`` picks one of
+    the path fields of ``route_clearances`` (default 0.2, 0.3, 0.5 m; ``[-1, 1]`` cut into
+    equal bins, narrowest first, so that a zero action picks the middle one), ``a[1]`` turns
+    the direction in which that field falls by ``a[1] · 60°`` to the left, and the action
+    applied is ``clip(steer_gain · (u − (u·v̂) v̂))`` for that direction ``u``. It only ever
+    acts across the velocity, the one part of the nominal that the CLF leaves free: none of
+    it is cut by the projection, which still acts on the goal leaf's nominal as for any other
+    action. A world- or velocity-frame action spends most of its size along the velocity,
+    where the potential nominal already sits on the CLF's boundary and the projection removes
+    everything but braking; the route action spends none there (docs/cluttered.md, "The route
+    action"). With the default clearances and ``path_clearance=0.3``, a zero route action is
+    exactly ``path-steer``.
+
     ## Observation Space
 
-    ``Box(float32, (12 + 3k,))`` (``15 + 3k`` with ``path_observation``), k = ``num_nearest``
+    ``Box(float32, (12 + 3k,))`` (``15 + 3k`` with ``path_observation``, ``12 + 3k + 3m``
+    with it and the route action's m fields), k = ``num_nearest``
     (default ``min(4, K)``), task units (m, m/s); with ``observation_frame="goal"``
     (``"velocity"``) the velocity, the obstacles' relative centres and the path direction in
     the goal (velocity) frame:
@@ -376,6 +391,7 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     | 10+3k, 11+3k | sin(t/4), cos(t/4) (the phase of the sinusoidal nominal) | -1 | 1 |
     | 12+3k | path length to the goal (only with ``path_observation``) | 0 | inf |
     | 13+3k, 14+3k | unit direction in which it falls (ditto) | -1 | 1 |
+    | 12+3k+3j … 14+3k+3j | route action: j-th route field's length, direction | 0, -1 | inf, 1 |
 
     ## Rewards
 
@@ -415,9 +431,14 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     ## Arguments
 
     - ``num_obstacles``: K ≥ 1 (default 10); ``num_nearest``: k ≤ K obstacles observed.
-    - ``action_frame``: ``"world"`` (default) or ``"velocity"``: the action is
+    - ``action_frame``: ``"world"`` (default), ``"velocity"``: the action is
       ``(along, left)`` of the velocity at the start of the control period (at rest, of the
-      x axis), so that steering and braking are separate coordinates.
+      x axis), so that steering and braking are separate coordinates; or ``"route"``: the
+      action picks the path field that the steering heuristic follows and a turn off it
+      (see Action Space; needs ``steer_gain > 0``).
+    - ``route_clearances``: with ``action_frame="route"`` only, the clearances (m, strictly
+      increasing, each > 0) of the route action's path fields (default ``(0.2, 0.3, 0.5)``);
+      with ``path_observation`` every one of them is observed.
     - ``observation_frame``: ``"world"`` (default), ``"goal"`` or ``"velocity"``: the
       velocity, the obstacles' relative centres and the path direction are given in the
       frame whose x axis points at the goal (or along the velocity; at rest, at the goal);
@@ -426,7 +447,8 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     - ``path_clearance``: ``0`` (default) or the clearance (m) of the shortest-path field
       that the reward's progress then reads.
     - ``path_observation``: append that field's value at the robot and the unit direction in
-      which it falls (3 entries; needs ``path_clearance > 0``).
+      which it falls (3 entries; needs ``path_clearance > 0``); with the route action, those
+      of every route field instead (3 per field).
     - ``steer_gain``: ``0`` (default) or the gain of the path-steering heuristic added to the
       (world-frame) action before it is clipped (``TaskCore``; along the path field where
       ``path_clearance > 0``, else straight at the goal).
