@@ -89,9 +89,14 @@ class PathDistance:
 
     def set(self, index: np.ndarray, layouts: np.ndarray, goals: np.ndarray) -> None:
         """Recompute the fields of instances ``index`` ``(m,)`` for their ``layouts``
-        ``(m, K, 3)`` and ``goals`` ``(m, 2)``."""
+        ``(m, K, 3)`` and ``goals`` ``(m, 2)``; instances of one layout and goal share one
+        computation."""
+        done = {}
         for i, layout, goal in zip(index, layouts, goals):
-            self.fields[i] = self.field(layout, goal)
+            key = (np.asarray(layout, float).tobytes(), np.asarray(goal, float).tobytes())
+            if key not in done:
+                done[key] = self.field(layout, goal)
+            self.fields[i] = done[key]
 
     def __call__(self, q: np.ndarray, index=slice(None)) -> np.ndarray:
         """Path distance ``(m,)`` of positions ``q`` ``(m, 2)`` of instances ``index`` (all
@@ -99,8 +104,8 @@ class PathDistance:
         u = np.clip((q + self.arena) / self.spacing, 0.0, self.n - 1.0)
         lo = np.minimum(np.floor(u).astype(int), self.n - 2)
         w = u - lo
-        f = self.fields[index]
-        b = np.arange(len(q))
+        f = self.fields
+        b = np.arange(len(f))[index]  # the instances' rows, without copying their fields
         r, c = lo[:, 0], lo[:, 1]
         return (
             f[b, r, c] * (1 - w[:, 0]) * (1 - w[:, 1])
