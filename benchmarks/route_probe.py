@@ -33,11 +33,12 @@ TURNS = (0.0, -0.3, 0.3)
 
 
 def probe_actions(clearances=ROUTE_CLEARANCES) -> list[tuple[float, float]]:
-    """The held route actions ``(a0, a1)``: the centre of each field's bin of ``a[0]``, with
-    each of ``TURNS``; ``(0, 0)`` (path-steer, for an odd number of fields) first."""
+    """The held route actions ``(a0, a1)``: the centre of each field's bin of ``a[0]`` with no
+    turn, then the middle field with each turn of ``TURNS``; ``(0, 0)`` (path-steer, for an
+    odd number of fields) first."""
     n = len(clearances)
-    centres = [-1.0 + (2 * k + 1) / n for k in range(n)]
-    actions = [(round(c, 6), t) for t in TURNS for c in centres]
+    centres = [round(-1.0 + (2 * k + 1) / n, 6) for k in range(n)]
+    actions = [(c, 0.0) for c in centres] + [(centres[n // 2], t) for t in TURNS if t]
     return sorted(actions, key=lambda a: (a != (0.0, 0.0), a[1] != 0.0))
 
 

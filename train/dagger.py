@@ -63,15 +63,15 @@ def make_env(env_id: str, kwargs: dict, n: int, max_episode_steps: int | None = 
 def collect(env_id, kwargs, policy, episodes, seed, stride, record_steps):
     """Roll ``policy(obs) → actions`` out on ``episodes`` seeded episodes; returns the
     recorded states (every ``stride``-th step before ``record_steps``) as a dict of arrays
-    (``obs``, ``q``, ``qd``, ``goal``, ``obstacles``, ``episode``, ``a0``: the policy's
-    ``a[0]`` there) and the per-episode success ``(episodes,)``."""
+    (``obs``, ``q``, ``qd``, ``goal``, ``obstacles``, ``episode``, ``step``, ``a0``: the
+    policy's ``a[0]`` there) and the per-episode success ``(episodes,)``."""
     env = make_env(env_id, kwargs, episodes)
     obs, _ = env.reset(seed=seed)
-    core = env.unwrapped.core
-    live, success = np.ones(episodes, bool), np.zeros(episodes, bool)
-    rec = {k: [] for k in ("obs", "q", "qd", "goal", "obstacles", "episode", "a0")}
+    core = env.unwrapped.core  # stepped directly: a finished episode is not reset (its
+    live, success = np.ones(episodes, bool), np.zeros(episodes, bool)  # fields cost time)
+    rec = {k: [] for k in ("obs", "q", "qd", "goal", "obstacles", "episode", "a0", "step")}
     for step in range(core.max_episode_steps):
-        action = np.asarray(policy(obs), dtype=np.float32).reshape(episodes, 2)
+        action = core.check_action(policy(obs), episodes)
         moving = np.linalg.norm(core.qd, axis=1) > 10 * AT_REST
         if step % stride == 0 and step < record_steps and (live & moving).any():
             i = np.flatnonzero(live & moving)
@@ -81,15 +81,15 @@ def collect(env_id, kwargs, policy, episodes, seed, stride, record_steps):
                 ("qd", core.qd),
                 ("goal", core.task.goal[:, 0]),
                 ("obstacles", core.task.obstacles),
-                ("a0", action[:, 0]),
+                ("a0", action[:, 0, 0]),
             ):
                 rec[key].append(np.array(value[i]))
             rec["episode"].append(i)
-        obs, _, term, trunc, info = env.step(action)
-        done = np.asarray(term | trunc)
-        hit = live & done & np.asarray(info["final_info"]["is_success"] if done.any() else done)
-        success |= hit
-        live &= ~done
+            rec["step"].append(np.full(len(i), step))
+        _, term, _, info = core.step(action)
+        obs = core.observe()
+        success |= live & np.asarray(info["is_success"])
+        live &= ~np.asarray(term)
         if step >= SETTLE:
             live &= np.linalg.norm(core.qd, axis=1) > AT_REST
         if not live.any():
@@ -128,18 +128,17 @@ def _outcomes(env_id, kwargs, states, actions, horizon):
         "goal": rep(states["goal"]),
     }
     env.reset(seed=0, options=options)
-    held = np.tile(np.asarray(actions, dtype=np.float32), (n, 1))
+    core = env.unwrapped.core  # stepped directly, as in ``collect``
+    held = core.check_action(np.tile(np.asarray(actions, dtype=np.float32), (n, 1)), n * m)
     steps = np.full(n * m, np.inf)
     live = np.ones(n * m, bool)
     for step in range(horizon):
-        _, _, term, trunc, info = env.step(held)
-        done = np.asarray(term | trunc)
-        if done.any():
-            hit = live & done & np.asarray(info["final_info"]["is_success"])
-            steps[hit] = step + 1
-        live &= ~done
+        _, term, _, info = core.step(held)
+        hit = live & np.asarray(info["is_success"])
+        steps[hit] = step + 1
+        live &= ~np.asarray(term)
         if step >= SETTLE:
-            live &= np.linalg.norm(env.unwrapped.core.qd, axis=1) > AT_REST
+            live &= np.linalg.norm(core.qd, axis=1) > AT_REST
         if not live.any():
             break
     env.close()
@@ -229,7 +228,7 @@ def fit(model, venv, obs: np.ndarray, targets: np.ndarray, weights: np.ndarray, 
             opt.zero_grad()
             loss.backward()
             opt.step()
-            losses.append(float(loss))
+            losses.append(float(loss.detach()))
         loss_value = float(np.mean(losses))
     return loss_value
 
