@@ -153,27 +153,26 @@ def expert_labels(outcomes: np.ndarray) -> np.ndarray:
     return np.where(default_ok | ~np.isfinite(outcomes.min(axis=1)), 0, soonest)
 
 
-def label_iteration(env_id, kwargs, states, success, horizon, learner_first: bool):
+def label_iteration(env_id, kwargs, states, success, horizon, by_learner: bool):
     """Labels ``(n,)`` of one iteration's states: the expert's where it must be asked (the
     failed episodes' states; after iteration 0 also where the learner left the default
     field), the default elsewhere; and how many states asked it."""
     failed = ~success[states["episode"]]
-    n = len(states["q"])
-    labels = np.zeros(n, dtype=int)
-    default_bin = np.abs(states["a0"]) < 1.0 / 3.0
-    ask = failed | (~default_bin if learner_first else False)
-    if not learner_first:  # path-steer's own continuation: the default fails exactly here
-        idx = np.flatnonzero(ask)
-        out = expert_outcomes(env_id, kwargs, select(states, idx), EXPERT_ACTIONS[1:], horizon)
+    labels = np.zeros(len(states["q"]), dtype=int)
+    left_default = np.abs(states["a0"]) >= 1.0 / 3.0  # the learner's a[0] off the middle bin
+    idx = np.flatnonzero(failed | (left_default & by_learner))
+    asked = select(states, idx)
+    if by_learner:
+        out = expert_outcomes(env_id, kwargs, asked, EXPERT_ACTIONS, horizon)
+    else:  # path-steer's own continuation: the default fails from exactly these states
+        out = expert_outcomes(env_id, kwargs, asked, EXPERT_ACTIONS[1:], horizon)
         out = np.concatenate([np.full((len(idx), 1), np.inf), out], axis=1)
-    else:
-        idx = np.flatnonzero(ask)
-        out = expert_outcomes(env_id, kwargs, select(states, idx), EXPERT_ACTIONS, horizon)
     labels[idx] = expert_labels(out)
     return labels, len(idx)
 
 
 def select(states: dict, idx: np.ndarray) -> dict:
+    """The recorded states ``idx`` (every array of ``states`` indexed by it)."""
     return {k: v[idx] for k, v in states.items()}
 
 
