@@ -9,14 +9,19 @@ import numpy as np
 from ..tasks import ClutteredGoalReaching2D, ClutteredParams
 from .base import RMPEnv, RMPVectorEnv
 from .core import RESET_OPTIONS, TaskCore, keeps_generators, positive_number
-from .path_distance import PathDistance
+from .path_distance import PathDistance, steer_towards
 from .reward import progress_and_time
 from .scene import Scene
 
 #: The robot is a point; frames draw it with this radius (m).
 DRAWN_ROBOT_RADIUS = 0.12
-#: the frames an action may be given in (see ``ClutteredGoalReaching2DEnv``)
-ACTION_FRAMES = ("world", "velocity")
+#: the frames an action may be given in (see ``ClutteredGoalReaching2DEnv``); ``"route"`` is
+#: the route-level action: which path field the steering follows, and a turn off it
+ACTION_FRAMES = ("world", "velocity", "route")
+#: the route action's path fields without ``route_clearances``: their clearances (m)
+ROUTE_CLEARANCES = (0.2, 0.3, 0.5)
+#: the route action's largest turn of the followed direction (rad), at ``a[1] = ±1``
+ROUTE_TURN = np.pi / 3
 #: the frames of the observation's relative vectors
 OBSERVATION_FRAMES = ("world", "goal", "velocity")
 
@@ -43,6 +48,22 @@ def _direction(v: np.ndarray, fallback: np.ndarray) -> tuple[np.ndarray, np.ndar
     return v[:, 0] / n, v[:, 1] / n
 
 
+def _clearances(value) -> tuple[float, ...]:
+    """``route_clearances`` as a tuple of increasing positive floats, else ``ValueError``."""
+    try:
+        values = tuple(value)
+    except TypeError:
+        raise ValueError(
+            f"route_clearances must be a sequence of positive numbers, got {value!r}"
+        ) from None
+    if not values:
+        raise ValueError("route_clearances must hold at least one clearance, got none")
+    values = tuple(positive_number("route_clearances", v) for v in values)
+    if any(b <= a for a, b in zip(values, values[1:])):
+        raise ValueError(f"route_clearances must be strictly increasing, got {value!r}")
+    return values
+
+
 def _count(name: str, value, low: int) -> int:
     """``value`` as an int ≥ ``low``, else ``ValueError``."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
@@ -67,14 +88,28 @@ class ClutteredCore(TaskCore):
         observation_frame: str = "world",
         path_clearance: float = 0.0,
         path_observation: bool = False,
+        route_clearances=None,
         params=None,
         **kwargs,
     ):
         self.action_frame = _choice("action_frame", action_frame, ACTION_FRAMES)
+        if route_clearances is not None and self.action_frame != "route":
+            raise ValueError(
+                f"route_clearances needs action_frame='route', got {self.action_frame!r}"
+            )
+        if self.action_frame == "route":
+            route_clearances = _clearances(
+                ROUTE_CLEARANCES if route_clearances is None else route_clearances
+            )
+            if not positive_number("steer_gain", kwargs.get("steer_gain", 0.0), zero=True) > 0:
+                raise ValueError("action_frame='route' needs a steer_gain > 0 (it steers)")
+        self.route_clearances = route_clearances or ()
         self.observation_frame = _choice("observation_frame", observation_frame, OBSERVATION_FRAMES)
         path_clearance = positive_number("path_clearance", path_clearance, zero=True)
-        if path_observation and not path_clearance > 0:
-            raise ValueError("path_observation needs a path_clearance > 0 (the path field)")
+        if path_observation and not (path_clearance > 0 or self.action_frame == "route"):
+            raise ValueError(
+                "path_observation needs a path_clearance > 0 or action_frame='route' (a path field)"
+            )
         self.path_observation = bool(path_observation)
         params = self.make_params(params)
         if num_obstacles is not None:
@@ -91,6 +126,13 @@ class ClutteredCore(TaskCore):
         super().__init__(batch, params=params, **kwargs)
         self.path_distance = (
             PathDistance(self.batch, params.arena, path_clearance) if path_clearance > 0 else None
+        )
+        #: the route action's path fields, one per route clearance (the reward's where equal)
+        self.routes = tuple(
+            self.path_distance
+            if self.path_distance is not None and c == path_clearance
+            else PathDistance(self.batch, params.arena, c)
+            for c in self.route_clearances
         )
 
     # -- reward ---------------------------------------------------------------------------
@@ -115,9 +157,16 @@ class ClutteredCore(TaskCore):
         near = np.tile([np.inf, np.inf, r], k)  # relative centre, surface distance ≥ −radius
         low = np.concatenate([-inf, -near, np.full(4, -np.inf), [-1.0, -1.0]])
         high = np.concatenate([inf, np.full(3 * k, np.inf), np.full(4, np.inf), [1.0, 1.0]])
-        if self.path_observation:  # path length ≥ 0, the path's unit direction
-            low, high = np.append(low, [0.0, -1.0, -1.0]), np.append(high, [np.inf, 1.0, 1.0])
+        if self.path_observation:  # per observed field: path length ≥ 0, its unit direction
+            n = len(self.route_clearances) or 1  # see observed_fields
+            low = np.append(low, np.tile([0.0, -1.0, -1.0], n))
+            high = np.append(high, np.tile([np.inf, 1.0, 1.0], n))
         return low, high
+
+    def observed_fields(self) -> tuple[PathDistance, ...]:
+        """The path fields that ``path_observation`` shows: the route action's (one per route
+        clearance) or else the reward's."""
+        return self.routes or (self.path_distance,)
 
     def observe(self, index=None):
         index = slice(None) if index is None else index
@@ -133,7 +182,9 @@ class ClutteredCore(TaskCore):
         walls = np.concatenate([q + a, a - q], axis=1)  # to the walls at −a (x, y), +a (x, y)
         path = []
         if self.path_observation:
-            path = [self.path_distance(q, index)[:, None], self.path_directions(index)[:, 0]]
+            fields = self.observed_fields()
+            lengths = np.stack([f(q, index) for f in fields], axis=1)
+            path = [lengths, np.stack([f.descent(q, index) for f in fields], axis=1)]
         if self.observation_frame != "world":  # x along goal − position (or ż), y to its left
             c, s = _direction(to_goal, np.array([1.0, 0.0]))
             if self.observation_frame == "velocity":  # at rest: the goal frame
@@ -142,6 +193,8 @@ class ClutteredCore(TaskCore):
             near[..., :2] = _rotate(near[..., :2], c, -s)
             if path:
                 path[1] = _rotate(path[1], c, -s)
+        if path:  # (length, direction) per field
+            path = [np.concatenate([path[0][..., None], path[1]], axis=2).reshape(len(q), -1)]
         parts = [q, to_goal, qd, near.reshape(len(q), -1), walls, self.time_features(t), *path]
         return np.concatenate(parts, axis=1).astype(np.float32)
 
@@ -161,11 +214,47 @@ class ClutteredCore(TaskCore):
     def step(self, action, restart=None):
         """As ``TaskCore.step``; an action in the velocity frame (``(along, left)`` of the
         velocity at the start of the period) is turned into the world frame first and held,
-        as a world-frame action is, over the period."""
+        as a world-frame action is, over the period; a route action ``(B, 1, 2)`` is replaced
+        by the steering along the route it picks (``route_steering``), held likewise."""
         if self.action_frame == "velocity":
             c, s = _direction(self.qd, np.array([1.0, 0.0]))  # at rest the gate is closed
             action = _rotate(action, c, s)
+        elif self.action_frame == "route":
+            action = self.route_steering(action)
         return super().step(action, restart)
+
+    def steering(self):
+        """As ``TaskCore.steering``; none added with the route action, which is the
+        steering itself (``route_steering``)."""
+        if self.action_frame == "route":
+            return np.zeros((self.batch, 1, 2))
+        return super().steering()
+
+    def route_index(self, action: np.ndarray) -> np.ndarray:
+        """The route field ``(B,)`` (an index into ``route_clearances``) that route actions
+        ``(B, 1, 2)`` pick: ``a[0]`` in ``[-1, 1]`` cut into as many equal bins as there are
+        fields, narrowest clearance first (a zero action picks the middle one)."""
+        n = len(self.routes)
+        return np.minimum(np.floor((action[:, 0, 0] + 1.0) / 2.0 * n).astype(int), n - 1)
+
+    def route_directions(self, action: np.ndarray) -> np.ndarray:
+        """The unit directions ``(B, 1, 2)`` that route actions ``(B, 1, 2)`` steer towards:
+        the descent of the picked field (``route_index``) turned left by
+        ``a[1] · ROUTE_TURN``."""
+        k = self.route_index(action)
+        u = np.zeros((self.batch, 2))
+        for i, field in enumerate(self.routes):
+            picked = np.flatnonzero(k == i)
+            if picked.size:
+                u[picked] = field.descent(self.q[picked], picked)
+        turn = ROUTE_TURN * action[:, 0, 1]
+        return _rotate(u, np.cos(turn), np.sin(turn))[:, None]
+
+    def route_steering(self, action: np.ndarray) -> np.ndarray:
+        """The world-frame action ``(B, 1, 2)`` of route actions ``(B, 1, 2)``: the steering
+        heuristic (``steer_towards``, gain ``steer_gain``) towards ``route_directions``; only
+        across the velocity, where the CLF leaves the nominal free."""
+        return steer_towards(self.route_directions(action), self.qd[:, None], self.steer_gain)
 
     # -- reset ----------------------------------------------------------------------------
     def _episodes(self, rng, n: int, given: dict, layout):
@@ -240,8 +329,8 @@ class ClutteredCore(TaskCore):
         self.check_state(index, q, qd, goal, options, obstacles=layout)
         self.task.set_layout(layout, index)
         self.commit(index, q, qd, goal)
-        if self.path_distance is not None:
-            self.path_distance.set(index, layout, self.task.goal[index][:, 0])
+        for field in {id(f): f for f in (self.path_distance, *self.routes) if f}.values():
+            field.set(index, layout, self.task.goal[index][:, 0])
 
 
 class ClutteredGoalReaching2DEnv(RMPEnv):
@@ -269,9 +358,24 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     period ``dt``; ``f_d = f_base(z, ż, t) + γ(‖ż‖) · M · (action_scale · a)`` with
     ``γ(s) = min(s / v_ref, 1)``; out-of-range actions are clipped, NaN raises ``ValueError``.
 
+    With ``action_frame="route"`` the two entries choose a route instead, and the goal leaf's
+    action is the path-steering heuristic along it (``steer_gain`` > 0): ``a[0]`` picks one of
+    the path fields of ``route_clearances`` (default 0.2, 0.3, 0.5 m; ``[-1, 1]`` cut into
+    equal bins, narrowest first, so that a zero action picks the middle one), ``a[1]`` turns
+    the direction in which that field falls by ``a[1] · 60°`` to the left, and the action
+    applied is ``clip(steer_gain · (u − (u·v̂) v̂))`` for that direction ``u``. It only ever
+    acts across the velocity, the one part of the nominal that the CLF leaves free: none of
+    it is cut by the projection, which still acts on the goal leaf's nominal as for any other
+    action. A world- or velocity-frame action spends most of its size along the velocity,
+    where the potential nominal already sits on the CLF's boundary and the projection removes
+    everything but braking; the route action spends none there (docs/cluttered.md, "The route
+    action"). With the default clearances and ``path_clearance=0.3``, a zero route action is
+    exactly ``path-steer``.
+
     ## Observation Space
 
-    ``Box(float32, (12 + 3k,))`` (``15 + 3k`` with ``path_observation``), k = ``num_nearest``
+    ``Box(float32, (12 + 3k,))`` (``15 + 3k`` with ``path_observation``, ``12 + 3k + 3m``
+    with it and the route action's m fields), k = ``num_nearest``
     (default ``min(4, K)``), task units (m, m/s); with ``observation_frame="goal"``
     (``"velocity"``) the velocity, the obstacles' relative centres and the path direction in
     the goal (velocity) frame:
@@ -287,6 +391,7 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     | 10+3k, 11+3k | sin(t/4), cos(t/4) (the phase of the sinusoidal nominal) | -1 | 1 |
     | 12+3k | path length to the goal (only with ``path_observation``) | 0 | inf |
     | 13+3k, 14+3k | unit direction in which it falls (ditto) | -1 | 1 |
+    | 12+3k+3j … 14+3k+3j | route action: j-th route field's length, direction | 0, -1 | inf, 1 |
 
     ## Rewards
 
@@ -326,9 +431,14 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     ## Arguments
 
     - ``num_obstacles``: K ≥ 1 (default 10); ``num_nearest``: k ≤ K obstacles observed.
-    - ``action_frame``: ``"world"`` (default) or ``"velocity"``: the action is
+    - ``action_frame``: ``"world"`` (default), ``"velocity"``: the action is
       ``(along, left)`` of the velocity at the start of the control period (at rest, of the
-      x axis), so that steering and braking are separate coordinates.
+      x axis), so that steering and braking are separate coordinates; or ``"route"``: the
+      action picks the path field that the steering heuristic follows and a turn off it
+      (see Action Space; needs ``steer_gain > 0``).
+    - ``route_clearances``: with ``action_frame="route"`` only, the clearances (m, strictly
+      increasing, each > 0) of the route action's path fields (default ``(0.2, 0.3, 0.5)``);
+      with ``path_observation`` every one of them is observed.
     - ``observation_frame``: ``"world"`` (default), ``"goal"`` or ``"velocity"``: the
       velocity, the obstacles' relative centres and the path direction are given in the
       frame whose x axis points at the goal (or along the velocity; at rest, at the goal);
@@ -337,7 +447,8 @@ class ClutteredGoalReaching2DEnv(RMPEnv):
     - ``path_clearance``: ``0`` (default) or the clearance (m) of the shortest-path field
       that the reward's progress then reads.
     - ``path_observation``: append that field's value at the robot and the unit direction in
-      which it falls (3 entries; needs ``path_clearance > 0``).
+      which it falls (3 entries; needs ``path_clearance > 0``); with the route action, those
+      of every route field instead (3 per field).
     - ``steer_gain``: ``0`` (default) or the gain of the path-steering heuristic added to the
       (world-frame) action before it is clipped (``TaskCore``; along the path field where
       ``path_clearance > 0``, else straight at the goal).
