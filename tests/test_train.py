@@ -82,9 +82,7 @@ def test_an_agent_refuses_an_env_it_was_not_trained_on(trained):
     with pytest.raises(ValueError, match="instead of rmp_gym/GoalReaching2D-v0"):
         agent.check_env(gym.make("rmp_gym/FormationPreservation-v0"))
     with pytest.raises(ValueError, match=r"num_robots=4 instead of 10.*observations of shape"):
-        ev.evaluate_controller(
-            "ppo", "rmp_gym/MultiRobotGoalReaching-v0", 2, 0, {"num_robots": 4}
-        )
+        ev.evaluate_controller("ppo", "rmp_gym/MultiRobotGoalReaching-v0", 2, 0, {"num_robots": 4})
 
 
 def test_an_agent_folder_must_record_its_algorithm_and_env(trained, tmp_path):
