@@ -89,7 +89,13 @@ class Outcome:
     @property
     def certified_success(self) -> np.ndarray:
         """Successes with no V rise past the tolerance and no collision."""
-        return self.success & (self.rises == 0) & ~self.collision
+        return certified(self.success, self.rises, self.collision)
+
+
+def certified(success: np.ndarray, rises: np.ndarray, collision: np.ndarray) -> np.ndarray:
+    """``(B,)``: which rollouts succeeded (bool) with no V rise (counts) and no collision
+    (bool)."""
+    return success & (rises == 0) & ~collision
 
 
 @dataclass
@@ -130,7 +136,7 @@ class Replayer:
             out["success"][live] = np.asarray(s["is_success"], dtype=float)[live]
             prev_v = np.where(done, np.asarray(info["lyapunov"], dtype=float), v)
             live &= ~done
-            won = out["success"].astype(bool) & (out["rises"] == 0) & (out["collision"] == 0)
+            won = certified(out["success"].astype(bool), out["rises"], out["collision"] > 0)
             if stop_at_success and won.any():
                 break
         return Outcome(
@@ -340,9 +346,11 @@ def search(replayer: Replayer, episode: Episode, budget: int, batch: int, seed: 
     try:
         while True:
             stage, kwargs, make, n, labels = gen.send(outcome)
-            n = min(n, budget - used)
-            if n <= 0:
+            if used >= budget:
                 return None, used
+            n = min(n, budget - used)
+            if n == 0:  # a stage with nothing to try (no waypoint in free space): the next
+                continue
             outcome = replayer.run(kwargs, episode.options, make(n), n)
             used += n
             won = np.flatnonzero(outcome.certified_success)
@@ -448,7 +456,7 @@ def ceiling(
         "budget": {"rollouts_per_failed_episode": budget, "batch": batch},
         "upper_bound": {
             "method": "sublevel set" if env_id == CLUTTERED else "per-robot sublevel set",
-            "cells_m": list(sublevel.CELLS),
+            "cells_m": list(UPPER_CELLS[env_id]),
             "max_cells": sublevel.MAX_CELLS,
         },
         "seconds": clock,

@@ -84,6 +84,9 @@ def test_best_nominal_and_built_on():
     assert report.built_on("rmp_gym/ClutteredGoalReaching2D-v0", "projected") == "path-steer"
     assert report.built_on("rmp_gym/GoalReaching2D-v0", "projected") == "potential"
     assert report.built_on("rmp_gym/GoalReaching2D-v0", "residual") == "gds"
+    # the unfiltered variant keeps its config's nominal: the spiral in the crowd
+    assert report.built_on("rmp_gym/MultiRobotCrowd-v0", "unfiltered") == "spiral"
+    assert report.built_on("rmp_gym/GoalReaching2D-v0", "unfiltered") == "potential"
 
 
 def test_paired_section_pairs_each_variant_with_its_base_and_the_best_nominal():

@@ -107,7 +107,11 @@ def test_the_team_vec_env_is_the_same_on_1_and_2_threads(small_spans):
             out.append(env.step(rng.uniform(-1, 1, (env.num_envs, 2)))[:3])
         return out
 
-    _same(rollout(1), rollout(2))
+    one = rollout(1)
+    small_spans.clear()
+    two = rollout(2)
+    assert small_spans and all(n == 2 for _, n in small_spans)  # the threads ran
+    _same(one, two)
 
 
 def test_a_simulator_step_is_the_same_for_every_split_and_thread_count(monkeypatch):
@@ -190,6 +194,14 @@ def test_parts_cover_the_batch_and_small_batches_stay_on_one_thread():
                     if threaded:
                         assert len(cuts) >= min(B, k)
     assert threads.parts(1, 2, 64, 16) == ([slice(0, 1)], 1)  # the single env
+    # pinned: the threshold is B·n² ≥ MIN_THREADED_WORK (2048), parts equal where threaded
+    for (B, n, chunk, k), (count, used) in {
+        (512, 2, 64, 2): (8, 2),  # 512 · 4 = 2048: threaded
+        (511, 2, 64, 2): (8, 1),  # just below: one thread
+        (6, 20, 64, 4): (4, 4),  # one part per thread
+    }.items():
+        cuts, on = threads.parts(B, n, chunk, k)
+        assert (len(cuts), on) == (count, used)
 
 
 def test_a_failing_part_raises_on_the_calling_thread():

@@ -42,9 +42,12 @@ from train.ppo import env_spec, load_config
 #: the expert's held route actions ``(a0, a1)``: the centre of each field's bin, no turn;
 #: the default (the middle field) first
 EXPERT_ACTIONS = ((0.0, 0.0), (-2.0 / 3.0, 0.0), (2.0 / 3.0, 0.0))
-#: training episodes are seeded from ``seed · SEED_STRIDE + iteration`` upwards (clear of the
-#: evaluation seeds 5 000, 777 000 and the study's)
+#: iteration i's training episodes are seeded with ``seed · SEED_STRIDE + 7919 · (i + 1)``
+#: (clear of the evaluation seeds 5 000, 777 000 and the study's)
 SEED_STRIDE = 1_000_003
+#: a rollout whose robot is slower than this (m/s) after ``SETTLE`` steps is trapped: at rest
+#: away from the goal, where the speed-gated action has no authority and V cannot rise
+AT_REST, SETTLE = 1e-3, 40
 
 
 def make_env(env_id: str, kwargs: dict, n: int, max_episode_steps: int | None = None):
@@ -60,6 +63,16 @@ def make_env(env_id: str, kwargs: dict, n: int, max_episode_steps: int | None = 
     )
 
 
+def still_live(live: np.ndarray, term, qd: np.ndarray, step: int) -> np.ndarray:
+    """Which rollouts ``(B,)`` go on after ``step``: those ``live`` that did not terminate
+    (``term (B,)``) and, after ``SETTLE`` steps, are not trapped at rest (``qd (B, 2)``) —
+    the one rule that ends both the learner's episodes and the expert's rollouts."""
+    live = live & ~np.asarray(term)
+    if step >= SETTLE:
+        live &= np.linalg.norm(qd, axis=1) > AT_REST
+    return live
+
+
 def collect(env_id, kwargs, policy, episodes, seed, stride, record_steps):
     """Roll ``policy(obs) → actions`` out on ``episodes`` seeded episodes; returns the
     recorded states (every ``stride``-th step before ``record_steps``) as a dict of arrays
@@ -67,8 +80,9 @@ def collect(env_id, kwargs, policy, episodes, seed, stride, record_steps):
     policy's ``a[0]`` there) and the per-episode success ``(episodes,)``."""
     env = make_env(env_id, kwargs, episodes)
     obs, _ = env.reset(seed=seed)
-    core = env.unwrapped.core  # stepped directly: a finished episode is not reset (its
-    live, success = np.ones(episodes, bool), np.zeros(episodes, bool)  # fields cost time)
+    # stepped directly: a finished episode is not reset (its path fields cost time)
+    core = env.unwrapped.core
+    live, success = np.ones(episodes, bool), np.zeros(episodes, bool)
     rec = {k: [] for k in ("obs", "q", "qd", "goal", "obstacles", "episode", "a0", "step")}
     for step in range(core.max_episode_steps):
         action = core.check_action(policy(obs), episodes)
@@ -89,9 +103,7 @@ def collect(env_id, kwargs, policy, episodes, seed, stride, record_steps):
         _, term, _, info = core.step(action)
         obs = core.observe()
         success |= live & np.asarray(info["is_success"])
-        live &= ~np.asarray(term)
-        if step >= SETTLE:
-            live &= np.linalg.norm(core.qd, axis=1) > AT_REST
+        live = still_live(live, term, core.qd, step)
         if not live.any():
             break
     env.close()
@@ -100,9 +112,6 @@ def collect(env_id, kwargs, policy, episodes, seed, stride, record_steps):
 
 #: at most this many expert rollouts run in one batch (each instance holds three path fields)
 CHUNK = 512
-#: a rollout whose robot is slower than this (m/s) after ``SETTLE`` steps is trapped: at rest
-#: away from the goal, where the speed-gated action has no authority and V cannot rise
-AT_REST, SETTLE = 1e-3, 40
 
 
 def expert_outcomes(env_id, kwargs, states, actions, horizon):
@@ -136,9 +145,7 @@ def _outcomes(env_id, kwargs, states, actions, horizon):
         _, term, _, info = core.step(held)
         hit = live & np.asarray(info["is_success"])
         steps[hit] = step + 1
-        live &= ~np.asarray(term)
-        if step >= SETTLE:
-            live &= np.linalg.norm(core.qd, axis=1) > AT_REST
+        live = still_live(live, term, core.qd, step)
         if not live.any():
             break
     env.close()

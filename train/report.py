@@ -13,7 +13,6 @@ training throughput, and a summary that states only what the numbers show.
 from __future__ import annotations
 
 import json
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -45,9 +44,6 @@ EPISODE_VALUES = {
 IQM_COLUMNS = ("success_rate", "mean_time_to_goal")
 #: the paper's hand-designed nominals, among which the best is paired with every variant
 PAPER_NOMINALS = ("gds", "potential", "spiral", "sinusoidal")
-#: the controller each unprojected variant is built on (``train.ppo.VARIANTS``); the projected
-#: one is built on its config's nominal, or the path-steering heuristic where it has one
-BUILT_ON = {"residual": "gds", "lagrangian": "gds", "unfiltered": "potential"}
 LABELS = {
     "projected": "ppo (projected, RMPflow-CLF)",
     "residual": "ppo-residual (gds base, unprojected)",
@@ -85,7 +81,8 @@ def pooled_episodes(rows: list[dict]) -> dict:
     with their Wilson interval and no means; rows on different episodes raise ``ValueError``.
     """
     episodes = [r.get("per_episode") for r in rows]
-    if any(e is not None and e["start"] != episodes[0]["start"] for e in episodes):
+    known = [e["start"] for e in episodes if e is not None]
+    if any(start != known[0] for start in known):
         raise ValueError("the runs did not play the same evaluation episodes")
     n = rows[0]["episodes"]
     out = {"seeds": len(rows)}
@@ -128,16 +125,16 @@ def summarize_runs(rows: list[dict]) -> dict:
 
 
 def built_on(env_id: str, variant: str) -> str | None:
-    """The controller a trained variant is built on: ``BUILT_ON``, or for the projected one
-    the path-steering heuristic where the env has one, else its config's nominal."""
+    """The controller a trained variant is built on: the nominal of its env keywords
+    (``train.ppo.variant_kwargs``), or for the projected one the path-steering heuristic
+    where the env has one."""
     from agents import PATH_STEER
+    from train.ppo import load_config, variant_kwargs
 
-    if variant != "projected":
-        return BUILT_ON.get(variant)
-    if env_id in PATH_STEER:
+    if variant == "projected" and env_id in PATH_STEER:
         return "path-steer"
-    config = tomllib.loads((CONFIGS / ENVS[env_id].config).read_text(encoding="utf-8"))
-    return config.get("env_kwargs", {}).get("nominal")
+    config = load_config(CONFIGS / ENVS[env_id].config)
+    return variant_kwargs(config, variant).get("nominal", "potential")
 
 
 def best_nominal(baselines: list[dict]) -> dict | None:

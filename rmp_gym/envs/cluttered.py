@@ -277,7 +277,7 @@ class ClutteredCore(TaskCore):
             return (self.task.num_obstacles, 3)
         return super().option_shape(key)
 
-    def candidate_tree(self, index, goal, obstacles=None):
+    def candidate_tree(self, index, goal, obstacles):
         """As ``TaskCore.candidate_tree``, with the obstacles ``(n, K, 3)`` of the candidate
         layouts (the env's are left as they are)."""
         saved = self.task.obstacles[index].copy()

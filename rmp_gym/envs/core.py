@@ -450,7 +450,7 @@ class TaskCore(ABC):
         parameters of the candidate episodes, e.g. obstacles, see ``candidate_tree``)."""
         given = [k for k in ("start", "start_velocity", "goal", *layout) if k in options]
         named = f"reset options {given}" if given else "the sampled start"
-        if not ((np.abs(q) < ESCAPE).all() and (np.abs(qd) < ESCAPE).all()):
+        if escaped_instances(q, qd).any():
             raise ValueError(f"{named}: positions and velocities must be below {ESCAPE:g}")
         tree = self.candidate_tree(index, goal, **layout)
         with np.errstate(all="ignore"):
@@ -627,10 +627,9 @@ class TaskCore(ABC):
         )
 
     @staticmethod
-    def time_features(t: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """``(sin(t/4), cos(t/4))`` ``(n, 2)``: the phase of the sinusoidal nominal (written
-        into ``out (n, 2)`` when given)."""
-        return time_features(t, out)
+    def time_features(t: np.ndarray) -> np.ndarray:
+        """``(sin(t/4), cos(t/4))`` ``(n, 2)``: the phase of the sinusoidal nominal."""
+        return time_features(t)
 
 
 def single_info(info: dict, i: int = 0) -> dict:

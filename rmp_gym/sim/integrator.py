@@ -105,7 +105,7 @@ class Simulator:
         lyapunov_control: bool | None = None,
         num_threads: int | None = None,
     ):
-        self.num_threads = resolve_threads(num_threads)
+        self.num_threads = num_threads  # checked by the setter
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt}")
         if max_depth < 0:
@@ -236,22 +236,21 @@ class Simulator:
         if depth == self.max_depth or ok.all():
             return q1, qd1, V1, clear, substeps, ~ok, bound, stopped
         hit = np.zeros(len(q), dtype=bool)
-        bad = np.flatnonzero(~ok)
         sub, sub_acts = (
-            (tree.take(bad), _take(clearance, bad)),
-            {k: v[bad] for k, v in acts.items()},
+            (tree.take(fail), _take(clearance, fail)),
+            {k: v[fail] for k, v in acts.items()},
         )
-        state = (q[bad], qd[bad], V[bad])
-        first = self._integrate(*sub, *state, t[bad], h / 2, depth + 1, sub_acts, budget[bad])
+        state = (q[fail], qd[fail], V[fail])
+        first = self._integrate(*sub, *state, t[fail], h / 2, depth + 1, sub_acts, budget[fail])
         second = self._integrate(
-            *sub, *first[:3], t[bad] + h / 2, h / 2, depth + 1, sub_acts, budget[bad]
+            *sub, *first[:3], t[fail] + h / 2, h / 2, depth + 1, sub_acts, budget[fail]
         )
-        q1[bad], qd1[bad], V1[bad] = second[:3]
-        clear[bad] = np.minimum(first[3], second[3])
-        substeps[bad] = first[4] + second[4]
-        hit[bad] = first[5] | second[5]
-        bound[bad] = first[6] + second[6]
-        stopped[bad] = first[7] | second[7]
+        q1[fail], qd1[fail], V1[fail] = second[:3]
+        clear[fail] = np.minimum(first[3], second[3])
+        substeps[fail] = first[4] + second[4]
+        hit[fail] = first[5] | second[5]
+        bound[fail] = first[6] + second[6]
+        stopped[fail] = first[7] | second[7]
         return q1, qd1, V1, clear, substeps, hit, bound, stopped
 
     def _fallback(self, tree, clearance, q, qd, V, t, h, acts, budget):

@@ -139,7 +139,7 @@ class ClutteredGoalReaching2D(Task):
         return (
             f"num_obstacles={self.num_obstacles} do not fit in the arena (±{p.arena:g}, radii "
             f"{p.radius_range}, {p.obstacle_gap:g} apart): feasible num_obstacles with these "
-            f"parameters: 1 to {low}"
+            f"parameters: {f'1 to {low}' if low else 'none'}"
         )
 
     # -- the tree -------------------------------------------------------------------------
