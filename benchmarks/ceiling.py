@@ -25,13 +25,15 @@ Writes a JSON with per-episode rows (``path_steer``, ``lower``, ``stage``, ``rol
 ``rescue``: the held bias or waypoint that rescued it, ``upper``, ``upper_cell``, ``v0``; on
 the cluttered preset, for each episode path-steer fails, ``pass``: a lower bound of the
 lowest pass of Φ between start and goal, to set beside ``v_max``) and a summary (rates
-with Wilson 95 % intervals), and prints the summary table.  ``--md`` also writes that table.
+with Wilson 95 % intervals), and prints the summary table and what the rescues held
+(``details``).  ``--md`` also writes them.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -486,6 +488,66 @@ def table(result: dict) -> str:
     return "\n".join(lines) + f"\n\nRescued by stage: {by}.\n"
 
 
+def tally(values) -> str:
+    """``"a: 3, b: 1"``: how often each value occurs, most frequent first."""
+    counts: dict = {}
+    for v in values:
+        counts[v] = counts.get(v, 0) + 1
+    return ", ".join(f"{k}: {n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))
+
+
+def held_parts(label: str) -> tuple[str, str, str]:
+    """``(pattern, magnitude, duration)`` of a held bias's label (``held_biases``: e.g.
+    ``"all left ×1 for 4 s"``); a label of another kind is its own pattern."""
+    match = re.fullmatch(r"(.+) ×(\S+) for (\S+) s", label)
+    return match.groups() if match else (label, "–", "–")
+
+
+def v0_span(rows: list[dict]) -> str:
+    """``"lo to hi"``: the range of the rows' V₀."""
+    v0 = [r["v0"] for r in rows]
+    return f"{min(v0):.4g} to {max(v0):.4g}"
+
+
+def details(result: dict) -> str:
+    """What the rescues held and how close the failures come to impossible, from the
+    per-episode rows: the rescuing env keywords where they differ from ``path-steer``'s, the
+    held bias's pattern, magnitude (action units) and duration (s), the range of V₀ over all
+    episodes and over those ``path-steer`` fails and, on those (cluttered), the lowest pass's
+    margin below ``v_max``."""
+    rows = result["per_episode"]
+    base = PATH_STEER[result["env"]]
+    rescued = [r for r in rows if r["lower"] and not r["path_steer"]]
+    failed = [r for r in rows if not r["path_steer"]]
+    lines = [f"Rescued: {len(rescued)} of the {len(failed)} episodes path-steer fails."]
+    if rescued:
+        envs = [
+            ", ".join(f"{k}={v}" for k, v in r["rescue_env"].items() if base.get(k) != v)
+            or "path-steer's"
+            for r in rescued
+        ]
+        held = [held_parts(r["rescue"] or r["stage"]) for r in rescued]
+        lines += [
+            f"- env keywords: {tally(envs)}",
+            f"- held pattern: {tally(h[0] for h in held)}",
+            f"- held magnitude: {tally(h[1] for h in held)}",
+            f"- held for (s): {tally(h[2] for h in held)}",
+        ]
+    lines.append(
+        f"- V₀: {v0_span(rows)}" + (f"; of the failures: {v0_span(failed)}" if failed else "")
+    )
+    margins = [(r["v_max"] - r["pass"], r["v_max"]) for r in failed if "pass" in r]
+    if margins:
+        gap = np.array([m for m, _ in margins])
+        rel = np.array([m / v for m, v in margins])
+        lines.append(
+            f"- lowest pass below v_max: median {np.median(gap):.3g} "
+            f"({100 * np.median(rel):.3g} %), least {gap.min():.3g}, most {gap.max():.3g} "
+            f"({100 * rel.max():.3g} %)"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def headroom_table(result: dict, rows: list[dict]) -> str:
     """The ceiling's bounds and, beside them, each controller's success on the same episodes
     (``rows``: ``train.evaluate`` result rows, with ``projection`` and ``success_rate_ci``):
@@ -529,7 +591,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     result = ceiling(args.env, args.episodes, args.seed, args.budget, args.batch, args.first)
     result["seconds"]["total_s"] = time.perf_counter() - t0
-    text = table(result)
+    text = table(result) + "\n" + details(result)
     print(text)
     for path, body in ((args.json, json.dumps(result, indent=1)), (args.md, text)):
         if path is not None:

@@ -255,3 +255,26 @@ def test_the_study_step_writes_the_ceiling_once(tmp_path):
     path.write_text("{}")
     run_ceilings(tmp_path, [CLUTTERED], 2, 3, 2)
     assert path.read_text() == "{}"
+
+
+def test_the_details_count_what_the_rescues_held():
+    """``details`` tallies the rescuing keywords (only where they differ from path-steer's),
+    the held bias's parts, V₀ over the failures and the passes' margins below ``v_max``."""
+    base = dict(ceiling.PATH_STEER[CLUTTERED])
+    wide = dict(base, path_clearance=0.5)
+    rows = [
+        {"path_steer": True, "lower": True, "v0": 1.0},
+        {"path_steer": False, "lower": False, "v0": 4.0, "pass": 9.0, "v_max": 10.0},
+        {"path_steer": False, "lower": True, "v0": 2.0, "pass": 18.0, "v_max": 20.0}
+        | {"stage": "path-steer-variants", "rescue": "90° ×1 for 4 s", "rescue_env": wide},
+        {"path_steer": False, "lower": True, "v0": 3.0, "pass": 0.0, "v_max": 5.0}
+        | {"stage": "random-shooting", "rescue": None, "rescue_env": base},
+    ]
+    text = ceiling.details({"env": CLUTTERED, "per_episode": rows})
+    assert "Rescued: 2 of the 3 episodes" in text
+    assert "env keywords: path_clearance=0.5: 1, path-steer's: 1" in text
+    assert "held pattern: 90°: 1, random-shooting: 1" in text
+    assert "held magnitude: 1: 1, –: 1" in text and "held for (s): 4: 1, –: 1" in text
+    assert "V₀: 1 to 4; of the failures: 2 to 4" in text
+    # margins 1, 2, 5 of v_max 10, 20, 5: median 2 (10 %), most 5 (100 %)
+    assert "median 2 (10 %), least 1, most 5 (100 %)" in text
