@@ -120,8 +120,9 @@ def planar(rows: int):
 def test_planar_norms_are_the_reduction_bit_for_bit(x):
     for axis in (-1, 2):
         same(norms(x, axis=axis), np.sqrt((x * x).sum(axis=axis)), f"axis {axis}")
-    # axes of another length keep the reduction itself
-    same(norms(x, axis=1), np.sqrt((x * x).sum(axis=1)), "axis 1")
+    # on axes of another length, and on any axis, np.linalg.norm's values
+    for axis in (1, 2):
+        same(norms(x, axis=axis), np.linalg.norm(x, axis=axis), f"np.linalg.norm, axis {axis}")
     y = x[:, :2].transpose(0, 2, 1)  # a strided planar axis
     same(norms(y, axis=2), np.sqrt((y * y).sum(axis=2)), "strided")
 
