@@ -5,6 +5,14 @@ functions' own time summed by layer.
     .venv/bin/python -m benchmarks.profile_step --env rmp_gym/GoalReaching2D-v0 --batch 4096
     .venv/bin/python -m benchmarks.profile_step --env rmp_gym/MultiRobotGoalReaching-v0 \
         --batch 1024 --top 15
+    .venv/bin/python -m benchmarks.profile_step --batch 4096 --threads 2
+
+With ``--threads N`` (N > 1) it measures instead what of a step stays on the calling thread:
+the CPU time of each thread per step (``time.thread_time``, which other processes' load
+hardly changes), split into the simulator's parts (``rmp_gym.sim.threads.map_parts``) and
+the rest, against the same env on one thread in the same process (interleaved).  The bound
+``T₁ / (serial + the busiest thread's parts)`` is the speed-up N free cores could give if
+the parts never waited for each other (for Python's lock, say): an upper bound.
 
 Layers: the compiled kernels (``rmp_gym/rmp/_kernels.py``), the rest of ``rmp_gym/rmp`` (the
 tree's and the fused edges' Python), the simulator's Python (``rmp_gym/sim``), the tasks
@@ -18,7 +26,9 @@ import argparse
 import cProfile
 import os
 import pstats
+import statistics
 import sys
+import threading
 import time
 
 import gymnasium as gym
@@ -27,6 +37,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import rmp_gym  # noqa: E402, F401  (registers the environments)
+import rmp_gym.sim.integrator as integrator  # noqa: E402
 
 LAYERS = (  # (path fragment, layer), the first match wins
     ("rmp/_kernels.py", "compiled kernels"),
@@ -43,9 +54,14 @@ def layer(path: str) -> str:
     return next((name for part, name in LAYERS if part in path), "numpy and builtins")
 
 
+def make(env_id: str, batch: int, num_threads: int | None = None):
+    kwargs = {} if num_threads is None else {"num_threads": num_threads}
+    return gym.make_vec(env_id, num_envs=batch, vectorization_mode="vector_entry_point", **kwargs)
+
+
 def profile(env_id: str, batch: int, steps: int, seed: int = 0) -> pstats.Stats:
     """cProfile (thread CPU time) of ``steps`` random steps after five warm-up steps."""
-    env = gym.make_vec(env_id, num_envs=batch, vectorization_mode="vector_entry_point")
+    env = make(env_id, batch)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, (steps + 5, *env.action_space.shape)).astype(np.float32)
@@ -68,13 +84,87 @@ def by_layer(stats: pstats.Stats) -> dict:
     return out
 
 
+class PartClock:
+    """Wraps ``map_parts`` to sum each thread's CPU time (s) inside the parts it steps."""
+
+    def __init__(self):
+        self.inside: dict[int, float] = {}
+        self.real = integrator.map_parts
+
+    def __call__(self, step, count, threads):
+        def timed(k):
+            start = time.thread_time()
+            try:
+                return step(k)
+            finally:
+                ident = threading.get_ident()
+                self.inside[ident] = self.inside.get(ident, 0.0) + time.thread_time() - start
+
+        return self.real(timed, count, threads)
+
+
+def serial_share(env_id: str, batch: int, steps: int, threads: int, rounds: int = 5) -> dict:
+    """Per step (ms of CPU): one thread's whole step, and on ``threads`` threads the calling
+    thread's work outside the parts, each thread's parts and the bound (module docstring);
+    medians over ``rounds`` interleaved rounds of ``steps`` random steps."""
+    envs = {n: make(env_id, batch, n) for n in (1, threads)}
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (rounds * steps + 5, *envs[1].action_space.shape))
+    for env in envs.values():
+        env.reset(seed=0)
+        for a in actions[:5]:
+            env.step(a)
+    clock = PartClock()
+    integrator.map_parts = clock
+    rows = {"one thread": [], "serial": [], "parts (busiest thread)": [], "bound": []}
+    try:
+        for r in range(rounds):
+            chunk = actions[5 + r * steps : 5 + (r + 1) * steps]
+            for n, env in envs.items():
+                clock.inside.clear()
+                start = time.thread_time()
+                for a in chunk:
+                    env.step(a)
+                mine = (time.thread_time() - start) / steps
+                if n == 1:
+                    rows["one thread"].append(mine)
+                    continue
+                inside = {k: v / steps for k, v in clock.inside.items()}
+                serial = mine - inside.get(threading.get_ident(), 0.0)
+                busiest = max(inside.values(), default=0.0)
+                rows["serial"].append(serial)
+                rows["parts (busiest thread)"].append(busiest)
+                rows["bound"].append(rows["one thread"][-1] / (serial + busiest))
+    finally:
+        integrator.map_parts = clock.real
+    for env in envs.values():
+        env.close()
+    return {k: statistics.median(v) for k, v in rows.items()}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="rmp_gym/GoalReaching2D-v0")
     ap.add_argument("--batch", type=int, default=4096)
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--top", type=int, default=0, help="also list the N costliest functions")
+    ap.add_argument(
+        "--threads", type=int, default=1, help="N > 1: what stays on the calling thread"
+    )
     args = ap.parse_args(argv)
+    if args.threads > 1:
+        share = serial_share(args.env, args.batch, args.steps, args.threads)
+        one, serial = share["one thread"], share["serial"]
+        print(
+            f"{args.env}, B = {args.batch}, {args.threads} threads (CPU ms per step, medians):\n"
+            f"  one thread, whole step                 {one * 1e3:7.3f}\n"
+            f"  {args.threads} threads: calling thread outside the parts {serial * 1e3:7.3f}"
+            f"  ({100 * serial / one:.1f} % of one thread's step)\n"
+            f"  {args.threads} threads: busiest thread's parts    "
+            f"{share['parts (busiest thread)'] * 1e3:7.3f}\n"
+            f"  bound on the speed-up                  {share['bound']:7.2f}x"
+        )
+        return share
     stats = profile(args.env, args.batch, args.steps)
     layers = by_layer(stats)
     total = sum(layers.values())

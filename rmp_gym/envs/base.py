@@ -166,6 +166,7 @@ class RMPVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.core = self.core_class(self.num_envs, max_episode_steps=max_episode_steps, **kwargs)
         self.core.task.set_num_threads(num_threads)
+        self.core.observes_in_parts = True  # step observes right after the core's step
         self.max_episode_steps = self.core.max_episode_steps
         self.single_observation_space = self.core.observation_space
         self.single_action_space = self.core.action_space
@@ -256,7 +257,7 @@ class RMPVectorEnv(VectorEnv):
             self._restart(restart)
             reward[restart] = 0.0
             terminated[restart] = truncated[restart] = False
-        obs = self.core.observe()
+        obs = self.core.observation()
         info = self._vector_info(info, None)
         if len(restart):
             for key, value in self.core.reset_info(restart).items():

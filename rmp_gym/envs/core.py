@@ -13,6 +13,8 @@ Subclasses (one per task, in the env modules) define the observation (``observat
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import functools
 import inspect
 import numbers
@@ -486,6 +488,8 @@ class TaskCore(ABC):
         self.start_state[0][index], self.start_state[1][index] = q, qd
         self.start_state[2][index] = self.V[index]
         self.ready[index] = True
+        if self._observed is not None:
+            self._observed[index] = self.observe(index)
         if self.recorder is not None:
             self.recorder.reset(index, self.task.positions(q), self.V[index])
 
@@ -544,6 +548,10 @@ class TaskCore(ABC):
         this step (next-step autoreset).  Their last state may be a contact or a divergence
         that cannot be integrated, so they are integrated from their episode's start instead;
         whatever this step reports or leaves for them is meaningless until they are reset.
+
+        Where the batch is integrated in parts (``threaded_env_layer``), the reward, the flags
+        and ``info`` of each part are computed on its thread, the same numbers as on the whole
+        batch, and with ``observes_in_parts`` its observations too (``observation``).
         """
         if not self.ready.all():
             raise RuntimeError("call reset() before step()")
@@ -555,36 +563,90 @@ class TaskCore(ABC):
             q, qd, t, V = q.copy(), qd.copy(), t.copy(), V.copy()
             q[restart], qd[restart], V[restart] = (s[restart] for s in self.start_state)
             t[restart] = 0.0
-        r = task.step(q, qd, t, action, lyapunov=V)
-        profile = {}
-        if self.dynamics is not None:
-            r, profile = self.dynamics.execute(r)
-        if not (
-            np.isfinite(r.q).all()
-            and np.isfinite(r.qd).all()
-            and np.isfinite(r.lyapunov_after).all()
-        ):
-            bad = np.flatnonzero(
-                ~(
-                    np.isfinite(r.q).all(1)
-                    & np.isfinite(r.qd).all(1)
-                    & np.isfinite(r.lyapunov_after)
-                )
-            )
+        self._observed = None
+        if self.dynamics is None and self.threaded_env_layer:
+
+            def finish(part, r):
+                if len(range(*part.indices(self.batch))) == self.batch:
+                    return self.outcome(q, V, r)  # one part: observed after the commit
+                view = self.part(part)
+                out = view.outcome(q[part], V[part], r)
+                if self.observes_in_parts:
+                    view.q, view.qd, view.t, view.V = out["q"], out["qd"], out["t"], out["V"]
+                    out["observation"] = view.observe()
+                return out
+
+            out = task.step(q, qd, t, action, lyapunov=V, finish=finish)
+        else:
+            r, profile = task.step(q, qd, t, action, lyapunov=V), {}
+            if self.dynamics is not None:
+                r, profile = self.dynamics.execute(r)
+            out = self.outcome(q, V, r, profile)
+        if not out["finite"].all():
+            bad = np.flatnonzero(~out["finite"])
             raise RuntimeError(
                 f"the simulation left the finite numbers in instances "
                 f"{bad.tolist()}; the state is unchanged"
             )
-        success = task.success(r.q, r.qd)
-        reward = self.reward(q, r.q, success)
-        collision = r.min_clearance <= 0.0
-        # only an uncertified controller gets here: a near-contact fling sent a robot off
-        escaped = escaped_instances(r.q, r.qd)
-        self.q, self.qd, self.t, self.V = r.q, r.qd, np.array(r.t, dtype=float), r.lyapunov_after
+        self.q, self.qd, self.t, self.V = out["q"], out["qd"], out["t"], out["V"]
+        self._observed = out.get("observation")
         if self.dynamics is not None:
             self.dynamics.commit(profile)
         self.steps += 1
-        info = self._state_info(self.q, self.qd, self.t, self.V)
+        if self.max_episode_steps is None:
+            truncated = np.zeros(self.batch, dtype=bool)
+        else:
+            truncated = self.steps >= self.max_episode_steps
+        if self.recorder is not None:
+            self.recorder.append(task.positions(self.q), self.V)
+        info = out["info"]
+        return out["reward"], out["terminated"], truncated, {k: info[k] for k in self.info_keys}
+
+    #: Whether a part of the batch can run the env layer by itself (``outcome`` on ``part``):
+    #: true where the per-instance state of the core and its task is ``q, q̇, t, V``, the step
+    #: counters and ``task.instance_arrays``; a core with more (per-instance maps, fields)
+    #: leaves it false, and its env layer runs on the whole batch after the simulation.
+    threaded_env_layer: bool = False
+    #: Whether the caller takes the observations right after each ``step`` (``observation``),
+    #: so that a step's parts observe their instances on their threads (the vector envs).
+    observes_in_parts: bool = False
+    _observed = None  # the observations a step's parts made (``observation``), or None
+
+    def part(self, index: slice) -> TaskCore:
+        """A shallow copy of this core for the batch instances ``index`` (a slice): its
+        state, views of this core's, and its task's ``part``; for ``outcome`` on a part."""
+        view = copy.copy(self)
+        view.task = self.task.part(index)
+        view.batch = view.task.batch
+        view.q, view.qd, view.t, view.V = (
+            self.q[index],
+            self.qd[index],
+            self.t[index],
+            self.V[index],
+        )
+        view.steps = self.steps[index]
+        return view
+
+    def outcome(self, q_prev, V_prev, r, profile=None) -> dict:
+        """What a step ``r`` (``StepResult``) from ``q_prev (B, n)`` with V ``V_prev (B,)``
+        gives this core's instances: ``finite`` ``(B,)`` (where the new state is finite:
+        ``step`` raises unless everywhere), the new state (``q``, ``qd``, ``t``, ``V``),
+        ``reward``, ``terminated`` and ``info`` (with the Robotarium ``profile``'s entries).
+        Nothing of this core changes."""
+        finite = np.isfinite(r.q).all(1) & np.isfinite(r.qd).all(1) & np.isfinite(r.lyapunov_after)
+        quiet = np.errstate(all="ignore") if not finite.all() else contextlib.nullcontext()
+        with quiet:  # not finite: step raises, whatever the numbers here
+            return self._outcome(q_prev, V_prev, r, profile or {}, finite)
+
+    def _outcome(self, q_prev, V_prev, r, profile, finite) -> dict:
+        task = self.task
+        success = task.success(r.q, r.qd)
+        reward = self.reward(q_prev, r.q, success)
+        collision = r.min_clearance <= 0.0
+        # only an uncertified controller gets here: a near-contact fling sent a robot off
+        escaped = escaped_instances(r.q, r.qd)
+        t, V = np.array(r.t, dtype=float), r.lyapunov_after
+        info = self._state_info(r.q, r.qd, t, V)
         info.update(self._certificate(r.start))
         info.update(
             lyapunov_bound_integral=np.array(r.bound_integral, dtype=float),
@@ -594,16 +656,19 @@ class TaskCore(ABC):
             substeps=np.asarray(r.substeps, dtype=np.int64),
             depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool),
         )
-        info.update(safety_cost(lyapunov_rose(V, self.V), r.min_clearance, self.cost_margin))
+        info.update(safety_cost(lyapunov_rose(V_prev, V), r.min_clearance, self.cost_margin))
         info.update(profile)
         terminated = success | collision | escaped
-        if self.max_episode_steps is None:
-            truncated = np.zeros(self.batch, dtype=bool)
-        else:
-            truncated = self.steps >= self.max_episode_steps
-        if self.recorder is not None:
-            self.recorder.append(task.positions(self.q), self.V)
-        return reward, terminated, truncated, {k: info[k] for k in self.info_keys}
+        return dict(
+            finite=finite, q=r.q, qd=r.qd, t=t, V=V, reward=reward, terminated=terminated, info=info
+        )
+
+    def observation(self) -> np.ndarray:
+        """Observations ``(B, obs_dim)`` float32 of every instance at the current state:
+        those the last ``step`` made in its parts (``observes_in_parts``; kept current by
+        ``commit`` since), else ``observe()``; handed over, not kept."""
+        obs, self._observed = self._observed, None
+        return self.observe() if obs is None else obs
 
     # -- info pieces ----------------------------------------------------------------------
     def _state_info(self, q, qd, t, V) -> dict:

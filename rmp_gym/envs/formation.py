@@ -15,6 +15,7 @@ from .scene import Scene
 class FormationCore(TaskCore):
     """Observation and scene of the formation task."""
 
+    threaded_env_layer = True
     task_class = FormationPreservation
     params_class = FormationParams
     reward_class = FormationRewardParams

@@ -17,6 +17,7 @@ DRAWN_ROBOT_RADIUS = 0.12
 class GoalReaching2DCore(TaskCore):
     """Observation and scene of the 2D goal-reaching task."""
 
+    threaded_env_layer = True
     task_class = GoalReaching2D
     params_class = GoalReaching2DParams
 

@@ -22,6 +22,7 @@ PRESET_REWARDS = {"crowd": RewardParams(time_cost=0.02, success_bonus=10.0)}
 class MultiRobotCore(TaskCore):
     """Observation and scene of the multi-robot task (per-robot blocks, k nearest others)."""
 
+    threaded_env_layer = True
     task_class = MultiRobotGoalReaching
     params_class = MultiRobotParams
     robotarium_profile = True

@@ -157,12 +157,20 @@ class Simulator:
             self.num_threads,
         )
 
-    def step(self, q, qd, t, actions: dict | None = None, lyapunov=None) -> StepResult:
+    def step(
+        self, q, qd, t, actions: dict | None = None, lyapunov=None, finish=None
+    ) -> StepResult | dict:
         """Integrate one control period from ``(q, qd)`` at time ``t`` (scalar or ``(B,)``).
 
         ``actions`` maps CLF leaf names to actions ``(B, K, d)``, held over the period;
         ``lyapunov`` is ``V(q, qd)`` ``(B,)`` if the caller already knows it (the previous
         step's ``lyapunov_after``, say), which saves one evaluation of V.
+
+        ``finish``: a function ``(part, result) -> dict`` of arrays with a leading axis of
+        the part's m instances (nested dicts allowed), ``part`` a slice of the batch and
+        ``result`` its ``StepResult``; with it, ``step`` returns the parts' dicts joined in
+        batch order instead of the ``StepResult``, each ``finish`` having run on the thread
+        that integrated its part (the env layer's per-instance work, in parallel).
         """
         q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
         B = q.shape[0]
@@ -171,11 +179,12 @@ class Simulator:
         V0 = None if lyapunov is None else _per_instance(lyapunov, B)
         cuts, threads = parts(B, q.shape[1], self.chunk, self._threads_for(self.tree))
         if len(cuts) == 1:
-            return self._step(self.tree, self.clearance, q, qd, t, acts, V0)
+            r = self._step(self.tree, self.clearance, q, qd, t, acts, V0)
+            return r if finish is None else finish(cuts[0], r)
 
         def one(index):
             part = cuts[index]
-            return self._step(
+            r = self._step(
                 self.tree.take(part),
                 _take(self.clearance, part),
                 q[part],
@@ -184,8 +193,14 @@ class Simulator:
                 {k: v[part] for k, v in acts.items()},
                 None if V0 is None else V0[part],
             )
+            return r if finish is None else finish(part, r)
 
-        return _concat(map_parts(one, len(cuts), threads))
+        results = map_parts(one, len(cuts), threads)
+        if finish is not None:
+            return _concat(results)
+        return StepResult(
+            **{f.name: _concat([getattr(r, f.name) for r in results]) for f in fields(StepResult)}
+        )
 
     def _threads_for(self, tree) -> int:
         """``num_threads`` for a tree with compiled edges (whose kernels release the GIL), 1
@@ -371,8 +386,8 @@ def _certified(tree) -> bool:
 
 
 def _concat(parts):
-    """Concatenate per-chunk results along the batch axis: arrays, dataclasses (StepResult,
-    TreeEval, LeafEval, ...), named tuples (Geometry) and dicts, recursively."""
+    """Concatenate per-chunk results along the batch axis: arrays, named tuples (Geometry) and
+    dicts, recursively, and dataclasses (TreeEval, LeafEval, ...) joined lazily (``_Joined``)."""
     first = parts[0]
     if isinstance(first, np.ndarray):
         return np.concatenate(parts)
@@ -383,7 +398,48 @@ def _concat(parts):
     if isinstance(first, tuple) and hasattr(first, "_fields"):
         return type(first)(*(_concat([p[i] for p in parts]) for i in range(len(first))))
     if is_dataclass(first):
-        return type(first)(
-            **{f.name: _concat([getattr(p, f.name) for p in parts]) for f in fields(first)}
-        )
+        return _joined(parts)
     raise TypeError(f"cannot concatenate chunks of type {type(first).__name__}")
+
+
+class _Joined:
+    """Base of a dataclass result (``TreeEval``, ``LeafEval``, …) joined from the results of
+    a batch's parts: each field is concatenated along the batch axis on its first access
+    (``_JoinedField``), and kept.  A threaded step's ``start`` holds every leaf's metrics and
+    the root's (``(B, n, n)``), which copied whole cost more than the step's other serial
+    work; the env layer reads a few ``(B,)`` and ``(B, 2)`` fields of it."""
+
+    def __reduce__(self):  # pickles (and copies) as the plain dataclass, every field joined
+        base = type(self).__mro__[2]
+        return base, tuple(getattr(self, f.name) for f in fields(base))
+
+
+class _JoinedField:
+    """A field of a ``_Joined`` result: the parts' values concatenated on first access, then
+    kept in the instance (a non-data descriptor, which the instance's value shadows)."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __get__(self, obj, cls=None):
+        if obj is None:
+            return self
+        value = _concat([getattr(p, self.name) for p in obj.__dict__["_parts"]])
+        obj.__dict__[self.name] = value
+        return value
+
+
+_JOINED: dict = {}  # the joined subclass of each dataclass
+
+
+def _joined(parts):
+    """The parts' dataclass results as one instance of a ``_Joined`` subclass of their type."""
+    cls = type(parts[0])
+    if issubclass(cls, _Joined):  # parts joined themselves
+        cls = cls.__mro__[2]
+    if cls not in _JOINED:
+        names = {f.name: _JoinedField(f.name) for f in fields(cls)}
+        _JOINED[cls] = type(cls.__name__, (_Joined, cls), {"__module__": cls.__module__, **names})
+    out = object.__new__(_JOINED[cls])
+    out.__dict__["_parts"] = list(parts)
+    return out

@@ -12,6 +12,7 @@ place, so ``set_goals`` changes the goals of a running batch.  The goal leaf is 
 
 from __future__ import annotations
 
+import copy
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -310,13 +311,29 @@ class Task(ABC):
         norm = np.linalg.norm(grad, axis=2, keepdims=True)
         return -grad / np.where(norm > 0, norm, 1.0)
 
-    def step(self, q, qd, t, action=None, lyapunov=None) -> StepResult:
+    def step(self, q, qd, t, action=None, lyapunov=None, finish=None) -> StepResult | dict:
         """One control period of every instance; ``action`` ``(B, G, 2)`` held over it.
 
-        ``lyapunov``: ``V(q, qd)`` ``(B,)`` when already known (saves one evaluation).
+        ``lyapunov``: ``V(q, qd)`` ``(B,)`` when already known (saves one evaluation);
+        ``finish``: per-part work on the parts' threads (``Simulator.step``).
         """
         actions = None if action is None or self.nominal is None else {"goal": action}
-        return self.simulator.step(q, qd, t, actions, lyapunov=lyapunov)
+        return self.simulator.step(q, qd, t, actions, lyapunov=lyapunov, finish=finish)
+
+    #: The per-instance arrays of a task, first axis the batch, that ``part`` slices (the
+    #: others are shared by every instance).
+    instance_arrays: tuple[str, ...] = ("goal",)
+
+    def part(self, index: slice) -> Task:
+        """A shallow copy of this task for the batch instances ``index`` (a slice): its
+        ``instance_arrays`` views of this task's, the rest shared; for the env layer's work on
+        a part of the batch (``success``, ``goal_error``, …), not for simulation (its tree is
+        this task's)."""
+        view = copy.copy(self)
+        view.batch = len(range(*index.indices(self.batch)))
+        for name in self.instance_arrays:
+            setattr(view, name, getattr(self, name)[index])
+        return view
 
 
 class RobotTeamTask(Task):
