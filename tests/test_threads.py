@@ -223,3 +223,151 @@ def test_a_forked_child_steps_on_threads_of_its_own(small_spans):
     with multiprocessing.get_context("fork").Pool(1) as pool:
         child = pool.apply_async(_rollout, ("rmp_gym/GoalReaching2D-v0", {}, 2)).get(120)
     _same(first, child)
+
+
+def _fields(x, where=""):
+    """Every array of a result, recursively (dataclasses, dicts, named tuples), by path."""
+    if hasattr(x, "__dataclass_fields__"):
+        for name in x.__dataclass_fields__:
+            yield from _fields(getattr(x, name), f"{where}.{name}")
+    elif isinstance(x, dict):
+        for k, v in x.items():
+            yield from _fields(v, f"{where}[{k!r}]")
+    elif isinstance(x, tuple):
+        for i, v in enumerate(x):
+            yield from _fields(v, f"{where}[{i}]")
+    elif x is not None:
+        yield where, x
+
+
+@pytest.mark.parametrize("env_id, kwargs", REGISTERED)
+def test_a_threaded_steps_start_is_the_whole_batchs_evaluation(env_id, kwargs, monkeypatch):
+    """The parts' ``start`` evaluations are joined on access (``integrator._Joined``): every
+    field, the leaves' metrics and diagnostics included, equals the unsplit batch's bit for
+    bit, and a copy or a pickle is a plain ``TreeEval`` with the same fields."""
+    import copy
+    import pickle
+
+    from rmp_gym.rmp.tree import TreeEval
+
+    monkeypatch.setattr(threads, "MIN_THREADED_WORK", 0)
+    env = gym.make_vec(env_id, num_envs=7, vectorization_mode="vector_entry_point", **kwargs)
+    env.reset(seed=2)
+    core = env.unwrapped.core
+    sim = core.task.simulator
+    action = {"goal": np.random.default_rng(0).uniform(-1, 1, (7, core.num_goals, 2))}
+    if core.task.nominal is None:
+        action = None
+    results = {}
+    for n in (1, 3):
+        sim.num_threads = n
+        results[n] = sim.step(core.q, core.qd, core.t, action, lyapunov=core.V)
+    whole, joined = results[1].start, results[3].start
+    assert type(joined) is not TreeEval and isinstance(joined, TreeEval)  # joined from parts
+    expected = dict(_fields(whole))
+    assert dict(_fields(whole)).keys() == expected.keys()
+    for path, value in _fields(joined):
+        _same(expected.pop(path), value, path)
+    assert not expected  # no field missing
+    for plain in (copy.deepcopy(results[3].start), pickle.loads(pickle.dumps(results[3].start))):
+        assert type(plain) is TreeEval
+        _same(dict(_fields(whole)), dict(_fields(plain)))
+
+
+def _rollout_modes(env_id, kwargs, num_threads, layer, mode, B=6, steps=24):
+    """A rollout with autoresets every few steps (a short time limit), the env layer in the
+    parts (``layer``) or on the whole batch after the simulation (the path before it moved)."""
+    from gymnasium.vector import AutoresetMode
+
+    env = gym.make_vec(
+        env_id,
+        num_envs=B,
+        vectorization_mode="vector_entry_point",
+        num_threads=num_threads,
+        max_episode_steps=5,
+        autoreset_mode=AutoresetMode[mode],
+        **kwargs,
+    )
+    core = env.unwrapped.core
+    core.threaded_env_layer = layer and type(core).threaded_env_layer
+    rng = np.random.default_rng(4)
+    out = [env.reset(seed=[1, 2, 3, 4, 5, 6])]
+    for _ in range(steps):
+        out.append(env.step(rng.uniform(-1, 1, env.action_space.shape)))
+    return out
+
+
+@pytest.mark.parametrize("mode", ["NEXT_STEP", "SAME_STEP"])
+@pytest.mark.parametrize("env_id, kwargs", REGISTERED)
+def test_the_env_layer_in_the_parts_is_the_whole_batchs_bit_for_bit(
+    env_id, kwargs, mode, small_spans
+):
+    """Reward, flags, ``info`` and observations made part by part on 2 threads (each part's
+    instances observed on its thread, autoreset instances observed again at their reset)
+    equal those of one thread with the env layer on the whole batch after the simulation."""
+    reference = _rollout_modes(env_id, kwargs, 1, False, mode)
+    small_spans.clear()
+    _same(reference, _rollout_modes(env_id, kwargs, 2, True, mode))
+    if fused.ENABLED:
+        assert small_spans and all(c >= 2 and n == 2 for c, n in small_spans)
+
+
+@pytest.mark.parametrize(
+    "env_id", ["rmp_gym/GoalReaching2D-v0", "rmp_gym/FormationPreservation-v0"]
+)
+def test_a_step_that_leaves_the_finite_numbers_in_a_part_changes_nothing(
+    env_id, small_spans, monkeypatch
+):
+    """A part whose step is not finite: ``RuntimeError`` naming every such instance of the
+    batch (indices of the batch, not of the part), and the state, the counters and the next
+    observations are as before."""
+    env = gym.make_vec(env_id, num_envs=6, vectorization_mode="vector_entry_point", num_threads=2)
+    env.reset(seed=0)
+    core = env.unwrapped.core
+    before = (core.q.copy(), core.qd.copy(), core.t.copy(), core.V.copy(), core.steps.copy())
+    obs = core.observe()
+    real = integrator.Simulator._step
+
+    def poisoned(self, tree, clearance, q, qd, t, acts, V0):
+        r = real(self, tree, clearance, q, qd, t, acts, V0)
+        if len(q) == 3 and q[0, 0] == before[0][3, 0]:  # the second part: instances 3–5
+            r.qd[[0, 2]] = np.nan
+        return r
+
+    monkeypatch.setattr(integrator.Simulator, "_step", poisoned)
+    with pytest.raises(RuntimeError, match=r"instances \[3, 5\]"):
+        env.step(np.zeros(env.action_space.shape))
+    assert small_spans  # the parts ran
+    for x, y in zip(before, (core.q, core.qd, core.t, core.V, core.steps)):
+        _same(x, y)
+    _same(obs, core.observation())
+    monkeypatch.setattr(integrator.Simulator, "_step", real)
+    env.step(np.zeros(env.action_space.shape))  # steps on from the same state
+    assert (core.steps == before[4] + 1).all()
+
+
+@pytest.mark.parametrize(
+    "env_id, kwargs",
+    [
+        ("rmp_gym/GoalReaching2D-v0", {"nominal": "sinusoidal"}),
+        ("rmp_gym/MultiRobotGoalReaching-v0", {"num_robots": 3, "dynamics": "robotarium"}),
+        ("rmp_gym/ClutteredGoalReaching2D-v0", {"num_obstacles": 3}),
+        ("rmp_gym/FormationPreservation-v0", {}),
+    ],
+)
+def test_a_reset_reuses_its_checked_evaluation_bit_for_bit(env_id, kwargs):
+    """The start evaluation and V that ``check_state`` made are the reset's ``V`` and its
+    ``info`` (``commit``, ``reset_info``): the same bits as computed anew at the committed
+    state (under the Robotarium profile, whose committed state is the look-ahead points, they
+    are computed anew)."""
+    env = gym.make_vec(env_id, num_envs=5, vectorization_mode="vector_entry_point", **kwargs)
+    core = env.unwrapped.core
+    for options in (None, {"reset_mask": np.array([True, False, True, True, False])}):
+        _, info = env.reset(seed=7, options=options)
+        index = np.flatnonzero(info["_lyapunov"])
+        reused = core.reset_info(index)
+        core._fresh = None  # computed anew
+        _same(reused, core.reset_info(index))
+        _same(core.V[index], core.task.tree.take(index).lyapunov(core.q[index], core.qd[index]))
+        for key, value in reused.items():
+            _same(info[key][index], value, key)

@@ -412,8 +412,8 @@ class TaskCore(ABC):
                 heading = self._draw(rng, self.dynamics.sample_heading, n)
         self.task.check_start(q, qd)
         self.task.check_goal(goal)
-        self.check_state(index, q, qd, goal, options)
-        self.commit(index, q, qd, goal, heading)
+        checked = self.check_state(index, q, qd, goal, options)
+        self.commit(index, q, qd, goal, heading, checked=checked)
 
     def check_option_names(self, options: dict | None) -> dict:
         """``options`` as a dict; ``ValueError`` for a key not in ``reset_options``."""
@@ -449,7 +449,11 @@ class TaskCore(ABC):
         starts ``q, qd (n, 2N)`` with goals ``goal (n, G, 2)`` in instances ``index``: every
         coordinate and speed below ``ESCAPE``, V finite, the root metric nonsingular and the
         resolved acceleration finite.  Nothing changes (``layout``: per-instance map
-        parameters of the candidate episodes, e.g. obstacles, see ``candidate_tree``)."""
+        parameters of the candidate episodes, e.g. obstacles, see ``candidate_tree``).
+
+        Returns ``(V, ev)``: V ``(n,)`` and the tree's evaluation under a zero action at the
+        starts (time 0), which ``commit`` and ``reset_info`` take instead of computing them
+        again."""
         given = [k for k in ("start", "start_velocity", "goal", *layout) if k in options]
         named = f"reset options {given}" if given else "the sampled start"
         if escaped_instances(q, qd).any():
@@ -465,6 +469,7 @@ class TaskCore(ABC):
                 ) from None
         if not (np.isfinite(V).all() and np.isfinite(ev.a).all()):
             raise ValueError(f"{named}: V or the acceleration is not finite at the start")
+        return V, ev
 
     def candidate_tree(self, index: np.ndarray, goal):
         """The task's tree restricted to instances ``index`` with goals ``goal (n, G, 2)``
@@ -476,15 +481,23 @@ class TaskCore(ABC):
         finally:
             self.task.goal[index] = saved
 
-    def commit(self, index: np.ndarray, q, qd, goal, heading=None):
+    def commit(self, index: np.ndarray, q, qd, goal, heading=None, checked=None):
         """Start the checked episodes ``q, qd (n, 2N)``, ``goal (n, G, 2)`` (and, under the
-        Robotarium profile, ``heading (n, N)``) in instances ``index``."""
+        Robotarium profile, ``heading (n, N)``) in instances ``index``; ``checked``: what
+        ``check_state`` returned for these very episodes (their V and start evaluation, then
+        not computed again), or ``None``."""
         self.task.goal[index] = goal
+        self._fresh = None
         if self.dynamics is not None:  # the tree sees the look-ahead points of the poses
             q = self.dynamics.reset(index, q, heading)
+            checked = None  # the look-ahead points are not the checked starts
         self.q[index], self.qd[index] = q, qd
         self.t[index], self.steps[index] = 0.0, 0
-        self.V[index] = self._subtree(index).lyapunov(q, qd)
+        if checked is None:
+            self.V[index] = self._subtree(index).lyapunov(q, qd)
+        else:
+            self.V[index] = checked[0]
+            self._fresh = (np.array(index), checked[1])
         self.start_state[0][index], self.start_state[1][index] = q, qd
         self.start_state[2][index] = self.V[index]
         self.ready[index] = True
@@ -509,9 +522,18 @@ class TaskCore(ABC):
         certificate is the tree's at that state under a zero action."""
         n = len(index)
         q, qd = self.q[index], self.qd[index]
-        zero = {"goal": np.zeros((n, self.num_goals, 2))}
-        ev = self._subtree(index).evaluate(q, qd, self.t[index], zero)
-        clear = self.task.clearance(self.q)[index]
+        fresh = self._fresh
+        if fresh is not None and np.array_equal(fresh[0], index):  # committed by reset
+            ev = fresh[1]
+        else:
+            zero = {"goal": np.zeros((n, self.num_goals, 2))}
+            ev = self._subtree(index).evaluate(q, qd, self.t[index], zero)
+        if self.threaded_env_layer:  # per-instance state: q, q̇ and the task's arrays
+            part = self.task.part(index)
+            clear, success = part.clearance(q), part.success(q, qd)
+        else:
+            clear = self.task.clearance(self.q)[index]
+            success = self.task.success(self.q, self.qd)[index]
         collision = clear <= 0.0
         info = self._state_info(q, qd, self.t[index], self.V[index])
         info.update(self._certificate(ev))
@@ -520,7 +542,7 @@ class TaskCore(ABC):
             lyapunov_bound_integral=np.zeros(n),
             min_clearance=clear,
             collision=collision,
-            is_success=self.task.success(self.q, self.qd)[index],
+            is_success=success,
             substeps=np.zeros(n, dtype=np.int64),
             depth_limit_hit=np.zeros(n, bool),
         )
@@ -563,7 +585,7 @@ class TaskCore(ABC):
             q, qd, t, V = q.copy(), qd.copy(), t.copy(), V.copy()
             q[restart], qd[restart], V[restart] = (s[restart] for s in self.start_state)
             t[restart] = 0.0
-        self._observed = None
+        self._observed = self._fresh = None
         if self.dynamics is None and self.threaded_env_layer:
 
             def finish(part, r):
@@ -611,6 +633,7 @@ class TaskCore(ABC):
     #: so that a step's parts observe their instances on their threads (the vector envs).
     observes_in_parts: bool = False
     _observed = None  # the observations a step's parts made (``observation``), or None
+    _fresh = None  # (index, start evaluation) of the episodes reset last, till a step
 
     def part(self, index: slice) -> TaskCore:
         """A shallow copy of this core for the batch instances ``index`` (a slice): its

@@ -324,13 +324,13 @@ class Task(ABC):
     #: others are shared by every instance).
     instance_arrays: tuple[str, ...] = ("goal",)
 
-    def part(self, index: slice) -> Task:
-        """A shallow copy of this task for the batch instances ``index`` (a slice): its
-        ``instance_arrays`` views of this task's, the rest shared; for the env layer's work on
-        a part of the batch (``success``, ``goal_error``, …), not for simulation (its tree is
-        this task's)."""
+    def part(self, index) -> Task:
+        """A shallow copy of this task for the batch instances ``index`` (a slice, or an int
+        array): its ``instance_arrays`` those of this task's instances (views for a slice),
+        the rest shared; for the env layer's work on a part of the batch (``success``,
+        ``goal_error``, ``clearance``, …), not for simulation (its tree is this task's)."""
         view = copy.copy(self)
-        view.batch = len(range(*index.indices(self.batch)))
+        view.batch = len(np.arange(self.batch)[index])
         for name in self.instance_arrays:
             setattr(view, name, getattr(self, name)[index])
         return view
