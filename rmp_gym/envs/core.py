@@ -18,6 +18,7 @@ import copy
 import functools
 import inspect
 import numbers
+import threading
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import fields, replace
@@ -63,6 +64,12 @@ INFO_KEYS = (
 #: An episode ends when a coordinate or velocity reaches this size (task units, units/s): the
 #: simulation of an uncertified (``projection=False``) controller has diverged.
 ESCAPE = 1e6
+
+#: Held by a part's env layer (``TaskCore.step``): one part's numpy calls at a time, while the
+#: other parts' kernels run.  Two parts in numpy at once would hand Python's lock back and
+#: forth at every call (numpy releases it for each loop over a large array), and each handover
+#: costs a switch of threads.
+_ENV_LAYER = threading.Lock()
 
 #: Keys every core accepts in ``reset(options=...)`` (``reset_mask`` only by the vector envs;
 #: the Robotarium profile adds ``"heading"``, a core may add more: its ``reset_options``).
@@ -591,11 +598,12 @@ class TaskCore(ABC):
             def finish(part, r):
                 if len(range(*part.indices(self.batch))) == self.batch:
                     return self.outcome(q, V, r)  # one part: observed after the commit
-                view = self.part(part)
-                out = view.outcome(q[part], V[part], r)
-                if self.observes_in_parts:
-                    view.q, view.qd, view.t, view.V = out["q"], out["qd"], out["t"], out["V"]
-                    out["observation"] = view.observe()
+                with _ENV_LAYER:
+                    view = self.part(part)
+                    out = view.outcome(q[part], V[part], r)
+                    if self.observes_in_parts:
+                        view.q, view.qd, view.t, view.V = out["q"], out["qd"], out["t"], out["V"]
+                        out["observation"] = view.observe()
                 return out
 
             out = task.step(q, qd, t, action, lyapunov=V, finish=finish)
@@ -656,7 +664,16 @@ class TaskCore(ABC):
         ``step`` raises unless everywhere), the new state (``q``, ``qd``, ``t``, ``V``),
         ``reward``, ``terminated`` and ``info`` (with the Robotarium ``profile``'s entries).
         Nothing of this core changes."""
-        finite = np.isfinite(r.q).all(1) & np.isfinite(r.qd).all(1) & np.isfinite(r.lyapunov_after)
+        if (
+            np.isfinite(r.q).all()
+            and np.isfinite(r.qd).all()
+            and np.isfinite(r.lyapunov_after).all()
+        ):
+            finite = np.ones(len(r.q), dtype=bool)  # the common case, without per-row loops
+        else:
+            finite = (
+                np.isfinite(r.q).all(1) & np.isfinite(r.qd).all(1) & np.isfinite(r.lyapunov_after)
+            )
         quiet = np.errstate(all="ignore") if not finite.all() else contextlib.nullcontext()
         with quiet:  # not finite: step raises, whatever the numbers here
             return self._outcome(q_prev, V_prev, r, profile or {}, finite)
