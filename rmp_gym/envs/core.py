@@ -594,6 +594,7 @@ class TaskCore(ABC):
             t[restart] = 0.0
         self._observed = self._fresh = None
         if self.dynamics is None and self.threaded_env_layer:
+            joined = {}  # the parts' outcomes, each written into its rows
 
             def finish(part, r):
                 if len(range(*part.indices(self.batch))) == self.batch:
@@ -604,9 +605,10 @@ class TaskCore(ABC):
                     if self.observes_in_parts:
                         view.q, view.qd, view.t, view.V = out["q"], out["qd"], out["t"], out["V"]
                         out["observation"] = view.observe()
-                return out
+                    _write_rows(joined, out, part, self.batch)
+                return None
 
-            out = task.step(q, qd, t, action, lyapunov=V, finish=finish)
+            out = task.step(q, qd, t, action, lyapunov=V, finish=finish) or joined
         else:
             r, profile = task.step(q, qd, t, action, lyapunov=V), {}
             if self.dynamics is not None:
@@ -735,6 +737,18 @@ class TaskCore(ABC):
     def time_features(t: np.ndarray) -> np.ndarray:
         """``(sin(t/4), cos(t/4))`` ``(n, 2)``: the phase of the sinusoidal nominal."""
         return time_features(t)
+
+
+def _write_rows(into: dict, values: dict, rows: slice, B: int) -> None:
+    """Write the arrays of ``values`` (nested dicts too) into the ``rows`` of the ``(B, ...)``
+    arrays of ``into``, made on first use with each value's dtype and trailing shape."""
+    for key, value in values.items():
+        if isinstance(value, dict):
+            _write_rows(into.setdefault(key, {}), value, rows, B)
+            continue
+        if key not in into:
+            into[key] = np.empty((B, *value.shape[1:]), dtype=value.dtype)
+        into[key][rows] = value
 
 
 def single_info(info: dict, i: int = 0) -> dict:
