@@ -4,6 +4,9 @@ Scaling: env-steps per second of the native vector env (``num_threads`` = 1 and 
 process, interleaved rounds, medians) for the 2D env at B = 4096 and the 10-robot env at
 B = 1024, on the same actions from the same reset: every step's observation, reward, flags
 and ``info`` are checked equal bit for bit between the thread counts (the run fails if not).
+Beside it, what the load of other processes hardly changes (``benchmarks.profile_step``'s
+``serial_share``, thread CPU time): the share of a one-thread step that stays on the calling
+thread with 2 threads, and the speed-up bound it leaves.
 
 Teams: one batched step per instance on one thread, of the 10-robot env (B = 1024) and the
 50-robot env (B = 64), against the same env with the simulator's settings as they were
@@ -33,6 +36,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import rmp_gym  # noqa: E402, F401  (registers the environments)
+from benchmarks.profile_step import serial_share  # noqa: E402
 from rmp_gym.sim import Simulator, threads  # noqa: E402
 from rmp_gym.tasks import MultiRobotParams  # noqa: E402
 from rmp_gym.tasks.base import pairwise_distances  # noqa: E402
@@ -118,18 +122,23 @@ def race(envs: dict, rounds: int, steps: int, seed: int = 0) -> tuple[dict, bool
 def scaling_table(rounds: int) -> tuple[str, bool]:
     lines = [
         "| environment | B | 1 thread (env-steps/s) | 2 threads (env-steps/s) | ratio "
-        f"| ≥ {TARGET_SCALING:g}× | bit for bit equal |",
-        "|---|---:|---:|---:|---:|---|---|",
+        f"| ≥ {TARGET_SCALING:g}× | bit for bit equal | serial share | bound |",
+        "|---|---:|---:|---:|---:|---|---|---:|---:|",
     ]
     ok = True
     for label, env_id, kwargs, B in SCALING:
         envs = {n: make(env_id, kwargs, B, n) for n in (1, 2)}
-        rate, equal = race(envs, rounds, 4 if B >= 4096 else 2)
+        steps = 4 if B >= 4096 else 2
+        rate, equal = race(envs, rounds, steps)
+        for env in envs.values():
+            env.close()
+        share = serial_share(env_id, B, steps, 2, rounds=max(3, rounds // 2), kwargs=kwargs)
         ok &= equal
         ratio = rate[2] / rate[1]
         lines.append(
             f"| {label} | {B} | {rate[1]:,.0f} | {rate[2]:,.0f} | {ratio:.2f}× "
-            f"| {'yes' if ratio >= TARGET_SCALING else '**no**'} | {'yes' if equal else '**NO**'} |"
+            f"| {'yes' if ratio >= TARGET_SCALING else '**no**'} | {'yes' if equal else '**NO**'} "
+            f"| {100 * share['serial'] / share['one thread']:.1f} % | {share['bound']:.2f}× |"
         )
         print(lines[-1], flush=True)
     return "\n".join(lines), ok
@@ -165,10 +174,10 @@ def main(argv=None):
         f"{platform.processor() or platform.machine()}, {threads.cores()} cores, "
         f"Python {platform.python_version()}, numpy {np.__version__}"
     )
-    print(f"Machine: {machine}.\n", flush=True)
+    print(f"Machine: {machine}; load average (1 min) {os.getloadavg()[0]:.1f}.\n", flush=True)
     scaling, ok1 = scaling_table(args.rounds)
     teams, ok2 = team_table(args.rounds)
-    print(f"\n{scaling}\n\n{teams}")
+    print(f"\n{scaling}\n\n{teams}\n\nload average (1 min) at the end {os.getloadavg()[0]:.1f}")
     if not (ok1 and ok2):
         raise SystemExit("results differ between thread counts or simulators")
 

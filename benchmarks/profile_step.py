@@ -54,8 +54,11 @@ def layer(path: str) -> str:
     return next((name for part, name in LAYERS if part in path), "numpy and builtins")
 
 
-def make(env_id: str, batch: int, num_threads: int | None = None):
-    kwargs = {} if num_threads is None else {"num_threads": num_threads}
+def make(env_id: str, batch: int, num_threads: int | None = None, kwargs=None):
+    """The native vector env of ``env_id`` (``kwargs``: its keywords)."""
+    kwargs = dict(kwargs or {})
+    if num_threads is not None:
+        kwargs["num_threads"] = num_threads
     return gym.make_vec(env_id, num_envs=batch, vectorization_mode="vector_entry_point", **kwargs)
 
 
@@ -103,11 +106,14 @@ class PartClock:
         return self.real(timed, count, threads)
 
 
-def serial_share(env_id: str, batch: int, steps: int, threads: int, rounds: int = 5) -> dict:
-    """Per step (ms of CPU): one thread's whole step, and on ``threads`` threads the calling
-    thread's work outside the parts, each thread's parts and the bound (module docstring);
-    medians over ``rounds`` interleaved rounds of ``steps`` random steps."""
-    envs = {n: make(env_id, batch, n) for n in (1, threads)}
+def serial_share(
+    env_id: str, batch: int, steps: int, threads: int, rounds: int = 5, kwargs=None
+) -> dict:
+    """Per step (s of CPU): one thread's whole step (``"one thread"``), and on ``threads``
+    threads the calling thread's work outside the parts (``"serial"``), the busiest thread's
+    parts and the bound (module docstring); medians over ``rounds`` interleaved rounds of
+    ``steps`` random steps of the env made with ``kwargs``."""
+    envs = {n: make(env_id, batch, n, kwargs) for n in (1, threads)}
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (rounds * steps + 5, *envs[1].action_space.shape))
     for env in envs.values():

@@ -371,3 +371,25 @@ def test_a_reset_reuses_its_checked_evaluation_bit_for_bit(env_id, kwargs):
         _same(core.V[index], core.task.tree.take(index).lyapunov(core.q[index], core.qd[index]))
         for key, value in reused.items():
             _same(info[key][index], value, key)
+
+
+def test_the_serial_share_measures_both_threads_parts(monkeypatch):
+    """``benchmarks.profile_step.serial_share`` (the calling thread's share of a threaded
+    step, by thread CPU time): on 2 threads the parts ran on two threads, and its figures are
+    consistent (the bound is one thread's step over the serial work plus the busiest parts)."""
+    from benchmarks.profile_step import PartClock, serial_share
+
+    seen = []
+    real_call = PartClock.__call__
+
+    def spy(self, step, count, n_threads):
+        out = real_call(self, step, count, n_threads)
+        seen.append(len(self.inside))
+        return out
+
+    monkeypatch.setattr(PartClock, "__call__", spy)
+    share = serial_share("rmp_gym/GoalReaching2D-v0", 512, 1, 2, rounds=1)
+    assert max(seen) == 2  # both threads stepped parts
+    assert 0 <= share["serial"] < share["one thread"]
+    bound = share["one thread"] / (share["serial"] + share["parts (busiest thread)"])
+    assert share["bound"] == pytest.approx(bound)
