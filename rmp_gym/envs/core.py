@@ -14,7 +14,6 @@ Subclasses (one per task, in the env modules) define the observation (``observat
 from __future__ import annotations
 
 import contextlib
-import copy
 import functools
 import inspect
 import numbers
@@ -648,7 +647,8 @@ class TaskCore(ABC):
     def part(self, index: slice) -> TaskCore:
         """A shallow copy of this core for the batch instances ``index`` (a slice): its
         state, views of this core's, and its task's ``part``; for ``outcome`` on a part."""
-        view = copy.copy(self)
+        view = object.__new__(type(self))  # a shallow copy (copy.copy, without its detours)
+        view.__dict__.update(self.__dict__)
         view.task = self.task.part(index)
         view.batch = view.task.batch
         view.q, view.qd, view.t, view.V = (

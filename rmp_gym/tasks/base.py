@@ -12,7 +12,6 @@ place, so ``set_goals`` changes the goals of a running batch.  The goal leaf is 
 
 from __future__ import annotations
 
-import copy
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -329,8 +328,11 @@ class Task(ABC):
         array): its ``instance_arrays`` those of this task's instances (views for a slice),
         the rest shared; for the env layer's work on a part of the batch (``success``,
         ``goal_error``, ``clearance``, …), not for simulation (its tree is this task's)."""
-        view = copy.copy(self)
-        view.batch = len(np.arange(self.batch)[index])
+        view = object.__new__(type(self))  # a shallow copy (copy.copy, without its detours)
+        view.__dict__.update(self.__dict__)
+        view.batch = (
+            len(range(*index.indices(self.batch))) if isinstance(index, slice) else len(index)
+        )
         for name in self.instance_arrays:
             setattr(view, name, getattr(self, name)[index])
         return view
