@@ -6,7 +6,12 @@ B = 1024, on the same actions from the same reset: every step's observation, rew
 and ``info`` are checked equal bit for bit between the thread counts (the run fails if not).
 Beside it, what the load of other processes hardly changes (``benchmarks.profile_step``'s
 ``serial_share``, thread CPU time): the share of a one-thread step that stays on the calling
-thread with 2 threads, and the speed-up bound it leaves.
+thread with 2 threads, and the speed-up bound it leaves, for the step as it was before its
+env layer moved into the threads' parts (``legacy_layer``, ``eager_join``) and as it is.
+
+Resets: the CPU time of an autoreset of 5 instances (the reset and its ``info``) in the 2D
+batch of 4096 and the 10-robot batch of 1024, before (the reset evaluating again what its
+check evaluated, the reset ``info`` on the whole batch) and now, interleaved, medians.
 
 Teams: one batched step per instance on one thread, of the 10-robot env (B = 1024) and the
 50-robot env (B = 64), against the same env with the simulator's settings as they were
@@ -36,7 +41,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import rmp_gym  # noqa: E402, F401  (registers the environments)
-from benchmarks.profile_step import serial_share  # noqa: E402
+from benchmarks.profile_step import legacy_layer, serial_share  # noqa: E402
 from rmp_gym.sim import Simulator, threads  # noqa: E402
 from rmp_gym.tasks import MultiRobotParams  # noqa: E402
 from rmp_gym.tasks.base import pairwise_distances  # noqa: E402
@@ -122,7 +127,8 @@ def race(envs: dict, rounds: int, steps: int, seed: int = 0) -> tuple[dict, bool
 def scaling_table(rounds: int) -> tuple[str, bool]:
     lines = [
         "| environment | B | 1 thread (env-steps/s) | 2 threads (env-steps/s) | ratio "
-        f"| ≥ {TARGET_SCALING:g}× | bit for bit equal | serial share | bound |",
+        f"| ≥ {TARGET_SCALING:g}× | bit for bit equal | serial share, before → now "
+        "| bound, before → now |",
         "|---|---:|---:|---:|---:|---|---|---:|---:|",
     ]
     ok = True
@@ -132,13 +138,16 @@ def scaling_table(rounds: int) -> tuple[str, bool]:
         rate, equal = race(envs, rounds, steps)
         for env in envs.values():
             env.close()
-        share = serial_share(env_id, B, steps, 2, rounds=max(3, rounds // 2), kwargs=kwargs)
+        share = serial_share(env_id, B, steps, 2, max(3, rounds // 2), kwargs, before=True)
+        old, now = share["before"], share["now"]
         ok &= equal
         ratio = rate[2] / rate[1]
         lines.append(
             f"| {label} | {B} | {rate[1]:,.0f} | {rate[2]:,.0f} | {ratio:.2f}× "
             f"| {'yes' if ratio >= TARGET_SCALING else '**no**'} | {'yes' if equal else '**NO**'} "
-            f"| {100 * share['serial'] / share['one thread']:.1f} % | {share['bound']:.2f}× |"
+            f"| {100 * old['serial'] / old['one thread']:.1f} % → "
+            f"{100 * now['serial'] / now['one thread']:.1f} % "
+            f"| {old['bound']:.2f}× → {now['bound']:.2f}× |"
         )
         print(lines[-1], flush=True)
     return "\n".join(lines), ok
@@ -166,6 +175,32 @@ def team_table(rounds: int) -> tuple[str, bool]:
     return "\n".join(lines), ok
 
 
+def reset_table(rounds: int, restarts: int = 5, repeats: int = 10) -> str:
+    """The autoreset's CPU time before and now (module docstring)."""
+    lines = [
+        f"| environment | B | autoreset of {restarts}, before (µs) | now (µs) | speed-up |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for label, env_id, kwargs, B in SCALING:
+        envs = {"before": make(env_id, kwargs, B, 1), "now": make(env_id, kwargs, B, 1)}
+        legacy_layer(envs["before"])
+        index = np.linspace(0, B - 1, restarts).astype(np.int64)
+        times = {k: [] for k in envs}
+        for env in envs.values():
+            env.reset(seed=0)
+        for _ in range(rounds):
+            for key, env in envs.items():
+                start = time.thread_time()
+                for _ in range(repeats):
+                    env.unwrapped._restart(index)
+                    env.unwrapped.core.reset_info(index)
+                times[key].append((time.thread_time() - start) / repeats)
+        before, now = (statistics.median(times[k]) * 1e6 for k in ("before", "now"))
+        lines.append(f"| {label} | {B} | {before:.0f} | {now:.0f} | {before / now:.2f}× |")
+        print(lines[-1], flush=True)
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rounds", type=int, default=7, help="interleaved timed rounds")
@@ -177,7 +212,9 @@ def main(argv=None):
     print(f"Machine: {machine}; load average (1 min) {os.getloadavg()[0]:.1f}.\n", flush=True)
     scaling, ok1 = scaling_table(args.rounds)
     teams, ok2 = team_table(args.rounds)
-    print(f"\n{scaling}\n\n{teams}\n\nload average (1 min) at the end {os.getloadavg()[0]:.1f}")
+    resets = reset_table(args.rounds)
+    end = f"load average (1 min) at the end {os.getloadavg()[0]:.1f}"
+    print(f"\n{scaling}\n\n{teams}\n\n{resets}\n\n{end}")
     if not (ok1 and ok2):
         raise SystemExit("results differ between thread counts or simulators")
 

@@ -5,14 +5,16 @@ functions' own time summed by layer.
     .venv/bin/python -m benchmarks.profile_step --env rmp_gym/GoalReaching2D-v0 --batch 4096
     .venv/bin/python -m benchmarks.profile_step --env rmp_gym/MultiRobotGoalReaching-v0 \
         --batch 1024 --top 15
-    .venv/bin/python -m benchmarks.profile_step --batch 4096 --threads 2
+    .venv/bin/python -m benchmarks.profile_step --batch 4096 --threads 2 --before
 
 With ``--threads N`` (N > 1) it measures instead what of a step stays on the calling thread:
 the CPU time of each thread per step (``time.thread_time``, which other processes' load
 hardly changes), split into the simulator's parts (``rmp_gym.sim.threads.map_parts``) and
 the rest, against the same env on one thread in the same process (interleaved).  The bound
 ``T₁ / (serial + the busiest thread's parts)`` is the speed-up N free cores could give if
-the parts never waited for each other (for Python's lock, say): an upper bound.
+the parts never waited for each other (for Python's lock, say): an upper bound.  With
+``--before`` also for the step as it was before its env layer moved into the parts
+(``legacy_layer``, ``eager_join``), in the same rounds.
 
 Layers: the compiled kernels (``rmp_gym/rmp/_kernels.py``), the rest of ``rmp_gym/rmp`` (the
 tree's and the fused edges' Python), the simulator's Python (``rmp_gym/sim``), the tasks
@@ -23,7 +25,9 @@ and numpy itself called from any of them; profiling adds a little per Python cal
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
+import dataclasses
 import os
 import pstats
 import statistics
@@ -106,46 +110,98 @@ class PartClock:
         return self.real(timed, count, threads)
 
 
+def legacy_layer(env) -> None:
+    """Give the vector env ``env`` the step as it was before its env layer moved into the
+    parts: reward, flags, ``info`` and observations on the whole batch after the simulation,
+    and a reset that evaluates again what ``check_state`` evaluated (``commit``'s V,
+    ``reset_info``'s evaluation, clearance and success on the whole batch)."""
+    core = env.unwrapped.core
+    core.threaded_env_layer = False
+    commit = core.commit
+
+    def recompute(index, q, qd, goal, heading=None, checked=None):
+        commit(index, q, qd, goal, heading)
+
+    core.commit = recompute
+
+
+@contextlib.contextmanager
+def eager_join():
+    """Within it, the parts' evaluations are joined as before the lazy join: every field of
+    every leaf copied into the batch's arrays at once."""
+    lazy = integrator._joined
+
+    def eager(parts):
+        cls = type(parts[0])
+        fields = dataclasses.fields(cls)
+        return cls(
+            **{f.name: integrator._concat([getattr(p, f.name) for p in parts]) for f in fields}
+        )
+
+    integrator._joined = eager
+    try:
+        yield
+    finally:
+        integrator._joined = lazy
+
+
 def serial_share(
-    env_id: str, batch: int, steps: int, threads: int, rounds: int = 5, kwargs=None
+    env_id: str,
+    batch: int,
+    steps: int,
+    threads: int,
+    rounds: int = 5,
+    kwargs=None,
+    before: bool = False,
 ) -> dict:
-    """Per step (s of CPU): one thread's whole step (``"one thread"``), and on ``threads``
-    threads the calling thread's work outside the parts (``"serial"``), the busiest thread's
-    parts and the bound (module docstring); medians over ``rounds`` interleaved rounds of
-    ``steps`` random steps of the env made with ``kwargs``."""
-    envs = {n: make(env_id, batch, n, kwargs) for n in (1, threads)}
+    """Per step (s of CPU), for the step as it is (``"now"``) and, with ``before``, as it
+    was (``legacy_layer``, ``eager_join``): one thread's whole step (``"one thread"``), and
+    on ``threads`` threads the calling thread's work outside the parts (``"serial"``), the
+    busiest thread's parts and the bound (module docstring); medians over ``rounds``
+    interleaved rounds of ``steps`` random steps of the env made with ``kwargs``."""
+    kinds = ("now", "before") if before else ("now",)
+    envs = {(kind, n): make(env_id, batch, n, kwargs) for kind in kinds for n in (1, threads)}
+    for (kind, _), env in envs.items():
+        if kind == "before":
+            legacy_layer(env)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, (rounds * steps + 5, *envs[1].action_space.shape))
-    for env in envs.values():
-        env.reset(seed=0)
-        for a in actions[:5]:
-            env.step(a)
+    shape = next(iter(envs.values())).action_space.shape
+    actions = rng.uniform(-1, 1, (rounds * steps + 5, *shape))
+    for (kind, _), env in envs.items():
+        with eager_join() if kind == "before" else contextlib.nullcontext():
+            env.reset(seed=0)
+            for a in actions[:5]:
+                env.step(a)
     clock = PartClock()
     integrator.map_parts = clock
-    rows = {"one thread": [], "serial": [], "parts (busiest thread)": [], "bound": []}
+    keys = ("one thread", "serial", "parts (busiest thread)", "bound")
+    rows = {kind: {k: [] for k in keys} for kind in kinds}
     try:
         for r in range(rounds):
             chunk = actions[5 + r * steps : 5 + (r + 1) * steps]
-            for n, env in envs.items():
+            for (kind, n), env in envs.items():
                 clock.inside.clear()
-                start = time.thread_time()
-                for a in chunk:
-                    env.step(a)
-                mine = (time.thread_time() - start) / steps
+                with eager_join() if kind == "before" else contextlib.nullcontext():
+                    start = time.thread_time()
+                    for a in chunk:
+                        env.step(a)
+                    mine = (time.thread_time() - start) / steps
+                row = rows[kind]
                 if n == 1:
-                    rows["one thread"].append(mine)
+                    row["one thread"].append(mine)
                     continue
                 inside = {k: v / steps for k, v in clock.inside.items()}
                 serial = mine - inside.get(threading.get_ident(), 0.0)
                 busiest = max(inside.values(), default=0.0)
-                rows["serial"].append(serial)
-                rows["parts (busiest thread)"].append(busiest)
-                rows["bound"].append(rows["one thread"][-1] / (serial + busiest))
+                row["serial"].append(serial)
+                row["parts (busiest thread)"].append(busiest)
+                row["bound"].append(row["one thread"][-1] / (serial + busiest))
     finally:
         integrator.map_parts = clock.real
     for env in envs.values():
         env.close()
-    return {k: statistics.median(v) for k, v in rows.items()}
+    out = {kind: {k: statistics.median(v) for k, v in row.items()} for kind, row in rows.items()}
+    return out if before else out["now"]
 
 
 def main(argv=None):
@@ -157,20 +213,21 @@ def main(argv=None):
     ap.add_argument(
         "--threads", type=int, default=1, help="N > 1: what stays on the calling thread"
     )
+    ap.add_argument("--before", action="store_true", help="with --threads: also the step as it was")
     args = ap.parse_args(argv)
     if args.threads > 1:
-        share = serial_share(args.env, args.batch, args.steps, args.threads)
-        one, serial = share["one thread"], share["serial"]
-        print(
-            f"{args.env}, B = {args.batch}, {args.threads} threads (CPU ms per step, medians):\n"
-            f"  one thread, whole step                 {one * 1e3:7.3f}\n"
-            f"  {args.threads} threads: calling thread outside the parts {serial * 1e3:7.3f}"
-            f"  ({100 * serial / one:.1f} % of one thread's step)\n"
-            f"  {args.threads} threads: busiest thread's parts    "
-            f"{share['parts (busiest thread)'] * 1e3:7.3f}\n"
-            f"  bound on the speed-up                  {share['bound']:7.2f}x"
-        )
-        return share
+        shares = serial_share(args.env, args.batch, args.steps, args.threads, before=args.before)
+        shares = shares if args.before else {"now": shares}
+        print(f"{args.env}, B = {args.batch}, {args.threads} threads (CPU ms per step, medians):")
+        for kind, share in shares.items():
+            one, serial = share["one thread"], share["serial"]
+            print(
+                f"  {kind}: one thread, whole step {one * 1e3:.3f}; {args.threads} threads: "
+                f"calling thread outside the parts {serial * 1e3:.3f} "
+                f"({100 * serial / one:.1f} %), busiest thread's parts "
+                f"{share['parts (busiest thread)'] * 1e3:.3f}; bound {share['bound']:.2f}x"
+            )
+        return shares
     stats = profile(args.env, args.batch, args.steps)
     layers = by_layer(stats)
     total = sum(layers.values())
