@@ -17,7 +17,6 @@ import contextlib
 import functools
 import inspect
 import numbers
-import threading
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import fields, replace
@@ -63,12 +62,6 @@ INFO_KEYS = (
 #: An episode ends when a coordinate or velocity reaches this size (task units, units/s): the
 #: simulation of an uncertified (``projection=False``) controller has diverged.
 ESCAPE = 1e6
-
-#: Held by a part's env layer (``TaskCore.step``): one part's numpy calls at a time, while the
-#: other parts' kernels run.  Two parts in numpy at once would hand Python's lock back and
-#: forth at every call (numpy releases it for each loop over a large array), and each handover
-#: costs a switch of threads.
-_ENV_LAYER = threading.Lock()
 
 #: Keys every core accepts in ``reset(options=...)`` (``reset_mask`` only by the vector envs;
 #: the Robotarium profile adds ``"heading"``, a core may add more: its ``reset_options``).
@@ -598,13 +591,12 @@ class TaskCore(ABC):
             def finish(part, r):
                 if len(range(*part.indices(self.batch))) == self.batch:
                     return self.outcome(q, V, r)  # one part: observed after the commit
-                with _ENV_LAYER:
-                    view = self.part(part)
-                    out = view.outcome(q[part], V[part], r)
-                    if self.observes_in_parts:
-                        view.q, view.qd, view.t, view.V = out["q"], out["qd"], out["t"], out["V"]
-                        out["observation"] = view.observe()
-                    _write_rows(joined, out, part, self.batch)
+                view = self.part(part)
+                out = view.outcome(q[part], V[part], r)
+                if self.observes_in_parts:
+                    view.q, view.qd, view.t, view.V = out["q"], out["qd"], out["t"], out["V"]
+                    out["observation"] = view.observe()
+                _write_rows(joined, out, part, self.batch)  # the rows of this part alone
                 return None
 
             out = task.step(q, qd, t, action, lyapunov=V, finish=finish) or joined
@@ -746,9 +738,7 @@ def _write_rows(into: dict, values: dict, rows: slice, B: int) -> None:
         if isinstance(value, dict):
             _write_rows(into.setdefault(key, {}), value, rows, B)
             continue
-        if key not in into:
-            into[key] = np.empty((B, *value.shape[1:]), dtype=value.dtype)
-        into[key][rows] = value
+        into.setdefault(key, np.empty((B, *value.shape[1:]), dtype=value.dtype))[rows] = value
 
 
 def single_info(info: dict, i: int = 0) -> dict:
