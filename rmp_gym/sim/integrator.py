@@ -166,11 +166,12 @@ class Simulator:
         ``lyapunov`` is ``V(q, qd)`` ``(B,)`` if the caller already knows it (the previous
         step's ``lyapunov_after``, say), which saves one evaluation of V.
 
-        ``finish``: a function ``(part, result) -> dict`` of arrays with a leading axis of
-        the part's m instances (nested dicts allowed), ``part`` a slice of the batch and
-        ``result`` its ``StepResult``; with it, ``step`` returns the parts' dicts joined in
-        batch order instead of the ``StepResult``, each ``finish`` having run on the thread
-        that integrated its part (the env layer's per-instance work, in parallel).
+        ``finish``: a function ``(part, result)``, ``part`` a slice of the batch and
+        ``result`` its ``StepResult``, run on the thread that integrated the part (the env
+        layer's per-instance work, in parallel), returning a dict of arrays with a leading
+        axis of the part's instances (nested dicts allowed) or ``None``; with it, ``step``
+        returns the parts' dicts joined in batch order (``None`` if they returned ``None``)
+        instead of the ``StepResult``.
         """
         q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
         B = q.shape[0]
