@@ -5,6 +5,16 @@ functions' own time summed by layer.
     .venv/bin/python -m benchmarks.profile_step --env rmp_gym/GoalReaching2D-v0 --batch 4096
     .venv/bin/python -m benchmarks.profile_step --env rmp_gym/MultiRobotGoalReaching-v0 \
         --batch 1024 --top 15
+    .venv/bin/python -m benchmarks.profile_step --batch 4096 --threads 2 --before
+
+With ``--threads N`` (N > 1) it measures instead what of a step stays on the calling thread:
+the CPU time of each thread per step (``time.thread_time``, which other processes' load
+hardly changes), split into the simulator's parts (``rmp_gym.sim.threads.map_parts``) and
+the rest, against the same env on one thread in the same process (interleaved).  The bound
+``T₁ / (serial + the busiest thread's parts)`` is the speed-up N free cores could give if
+the parts never waited for each other (for Python's lock, say): an upper bound.  With
+``--before`` also for the step as it was before its env layer moved into the parts
+(``legacy_layer``, ``eager_join``), in the same rounds.
 
 Layers: the compiled kernels (``rmp_gym/rmp/_kernels.py``), the rest of ``rmp_gym/rmp`` (the
 tree's and the fused edges' Python), the simulator's Python (``rmp_gym/sim``), the tasks
@@ -15,10 +25,14 @@ and numpy itself called from any of them; profiling adds a little per Python cal
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
+import dataclasses
 import os
 import pstats
+import statistics
 import sys
+import threading
 import time
 
 import gymnasium as gym
@@ -27,6 +41,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import rmp_gym  # noqa: E402, F401  (registers the environments)
+import rmp_gym.sim.integrator as integrator  # noqa: E402
 
 LAYERS = (  # (path fragment, layer), the first match wins
     ("rmp/_kernels.py", "compiled kernels"),
@@ -43,9 +58,17 @@ def layer(path: str) -> str:
     return next((name for part, name in LAYERS if part in path), "numpy and builtins")
 
 
+def make(env_id: str, batch: int, num_threads: int | None = None, kwargs=None):
+    """The native vector env of ``env_id`` (``kwargs``: its keywords)."""
+    kwargs = dict(kwargs or {})
+    if num_threads is not None:
+        kwargs["num_threads"] = num_threads
+    return gym.make_vec(env_id, num_envs=batch, vectorization_mode="vector_entry_point", **kwargs)
+
+
 def profile(env_id: str, batch: int, steps: int, seed: int = 0) -> pstats.Stats:
     """cProfile (thread CPU time) of ``steps`` random steps after five warm-up steps."""
-    env = gym.make_vec(env_id, num_envs=batch, vectorization_mode="vector_entry_point")
+    env = make(env_id, batch)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, (steps + 5, *env.action_space.shape)).astype(np.float32)
@@ -68,13 +91,143 @@ def by_layer(stats: pstats.Stats) -> dict:
     return out
 
 
+class PartClock:
+    """Wraps ``map_parts`` to sum each thread's CPU time (s) inside the parts it steps."""
+
+    def __init__(self):
+        self.inside: dict[int, float] = {}
+        self.real = integrator.map_parts
+
+    def __call__(self, step, count, threads):
+        def timed(k):
+            start = time.thread_time()
+            try:
+                return step(k)
+            finally:
+                ident = threading.get_ident()
+                self.inside[ident] = self.inside.get(ident, 0.0) + time.thread_time() - start
+
+        return self.real(timed, count, threads)
+
+
+def legacy_layer(env) -> None:
+    """Give the vector env ``env`` the step as it was before its env layer moved into the
+    parts: reward, flags, ``info`` and observations on the whole batch after the simulation,
+    and a reset that evaluates again what ``check_state`` evaluated (``commit``'s V,
+    ``reset_info``'s evaluation, clearance and success on the whole batch)."""
+    core = env.unwrapped.core
+    core.threaded_env_layer = False
+    commit = core.commit
+
+    def recompute(index, q, qd, goal, heading=None, checked=None):
+        commit(index, q, qd, goal, heading)
+
+    core.commit = recompute
+
+
+@contextlib.contextmanager
+def eager_join():
+    """Within it, the parts' evaluations are joined as before the lazy join: every field of
+    every leaf copied into the batch's arrays at once."""
+    lazy = integrator._joined
+
+    def eager(parts):
+        cls = type(parts[0])
+        fields = dataclasses.fields(cls)
+        return cls(
+            **{f.name: integrator._concat([getattr(p, f.name) for p in parts]) for f in fields}
+        )
+
+    integrator._joined = eager
+    try:
+        yield
+    finally:
+        integrator._joined = lazy
+
+
+def serial_share(
+    env_id: str,
+    batch: int,
+    steps: int,
+    threads: int,
+    rounds: int = 5,
+    kwargs=None,
+    before: bool = False,
+) -> dict:
+    """Per step (s of CPU), for the step as it is (``"now"``) and, with ``before``, as it
+    was (``legacy_layer``, ``eager_join``): one thread's whole step (``"one thread"``), and
+    on ``threads`` threads the calling thread's work outside the parts (``"serial"``), the
+    busiest thread's parts and the bound (module docstring); medians over ``rounds``
+    interleaved rounds of ``steps`` random steps of the env made with ``kwargs``."""
+    kinds = ("now", "before") if before else ("now",)
+    envs = {(kind, n): make(env_id, batch, n, kwargs) for kind in kinds for n in (1, threads)}
+    for (kind, _), env in envs.items():
+        if kind == "before":
+            legacy_layer(env)
+    rng = np.random.default_rng(0)
+    shape = next(iter(envs.values())).action_space.shape
+    actions = rng.uniform(-1, 1, (rounds * steps + 5, *shape))
+    for (kind, _), env in envs.items():
+        with eager_join() if kind == "before" else contextlib.nullcontext():
+            env.reset(seed=0)
+            for a in actions[:5]:
+                env.step(a)
+    clock = PartClock()
+    integrator.map_parts = clock
+    keys = ("one thread", "serial", "parts (busiest thread)", "bound")
+    rows = {kind: {k: [] for k in keys} for kind in kinds}
+    try:
+        for r in range(rounds):
+            chunk = actions[5 + r * steps : 5 + (r + 1) * steps]
+            for (kind, n), env in envs.items():
+                clock.inside.clear()
+                with eager_join() if kind == "before" else contextlib.nullcontext():
+                    start = time.thread_time()
+                    for a in chunk:
+                        env.step(a)
+                    mine = (time.thread_time() - start) / steps
+                row = rows[kind]
+                if n == 1:
+                    row["one thread"].append(mine)
+                    continue
+                inside = {k: v / steps for k, v in clock.inside.items()}
+                serial = mine - inside.get(threading.get_ident(), 0.0)
+                busiest = max(inside.values(), default=0.0)
+                row["serial"].append(serial)
+                row["parts (busiest thread)"].append(busiest)
+                row["bound"].append(row["one thread"][-1] / (serial + busiest))
+    finally:
+        integrator.map_parts = clock.real
+    for env in envs.values():
+        env.close()
+    out = {kind: {k: statistics.median(v) for k, v in row.items()} for kind, row in rows.items()}
+    return out if before else out["now"]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="rmp_gym/GoalReaching2D-v0")
     ap.add_argument("--batch", type=int, default=4096)
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--top", type=int, default=0, help="also list the N costliest functions")
+    ap.add_argument(
+        "--threads", type=int, default=1, help="N > 1: what stays on the calling thread"
+    )
+    ap.add_argument("--before", action="store_true", help="with --threads: also the step as it was")
     args = ap.parse_args(argv)
+    if args.threads > 1:
+        shares = serial_share(args.env, args.batch, args.steps, args.threads, before=args.before)
+        shares = shares if args.before else {"now": shares}
+        print(f"{args.env}, B = {args.batch}, {args.threads} threads (CPU ms per step, medians):")
+        for kind, share in shares.items():
+            one, serial = share["one thread"], share["serial"]
+            print(
+                f"  {kind}: one thread, whole step {one * 1e3:.3f}; {args.threads} threads: "
+                f"calling thread outside the parts {serial * 1e3:.3f} "
+                f"({100 * serial / one:.1f} %), busiest thread's parts "
+                f"{share['parts (busiest thread)'] * 1e3:.3f}; bound {share['bound']:.2f}x"
+            )
+        return shares
     stats = profile(args.env, args.batch, args.steps)
     layers = by_layer(stats)
     total = sum(layers.values())

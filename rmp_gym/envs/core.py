@@ -13,6 +13,7 @@ Subclasses (one per task, in the env modules) define the observation (``observat
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import inspect
 import numbers
@@ -410,8 +411,8 @@ class TaskCore(ABC):
                 heading = self._draw(rng, self.dynamics.sample_heading, n)
         self.task.check_start(q, qd)
         self.task.check_goal(goal)
-        self.check_state(index, q, qd, goal, options)
-        self.commit(index, q, qd, goal, heading)
+        checked = self.check_state(index, q, qd, goal, options)
+        self.commit(index, q, qd, goal, heading, checked=checked)
 
     def check_option_names(self, options: dict | None) -> dict:
         """``options`` as a dict; ``ValueError`` for a key not in ``reset_options``."""
@@ -447,7 +448,11 @@ class TaskCore(ABC):
         starts ``q, qd (n, 2N)`` with goals ``goal (n, G, 2)`` in instances ``index``: every
         coordinate and speed below ``ESCAPE``, V finite, the root metric nonsingular and the
         resolved acceleration finite.  Nothing changes (``layout``: per-instance map
-        parameters of the candidate episodes, e.g. obstacles, see ``candidate_tree``)."""
+        parameters of the candidate episodes, e.g. obstacles, see ``candidate_tree``).
+
+        Returns ``(V, ev)``: V ``(n,)`` and the tree's evaluation under a zero action at the
+        starts (time 0), which ``commit`` and ``reset_info`` take instead of computing them
+        again."""
         given = [k for k in ("start", "start_velocity", "goal", *layout) if k in options]
         named = f"reset options {given}" if given else "the sampled start"
         if escaped_instances(q, qd).any():
@@ -463,6 +468,7 @@ class TaskCore(ABC):
                 ) from None
         if not (np.isfinite(V).all() and np.isfinite(ev.a).all()):
             raise ValueError(f"{named}: V or the acceleration is not finite at the start")
+        return V, ev
 
     def candidate_tree(self, index: np.ndarray, goal):
         """The task's tree restricted to instances ``index`` with goals ``goal (n, G, 2)``
@@ -474,18 +480,28 @@ class TaskCore(ABC):
         finally:
             self.task.goal[index] = saved
 
-    def commit(self, index: np.ndarray, q, qd, goal, heading=None):
+    def commit(self, index: np.ndarray, q, qd, goal, heading=None, checked=None):
         """Start the checked episodes ``q, qd (n, 2N)``, ``goal (n, G, 2)`` (and, under the
-        Robotarium profile, ``heading (n, N)``) in instances ``index``."""
+        Robotarium profile, ``heading (n, N)``) in instances ``index``; ``checked``: what
+        ``check_state`` returned for these very episodes (their V and start evaluation, then
+        not computed again), or ``None``."""
         self.task.goal[index] = goal
+        self._fresh = None
         if self.dynamics is not None:  # the tree sees the look-ahead points of the poses
             q = self.dynamics.reset(index, q, heading)
+            checked = None  # the look-ahead points are not the checked starts
         self.q[index], self.qd[index] = q, qd
         self.t[index], self.steps[index] = 0.0, 0
-        self.V[index] = self._subtree(index).lyapunov(q, qd)
+        if checked is None:
+            self.V[index] = self._subtree(index).lyapunov(q, qd)
+        else:
+            self.V[index] = checked[0]
+            self._fresh = (np.array(index), checked[1])
         self.start_state[0][index], self.start_state[1][index] = q, qd
         self.start_state[2][index] = self.V[index]
         self.ready[index] = True
+        if self._observed is not None:
+            self._observed[index] = self.observe(index)
         if self.recorder is not None:
             self.recorder.reset(index, self.task.positions(q), self.V[index])
 
@@ -505,9 +521,18 @@ class TaskCore(ABC):
         certificate is the tree's at that state under a zero action."""
         n = len(index)
         q, qd = self.q[index], self.qd[index]
-        zero = {"goal": np.zeros((n, self.num_goals, 2))}
-        ev = self._subtree(index).evaluate(q, qd, self.t[index], zero)
-        clear = self.task.clearance(self.q)[index]
+        fresh = self._fresh
+        if fresh is not None and np.array_equal(fresh[0], index):  # committed by reset
+            ev = fresh[1]
+        else:
+            zero = {"goal": np.zeros((n, self.num_goals, 2))}
+            ev = self._subtree(index).evaluate(q, qd, self.t[index], zero)
+        if self.threaded_env_layer:  # per-instance state: q, q̇ and the task's arrays
+            part = self.task.part(index)
+            clear, success = part.clearance(q), part.success(q, qd)
+        else:
+            clear = self.task.clearance(self.q)[index]
+            success = self.task.success(self.q, self.qd)[index]
         collision = clear <= 0.0
         info = self._state_info(q, qd, self.t[index], self.V[index])
         info.update(self._certificate(ev))
@@ -516,7 +541,7 @@ class TaskCore(ABC):
             lyapunov_bound_integral=np.zeros(n),
             min_clearance=clear,
             collision=collision,
-            is_success=self.task.success(self.q, self.qd)[index],
+            is_success=success,
             substeps=np.zeros(n, dtype=np.int64),
             depth_limit_hit=np.zeros(n, bool),
         )
@@ -544,6 +569,10 @@ class TaskCore(ABC):
         this step (next-step autoreset).  Their last state may be a contact or a divergence
         that cannot be integrated, so they are integrated from their episode's start instead;
         whatever this step reports or leaves for them is meaningless until they are reset.
+
+        Where the batch is integrated in parts (``threaded_env_layer``), the reward, the flags
+        and ``info`` of each part are computed on its thread, the same numbers as on the whole
+        batch, and with ``observes_in_parts`` its observations too (``observation``).
         """
         if not self.ready.all():
             raise RuntimeError("call reset() before step()")
@@ -555,36 +584,103 @@ class TaskCore(ABC):
             q, qd, t, V = q.copy(), qd.copy(), t.copy(), V.copy()
             q[restart], qd[restart], V[restart] = (s[restart] for s in self.start_state)
             t[restart] = 0.0
-        r = task.step(q, qd, t, action, lyapunov=V)
-        profile = {}
-        if self.dynamics is not None:
-            r, profile = self.dynamics.execute(r)
-        if not (
-            np.isfinite(r.q).all()
-            and np.isfinite(r.qd).all()
-            and np.isfinite(r.lyapunov_after).all()
-        ):
-            bad = np.flatnonzero(
-                ~(
-                    np.isfinite(r.q).all(1)
-                    & np.isfinite(r.qd).all(1)
-                    & np.isfinite(r.lyapunov_after)
-                )
-            )
+        self._observed = self._fresh = None
+        if self.dynamics is None and self.threaded_env_layer:
+            joined = {}  # the parts' outcomes, each written into its rows
+
+            def finish(part, r):
+                if len(range(*part.indices(self.batch))) == self.batch:
+                    return self.outcome(q, V, r)  # one part: observed after the commit
+                view = self.part(part)
+                out = view.outcome(q[part], V[part], r)
+                if self.observes_in_parts:
+                    view.q, view.qd, view.t, view.V = out["q"], out["qd"], out["t"], out["V"]
+                    out["observation"] = view.observe()
+                _write_rows(joined, out, part, self.batch)  # the rows of this part alone
+                return None
+
+            out = task.step(q, qd, t, action, lyapunov=V, finish=finish) or joined
+        else:
+            r, profile = task.step(q, qd, t, action, lyapunov=V), {}
+            if self.dynamics is not None:
+                r, profile = self.dynamics.execute(r)
+            out = self.outcome(q, V, r, profile)
+        if not out["finite"].all():
+            bad = np.flatnonzero(~out["finite"])
             raise RuntimeError(
                 f"the simulation left the finite numbers in instances "
                 f"{bad.tolist()}; the state is unchanged"
             )
-        success = task.success(r.q, r.qd)
-        reward = self.reward(q, r.q, success)
-        collision = r.min_clearance <= 0.0
-        # only an uncertified controller gets here: a near-contact fling sent a robot off
-        escaped = escaped_instances(r.q, r.qd)
-        self.q, self.qd, self.t, self.V = r.q, r.qd, np.array(r.t, dtype=float), r.lyapunov_after
+        self.q, self.qd, self.t, self.V = out["q"], out["qd"], out["t"], out["V"]
+        self._observed = out.get("observation")
         if self.dynamics is not None:
             self.dynamics.commit(profile)
         self.steps += 1
-        info = self._state_info(self.q, self.qd, self.t, self.V)
+        if self.max_episode_steps is None:
+            truncated = np.zeros(self.batch, dtype=bool)
+        else:
+            truncated = self.steps >= self.max_episode_steps
+        if self.recorder is not None:
+            self.recorder.append(task.positions(self.q), self.V)
+        info = out["info"]
+        return out["reward"], out["terminated"], truncated, {k: info[k] for k in self.info_keys}
+
+    #: Whether a part of the batch can run the env layer by itself (``outcome`` on ``part``):
+    #: true where the per-instance state of the core and its task is ``q, q̇, t, V``, the step
+    #: counters and ``task.instance_arrays``; a core with more (per-instance maps, fields)
+    #: leaves it false, and its env layer runs on the whole batch after the simulation.
+    threaded_env_layer: bool = False
+    #: Whether the caller takes the observations right after each ``step`` (``observation``),
+    #: so that a step's parts observe their instances on their threads (the vector envs).
+    observes_in_parts: bool = False
+    _observed = None  # the observations a step's parts made (``observation``), or None
+    _fresh = None  # (index, start evaluation) of the episodes reset last, till a step
+
+    def part(self, index: slice) -> TaskCore:
+        """A shallow copy of this core for the batch instances ``index`` (a slice): its
+        state, views of this core's, and its task's ``part``; for ``outcome`` on a part."""
+        view = object.__new__(type(self))  # a shallow copy (copy.copy, without its detours)
+        view.__dict__.update(self.__dict__)
+        view.task = self.task.part(index)
+        view.batch = view.task.batch
+        view.q, view.qd, view.t, view.V = (
+            self.q[index],
+            self.qd[index],
+            self.t[index],
+            self.V[index],
+        )
+        view.steps = self.steps[index]
+        return view
+
+    def outcome(self, q_prev, V_prev, r, profile=None) -> dict:
+        """What a step ``r`` (``StepResult``) from ``q_prev (B, n)`` with V ``V_prev (B,)``
+        gives this core's instances: ``finite`` ``(B,)`` (where the new state is finite:
+        ``step`` raises unless everywhere), the new state (``q``, ``qd``, ``t``, ``V``),
+        ``reward``, ``terminated`` and ``info`` (with the Robotarium ``profile``'s entries).
+        Nothing of this core changes."""
+        if (
+            np.isfinite(r.q).all()
+            and np.isfinite(r.qd).all()
+            and np.isfinite(r.lyapunov_after).all()
+        ):
+            finite = np.ones(len(r.q), dtype=bool)  # the common case, without per-row loops
+        else:
+            finite = (
+                np.isfinite(r.q).all(1) & np.isfinite(r.qd).all(1) & np.isfinite(r.lyapunov_after)
+            )
+        quiet = np.errstate(all="ignore") if not finite.all() else contextlib.nullcontext()
+        with quiet:  # not finite: step raises, whatever the numbers here
+            return self._outcome(q_prev, V_prev, r, profile or {}, finite)
+
+    def _outcome(self, q_prev, V_prev, r, profile, finite) -> dict:
+        task = self.task
+        success = task.success(r.q, r.qd)
+        reward = self.reward(q_prev, r.q, success)
+        collision = r.min_clearance <= 0.0
+        # only an uncertified controller gets here: a near-contact fling sent a robot off
+        escaped = escaped_instances(r.q, r.qd)
+        t, V = np.array(r.t, dtype=float), r.lyapunov_after
+        info = self._state_info(r.q, r.qd, t, V)
         info.update(self._certificate(r.start))
         info.update(
             lyapunov_bound_integral=np.array(r.bound_integral, dtype=float),
@@ -594,16 +690,19 @@ class TaskCore(ABC):
             substeps=np.asarray(r.substeps, dtype=np.int64),
             depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool),
         )
-        info.update(safety_cost(lyapunov_rose(V, self.V), r.min_clearance, self.cost_margin))
+        info.update(safety_cost(lyapunov_rose(V_prev, V), r.min_clearance, self.cost_margin))
         info.update(profile)
         terminated = success | collision | escaped
-        if self.max_episode_steps is None:
-            truncated = np.zeros(self.batch, dtype=bool)
-        else:
-            truncated = self.steps >= self.max_episode_steps
-        if self.recorder is not None:
-            self.recorder.append(task.positions(self.q), self.V)
-        return reward, terminated, truncated, {k: info[k] for k in self.info_keys}
+        return dict(
+            finite=finite, q=r.q, qd=r.qd, t=t, V=V, reward=reward, terminated=terminated, info=info
+        )
+
+    def observation(self) -> np.ndarray:
+        """Observations ``(B, obs_dim)`` float32 of every instance at the current state:
+        those the last ``step`` made in its parts (``observes_in_parts``; kept current by
+        ``commit`` since), else ``observe()``; handed over, not kept."""
+        obs, self._observed = self._observed, None
+        return self.observe() if obs is None else obs
 
     # -- info pieces ----------------------------------------------------------------------
     def _state_info(self, q, qd, t, V) -> dict:
@@ -630,6 +729,16 @@ class TaskCore(ABC):
     def time_features(t: np.ndarray) -> np.ndarray:
         """``(sin(t/4), cos(t/4))`` ``(n, 2)``: the phase of the sinusoidal nominal."""
         return time_features(t)
+
+
+def _write_rows(into: dict, values: dict, rows: slice, B: int) -> None:
+    """Write the arrays of ``values`` (nested dicts too) into the ``rows`` of the ``(B, ...)``
+    arrays of ``into``, made on first use with each value's dtype and trailing shape."""
+    for key, value in values.items():
+        if isinstance(value, dict):
+            _write_rows(into.setdefault(key, {}), value, rows, B)
+            continue
+        into.setdefault(key, np.empty((B, *value.shape[1:]), dtype=value.dtype))[rows] = value
 
 
 def single_info(info: dict, i: int = 0) -> dict:
