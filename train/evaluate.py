@@ -10,7 +10,9 @@ record's ``pretrained`` variant), ``ppo`` (the study's projected PPO run, which 
 ``potential``, ``spiral``, ``sinusoidal`` (zero action over that nominal: the paper's
 controllers), ``random`` (uniform actions over the potential nominal, projected),
 ``path-steer`` (a planner heuristic that steers along the way around the obstacles, in the
-cluttered and crowd presets; ``agents.PathSteerAgent``), the unsafe
+cluttered and crowd presets; ``agents.PathSteerAgent``), ``route-select`` (a learned choice,
+held from each episode's start, of the path field path-steer follows; the cluttered preset
+only; ``agents.route_select``), the unsafe
 baselines ``ppo-residual`` (the same learnable form on the damped gds base, unprojected: what
 a practitioner would train), ``ppo-lagrangian`` (that env trained with PPO-Lagrangian on the
 safe-RL cost), ``cbf-filter`` (the residual agent's acceleration through a CBF-QP over every
@@ -49,6 +51,7 @@ import numpy as np
 
 import rmp_gym  # noqa: F401  (registers the environments)
 from agents import is_decentralized, load_agent, load_decentralized, pretrained_path, scripted
+from agents.route_select import is_route_select, load_route_select
 from rmp_gym.cbf import attach_cbf_filter
 from rmp_gym.evaluation import rollout, summarize
 from rmp_gym.qp import QP_SOLVERS
@@ -76,8 +79,18 @@ DECENTRALIZED = ("decentralized",)
 #: a hand-designed heuristic that steers along the way around the obstacles (the cluttered
 #: and crowd presets only; ``agents.PathSteerAgent``)
 PLANNER = ("path-steer",)
+#: the held route selector over path-steer's route action (the cluttered preset only;
+#: ``agents.route_select``, trained by ``python -m train.route_select``)
+ROUTE_SELECT = ("route-select",)
 CONTROLLERS = (
-    tuple(TRAINED) + SCRIPTED + PLANNER + QP_CONTROLLERS + FILTERED + BARRIER + DECENTRALIZED
+    tuple(TRAINED)
+    + SCRIPTED
+    + PLANNER
+    + ROUTE_SELECT
+    + QP_CONTROLLERS
+    + FILTERED
+    + BARRIER
+    + DECENTRALIZED
 )
 COLUMNS = (
     "controller",
@@ -125,6 +138,9 @@ def resolve_controller(name: str, env_id: str, seed: int):
     if name in DECENTRALIZED:
         agent = load_decentralized(pretrained_path(env_id, name), name=name)
         return agent, dict(agent.env_kwargs), None
+    if name in ROUTE_SELECT:
+        agent = load_route_select(pretrained_path(env_id, "route_select"), name=name)
+        return agent, dict(agent.env_kwargs, projection=True), None
     if name in TRAINED:
         agent = load_any(pretrained_path(env_id, TRAINED[name]), name)
     else:
@@ -147,7 +163,10 @@ def load_saved(path: str):
 
 
 def load_any(path, name: str):
-    """The agent saved in folder ``path``: decentralized (``train.marl``) or not."""
+    """The agent saved in folder ``path``: decentralized (``train.marl``), a route selector
+    (``train.route_select``) or an SB3 run."""
+    if is_route_select(path):
+        return load_route_select(path, name=name)
     return (load_decentralized if is_decentralized(path) else load_agent)(path, name=name)
 
 

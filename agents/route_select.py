@@ -1,0 +1,221 @@
+"""A held route selector for the cluttered preset: one route choice per episode, from its start.
+
+The route action (``action_frame="route"``, docs/cluttered.md "The route action") picks the
+path field that the steering heuristic follows and a turn off it; the zero action is
+``path-steer``.  This agent looks at the first observation of each episode, scores every
+choice of a small catalogue (``choices``: the path field ``a0`` held for the whole episode,
+the turn ``a1`` for its first ``hold`` control periods) with a small MLP that predicts each
+choice's chance of a certified success, and holds the choice with the best predicted
+chance, keeping path-steer (choice 0) unless another is predicted better by more than
+``margin``.  It acts
+from its observations alone: no search and no simulation at run time.
+
+A saved agent is a folder with one ``agent.json`` (``kind: "route-select"``): the env
+keyword arguments, the catalogue, the feature normalisation, the MLP's weights (plain
+numbers, loaded without pickle) and the training record (``python -m train.route_select``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .base import PATH_STEER, Agent
+
+ENV_ID = "rmp_gym/ClutteredGoalReaching2D-v0"
+#: the env this agent acts in: path-steer's, with the route action and every route field
+#: observed (the default clearances 0.2, 0.3, 0.5 m)
+ENV_KWARGS = {**PATH_STEER[ENV_ID], "action_frame": "route", "path_observation": True}
+#: the observed route fields (their clearances, m) and the cap (m) on an observed path length
+#: (a field with no way to the goal observes a very large length)
+FIELDS, LENGTH_CAP = 3, 30.0
+#: a fresh episode's observed phase ``(sin(t/4), cos(t/4))`` is exactly ``(0, 1)``; within
+#: 60 s no later control period comes within 1e-2 of it (t/4 is never a multiple of 2π)
+FRESH_TOL = 1e-6
+KIND = "route-select"
+
+
+def observation_layout(obs_dim: int) -> dict:
+    """Where the entries the features read sit in an observation of ``obs_dim`` entries of
+    ``ENV_KWARGS``'s env (``12 + 3k + 3·FIELDS``, k nearest obstacles): ``goal`` (the goal
+    offset), ``velocity``, ``surface`` (the k surface distances), ``walls``, ``phase`` and
+    ``fields`` (start of the per-field (length, direction) triples)."""
+    k, rest = divmod(obs_dim - 12 - 3 * FIELDS, 3)
+    if rest or k < 1:
+        raise ValueError(f"an observation of {obs_dim} entries is not the route env's")
+    return {
+        "goal": slice(2, 4),
+        "velocity": slice(4, 6),
+        "surface": slice(8, 6 + 3 * k, 3),
+        "walls": slice(6 + 3 * k, 10 + 3 * k),
+        "phase": slice(10 + 3 * k, 12 + 3 * k),
+        "fields": 12 + 3 * k,
+    }
+
+
+def features(obs: np.ndarray) -> np.ndarray:
+    """Layout features ``(B, 16)`` of observations ``(B, obs_dim)`` (m, unitless), invariant
+    under turns of the arena: each field's path length (capped at ``LENGTH_CAP``) less the
+    straight distance ``d``, the differences of the fields' lengths, ``d``, the cosines
+    between the fields' directions and of each with the goal's direction, the side (sine) of
+    the default field's direction against the goal's, the speed, the start velocity's
+    component along the default field's direction, the nearest surface and wall."""
+    obs = np.asarray(obs, dtype=float)
+    lay = observation_layout(obs.shape[1])
+    f0 = lay["fields"]
+    length = np.minimum(obs[:, f0 : f0 + 3 * FIELDS : 3], LENGTH_CAP)
+    dirs = np.stack([obs[:, f0 + 3 * j + 1 : f0 + 3 * j + 3] for j in range(FIELDS)], axis=1)
+    goal = obs[:, lay["goal"]]
+    d = np.linalg.norm(goal, axis=1)
+    g = goal / np.maximum(d, 1e-9)[:, None]
+    v = obs[:, lay["velocity"]]
+    mid = dirs[:, FIELDS // 2]
+    cols = [
+        *(length - d[:, None]).T,
+        length[:, 1] - length[:, 0],
+        length[:, 2] - length[:, 1],
+        d,
+        np.einsum("bi,bi->b", dirs[:, 0], mid),
+        np.einsum("bi,bi->b", dirs[:, 2], mid),
+        *np.einsum("bji,bi->jb", dirs, g),
+        mid[:, 0] * g[:, 1] - mid[:, 1] * g[:, 0],
+        np.linalg.norm(v, axis=1),
+        np.einsum("bi,bi->b", v, mid),
+    ]
+    near = np.min(obs[:, lay["surface"]], axis=1)
+    wall = np.min(obs[:, lay["walls"]], axis=1)
+    return np.stack([*cols, near, wall], axis=1)
+
+
+def held_actions(choices: np.ndarray, steps) -> np.ndarray:
+    """The route actions ``(B, 2)`` of choices ``(B, 3)`` after ``steps`` control periods (an
+    int or ``(B,)``): the field ``a0`` always, the turn ``a1`` while ``steps < hold``."""
+    choices = np.asarray(choices, dtype=float)
+    turn = np.where(np.asarray(steps) < choices[:, 2], choices[:, 1], 0.0)
+    return np.stack([choices[:, 0], turn], axis=1).astype(np.float32)
+
+
+def mlp_forward(x: np.ndarray, layers: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """The MLP's logits ``(B, C)`` at inputs ``x`` ``(B, F)``: ``tanh`` hidden layers of
+    ``layers`` (weight ``(out, in)``, bias ``(out,)``), the last one linear."""
+    h = x
+    for i, (w, b) in enumerate(layers):
+        h = h @ w.T + b
+        if i < len(layers) - 1:
+            h = np.tanh(h)
+    return h
+
+
+class RouteSelectAgent(Agent):
+    """Hold, from each episode's first observation, the catalogue choice of best predicted
+    certified success (module docstring).
+
+    choices: ``(C, 3)`` rows ``(a0, a1, hold)`` (the route action; the field is held for the
+    whole episode, the turn for ``hold`` control periods; row 0 is path-steer, ``(0, 0, 0)``);
+    mean, std: ``(F,)`` feature normalisation; layers: the MLP (``mlp_forward``); margin: how much
+    higher another choice's predicted success probability must be than path-steer's.
+    """
+
+    def __init__(self, choices, mean, std, layers, margin: float, name: str = KIND, record=None):
+        self.choices = np.asarray(choices, dtype=float).reshape(-1, 3)
+        if self.choices.shape[0] < 1 or np.any(self.choices[0] != 0.0):
+            raise ValueError(f"choice 0 must be path-steer (0, 0, 0), got {self.choices[:1]}")
+        self.mean, self.std = np.asarray(mean, float), np.asarray(std, float)
+        self.layers = [(np.asarray(w, float), np.asarray(b, float)) for w, b in layers]
+        if self.layers[-1][0].shape[0] != len(self.choices):
+            raise ValueError(
+                f"the MLP scores {self.layers[-1][0].shape[0]} choices, the catalogue has "
+                f"{len(self.choices)}"
+            )
+        self.margin, self.name, self.record = float(margin), name, record or {}
+        self.env_kwargs = dict(ENV_KWARGS)
+        self.choice = np.zeros(0, dtype=int)  # per slot: the held choice
+        self.steps = np.zeros(0, dtype=int)  # per slot: control periods since its choice
+
+    def probabilities(self, obs: np.ndarray) -> np.ndarray:
+        """Predicted certified-success probability ``(B, C)`` of each choice at first
+        observations ``(B, obs_dim)``."""
+        x = (features(obs) - self.mean) / self.std
+        return 1.0 / (1.0 + np.exp(-mlp_forward(x, self.layers)))
+
+    def select(self, obs: np.ndarray) -> np.ndarray:
+        """The choice ``(B,)`` (an index into ``choices``) for first observations ``obs``:
+        the most probable, if it beats path-steer's probability by more than ``margin``,
+        else 0."""
+        p = self.probabilities(obs)
+        best = np.argmax(p, axis=1)
+        gain = p[np.arange(len(p)), best] - p[:, 0]
+        return np.where(gain > self.margin, best, 0)
+
+    def act(self, obs, action_space):
+        obs = np.asarray(obs)
+        lay = observation_layout(obs.shape[1])
+        fresh = np.all(np.abs(obs[:, lay["phase"]] - [0.0, 1.0]) < FRESH_TOL, axis=1)
+        if len(self.choice) != len(obs):
+            if not fresh.all():
+                raise ValueError(
+                    "route-select must see each episode from its first observation (t = 0): "
+                    f"a batch of {len(obs)} came with {int((~fresh).sum())} episodes under way"
+                )
+            self.choice, self.steps = np.zeros(len(obs), int), np.zeros(len(obs), int)
+        if fresh.any():
+            self.choice[fresh] = self.select(obs[fresh])
+            self.steps[fresh] = 0
+        action = held_actions(self.choices[self.choice], self.steps)
+        self.steps += 1
+        return action
+
+    def check_env(self, env) -> None:
+        """Refuse (``ValueError``) an env other than the cluttered preset with
+        ``ENV_KWARGS``."""
+        spec = env.spec
+        if spec is None or spec.id != ENV_ID:
+            raise ValueError(f"route-select acts in {ENV_ID} only, not {getattr(spec, 'id', None)}")
+        kwargs = {k: spec.kwargs.get(k) for k in ENV_KWARGS}
+        if kwargs != ENV_KWARGS:
+            raise ValueError(f"route-select needs the env keywords {ENV_KWARGS}, got {kwargs}")
+
+    def to_json(self) -> dict:
+        """The agent as ``agent.json`` stores it."""
+        return {
+            "kind": KIND,
+            "env": ENV_ID,
+            "env_kwargs": ENV_KWARGS,
+            "choices": self.choices.tolist(),
+            "mean": self.mean.tolist(),
+            "std": self.std.tolist(),
+            "layers": [[w.tolist(), b.tolist()] for w, b in self.layers],
+            "margin": self.margin,
+            "record": self.record,
+        }
+
+    def save(self, folder) -> Path:
+        """Write ``folder/agent.json``; returns the folder."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "agent.json").write_text(json.dumps(self.to_json(), indent=1))
+        return folder
+
+
+def is_route_select(path) -> bool:
+    """Whether the agent folder ``path`` holds a route-select agent."""
+    record = Path(path) / "agent.json"
+    return record.exists() and json.loads(record.read_text()).get("kind") == KIND
+
+
+def load_route_select(path, name: str | None = None) -> RouteSelectAgent:
+    """The route-select agent saved in folder ``path`` (``RouteSelectAgent.save``)."""
+    data = json.loads((Path(path) / "agent.json").read_text())
+    if data.get("kind") != KIND:
+        raise ValueError(f"{path}/agent.json is not a {KIND} agent (kind {data.get('kind')!r})")
+    return RouteSelectAgent(
+        data["choices"],
+        data["mean"],
+        data["std"],
+        data["layers"],
+        data["margin"],
+        name=name or KIND,
+        record=data.get("record"),
+    )
