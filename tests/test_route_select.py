@@ -172,9 +172,11 @@ def test_the_shipped_agent_loads_and_is_the_route_select_controller(tmp_path):
     env = make_vec(16)
     obs, _ = env.reset(seed=3)
     np.testing.assert_array_equal(by_name.probabilities(obs), agent.probabilities(obs))
+    agent.margin = 0.123  # a margin other than any default
     again = load_route_select(agent.save(tmp_path / "copy"))
     np.testing.assert_array_equal(again.probabilities(obs), agent.probabilities(obs))
-    assert again.margin == agent.margin
+    np.testing.assert_array_equal(again.select(obs), agent.select(obs))
+    assert again.margin == 0.123
     (tmp_path / "copy" / "agent.json").write_text(json.dumps({"kind": "decentralized"}))
     with pytest.raises(ValueError, match="not a route-select agent"):
         load_route_select(tmp_path / "copy")

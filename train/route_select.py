@@ -259,7 +259,7 @@ def train(out, episodes: int, chunk: int, seed: int, hidden: int, folds: int) ->
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--episodes", type=int, default=2048, help="training episodes")
+    ap.add_argument("--episodes", type=int, default=4096, help="training episodes")
     ap.add_argument("--chunk", type=int, default=256, help="episodes rolled out at once")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hidden", type=int, default=16, help="the MLP's tanh units (0: linear)")
