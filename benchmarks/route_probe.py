@@ -43,7 +43,11 @@ def probe_actions(clearances=ROUTE_CLEARANCES) -> list[tuple[float, float]]:
 
 
 def run_probe(action, episodes: int, seed: int) -> np.ndarray:
-    """Per-episode success ``(episodes,)`` of route action ``action`` held in every step."""
+    """Per-episode success ``(episodes,)`` of route action ``action`` held in every step, or
+    of a choice ``(a0, a1, hold)`` of ``train.route_select.CATALOGUE`` (the field held, the
+    turn for the first ``hold`` control periods; ``agents.route_select.held_actions``)."""
+    from agents.route_select import held_actions
+
     env = gym.make_vec(
         ENV_ID,
         num_envs=episodes,
@@ -51,8 +55,11 @@ def run_probe(action, episodes: int, seed: int) -> np.ndarray:
         **PATH_STEER[ENV_ID],
         action_frame="route",
     )
-    held = np.tile(np.asarray(action, dtype=np.float32), (episodes, 1))
-    metrics = rollout(env, lambda obs: held, seed)
+    choice = np.tile(np.asarray(action, dtype=float), (episodes, 1))
+    if choice.shape[1] == 2:
+        choice = np.concatenate([choice, np.full((episodes, 1), np.inf)], axis=1)
+    steps = iter(range(10**9))
+    metrics = rollout(env, lambda obs: held_actions(choice, next(steps)), seed)
     env.close()
     return metrics["success"].astype(bool)
 
@@ -81,23 +88,33 @@ def main(argv=None):
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=5000)
     ap.add_argument("--json", default=None, help="where to write the per-episode outcomes")
+    ap.add_argument(
+        "--catalogue",
+        action="store_true",
+        help="probe route-select's choices (train.route_select.CATALOGUE) instead",
+    )
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
     n = len(ROUTE_CLEARANCES)
     outcomes = {}
-    for action in probe_actions():
+    if args.catalogue:
+        from train.route_select import CATALOGUE as probes
+    else:
+        probes = probe_actions()
+    for action in probes:
         outcomes[action] = run_probe(action, args.episodes, args.seed)
         print(f"{action}: success {outcomes[action].mean():.3f}", flush=True)
-    base = outcomes[(0.0, 0.0)]
+    base = outcomes[probes[0]]  # path-steer, first in both lists
     best = np.any(list(outcomes.values()), axis=0)
     rows = []
     for action, success in [*outcomes.items(), ("best per episode", best)]:
         test = mcnemar_exact(success, base)
         k = None if isinstance(action, str) else min(int((action[0] + 1) / 2 * n), n - 1)
+        label = action if isinstance(action, str) else f"({', '.join(f'{x:g}' for x in action)})"
         rows.append(
             {
-                "action": action if isinstance(action, str) else f"({action[0]:g}, {action[1]:g})",
+                "action": label,
                 "clearance": "–" if k is None else ROUTE_CLEARANCES[k],
                 "turn_deg": "–" if k is None else round(float(np.degrees(ROUTE_TURN * action[1]))),
                 "success": float(success.mean()),
@@ -109,6 +126,8 @@ def main(argv=None):
             }
         )
     print(f"\n{args.episodes} episodes, seed {args.seed}; path-steer is (0, 0)\n")
+    if args.catalogue:
+        print("choices (a0, a1, hold): the turn a1 held for the first `hold` control periods\n")
     print(table(rows))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

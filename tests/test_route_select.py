@@ -228,5 +228,7 @@ def test_the_training_command_runs_end_to_end(tmp_path, monkeypatch):
     monkeypatch.setattr(route_select, "rollouts", no_rollouts)
     route_select.main([*args, "--hidden", "4"])
     second = json.loads((tmp_path / "agent.json").read_text())
-    first["record"].pop("wall_clock_s"), second["record"].pop("wall_clock_s")
+    for record in (first["record"], second["record"]):
+        record.pop("wall_clock_s")
+    assert (first["record"].pop("reused_chunks"), second["record"].pop("reused_chunks")) == (0, 2)
     assert first == second

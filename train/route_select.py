@@ -103,11 +103,11 @@ def _rollout(env, choices: np.ndarray, v0: np.ndarray) -> dict:
     return res
 
 
-def training_data(out: Path, episodes: int, chunk: int, seed: int) -> dict:
+def training_data(out: Path, episodes: int, chunk: int, seed: int) -> tuple[dict, int]:
     """The rollouts of ``CATALOGUE`` on ``episodes`` training episodes in chunks of ``chunk``
     (``rollouts``), each chunk cached in ``out/data_<i>.npz`` and reused if its settings
-    match; concatenated."""
-    parts = []
+    match; concatenated, and how many chunks were reused."""
+    parts, reused = [], 0
     for i in range(-(-episodes // chunk)):
         n = min(chunk, episodes - i * chunk)
         ep_seed = seed * SEED_STRIDE + 104_729 * (i + 1)
@@ -117,6 +117,7 @@ def training_data(out: Path, episodes: int, chunk: int, seed: int) -> dict:
             cached = dict(np.load(path))
             if np.array_equal(cached.pop("settings"), settings):
                 parts.append(cached)
+                reused += 1
                 continue
         t0 = time.time()
         part = rollouts(CATALOGUE, n, ep_seed)
@@ -124,7 +125,7 @@ def training_data(out: Path, episodes: int, chunk: int, seed: int) -> dict:
         parts.append(part)
         rate = part["success"].mean(axis=0).round(3).tolist()
         print(f"chunk {i}: {n} episodes, seed {ep_seed}, {time.time() - t0:.0f} s, {rate}")
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, reused
 
 
 def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int, seed: int, weight_decay: float = 1e-3):
@@ -226,7 +227,7 @@ def train(out, episodes: int, chunk: int, seed: int, hidden: int, folds: int) ->
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
-    data = training_data(out, episodes, chunk, seed)
+    data, reused = training_data(out, episodes, chunk, seed)
     obs0, success = data["obs0"], data["success"].astype(bool)
     facts = summary(success)
     cv = cross_validate(obs0, success, hidden, seed, folds)
@@ -250,7 +251,8 @@ def train(out, episodes: int, chunk: int, seed: int, hidden: int, folds: int) ->
     }
     agent = make_agent(obs0, success, hidden, seed, margin, record=record)
     record["fitted"] = outcome(agent.select(obs0), success)
-    record["wall_clock_s"] = round(time.time() - start, 1)
+    record["wall_clock_s"] = round(time.time() - start, 1)  # this run's; reused rollouts: none
+    record["reused_chunks"] = reused
     agent.save(out)
     print(f"saved {out}/agent.json (on its training episodes: {record['fitted']})")
     return out
