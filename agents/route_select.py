@@ -32,7 +32,7 @@ ENV_KWARGS = {**PATH_STEER[ENV_ID], "action_frame": "route", "path_observation":
 #: (a field with no way to the goal observes a very large length)
 FIELDS, LENGTH_CAP = 3, 30.0
 #: a fresh episode's observed phase ``(sin(t/4), cos(t/4))`` is exactly ``(0, 1)``; within
-#: 60 s no later control period comes within 1e-2 of it (t/4 is never a multiple of 2π)
+#: 60 s no later control period comes within 3e-3 of it (t/4 is never a multiple of 2π)
 FRESH_TOL = 1e-6
 KIND = "route-select"
 

@@ -61,9 +61,9 @@ def shipped():
 
 # -- the held choice -----------------------------------------------------------------------
 def test_the_agent_holds_the_choice_it_selects_at_the_first_step():
-    """Every action of a rollout is the selected choice's held action at that step
-    (``train.route_select.held_actions``, as the training rollouts apply it), the selection
-    made from the observation at t = 0 alone; the turns end after their hold."""
+    """Every action of a rollout is the selected choice's held action at that step (the
+    field always, the turn for the first ``hold`` steps; ``held_actions``, as the training
+    rollouts apply it too), the selection made from the observation at t = 0 alone."""
     agent = spread_agent()
     env = make_vec(16)
     obs, _ = env.reset(seed=3)
@@ -71,9 +71,12 @@ def test_the_agent_holds_the_choice_it_selects_at_the_first_step():
     chosen = agent.select(obs)
     assert len(set(chosen.tolist())) >= 3  # the check sees several choices, path-steer's too
     steps = int(max(row[2] for row in CATALOGUE if row[2] < 1200)) + 5
+    rows = np.asarray(CATALOGUE)[chosen]
     for step in range(steps):
         action = agent.act(obs, space)
-        expected = held_actions(np.asarray(CATALOGUE)[chosen], step)
+        turn = np.where(step < rows[:, 2], rows[:, 1], 0.0)
+        expected = np.stack([rows[:, 0], turn], axis=1).astype(np.float32)
+        np.testing.assert_array_equal(held_actions(rows, step), expected)
         np.testing.assert_array_equal(action, expected, err_msg=f"step {step}")
         obs, _, term, trunc, _ = env.step(action)
         assert not (term | trunc).any()  # no new episode within the check
