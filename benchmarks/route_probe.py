@@ -23,6 +23,7 @@ import numpy as np
 
 import rmp_gym  # noqa: F401  (registers the environments)
 from agents import PATH_STEER
+from benchmarks.ceiling import certified
 from rmp_gym.envs.cluttered import ROUTE_CLEARANCES
 from rmp_gym.evaluation import rollout
 from rmp_gym.stats import mcnemar_exact, wilson_interval
@@ -43,7 +44,8 @@ def probe_actions(clearances=ROUTE_CLEARANCES) -> list[tuple[float, float]]:
 
 
 def run_probe(action, episodes: int, seed: int) -> np.ndarray:
-    """Per-episode success ``(episodes,)`` of route action ``action`` held in every step, or
+    """Per-episode certified success ``(episodes,)`` (no V rise, no collision; said if there
+    is any) of route action ``action`` held in every step, or
     of a choice ``(a0, a1, hold)`` of ``train.route_select.CATALOGUE`` (the field held, the
     turn for the first ``hold`` control periods; ``agents.route_select.held_actions``)."""
     from agents.route_select import held_actions
@@ -61,14 +63,17 @@ def run_probe(action, episodes: int, seed: int) -> np.ndarray:
     steps = iter(range(10**9))
     metrics = rollout(env, lambda obs: held_actions(choice, next(steps)), seed)
     env.close()
-    return metrics["success"].astype(bool)
+    rises, collision = metrics["lyapunov_violations"], metrics["collision"] > 0
+    if rises.any() or collision.any():  # the projection forbids both: never expected
+        print(f"  {action}: {int(rises.sum())} V rises, {int(collision.sum())} collisions")
+    return certified(metrics["success"].astype(bool), rises, collision)
 
 
-def table(rows: list[dict]) -> str:
+def table(rows: list[dict], probe: str = "route action (a0, a1)") -> str:
     """The probes as a markdown table: success with its Wilson interval and the paired test
-    against path-steer."""
+    against path-steer; ``probe`` heads the first column."""
     lines = [
-        "| route action (a0, a1) | field clearance (m) | turn (°) | success | 95 % interval "
+        f"| {probe} | field clearance (m) | turn (°) | success | 95 % interval "
         "| only it solves | only path-steer solves | McNemar p |",
         "|" + "---|" * 8,
     ]
@@ -128,7 +133,7 @@ def main(argv=None):
     print(f"\n{args.episodes} episodes, seed {args.seed}; path-steer is (0, 0)\n")
     if args.catalogue:
         print("choices (a0, a1, hold): the turn a1 held for the first `hold` control periods\n")
-    print(table(rows))
+    print(table(rows, "choice (a0, a1, hold)" if args.catalogue else "route action (a0, a1)"))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(rows, indent=2))
