@@ -28,7 +28,7 @@ ENV_ID = "rmp_gym/ClutteredGoalReaching2D-v0"
 #: the env this agent acts in: path-steer's, with the route action and every route field
 #: observed (the default clearances 0.2, 0.3, 0.5 m)
 ENV_KWARGS = {**PATH_STEER[ENV_ID], "action_frame": "route", "path_observation": True}
-#: the observed route fields (their clearances, m) and the cap (m) on an observed path length
+#: how many route fields the observation shows, and the cap (m) on an observed path length
 #: (a field with no way to the goal observes a very large length)
 FIELDS, LENGTH_CAP = 3, 30.0
 #: a fresh episode's observed phase ``(sin(t/4), cos(t/4))`` is exactly ``(0, 1)``; within
