@@ -49,6 +49,7 @@ import numpy as np
 
 import rmp_gym  # noqa: F401  (registers the environments)
 from agents import is_decentralized, load_agent, load_decentralized, pretrained_path, scripted
+from agents.sides import is_sides, load_sides
 from rmp_gym.cbf import attach_cbf_filter
 from rmp_gym.evaluation import rollout, summarize
 from rmp_gym.qp import QP_SOLVERS
@@ -76,8 +77,18 @@ DECENTRALIZED = ("decentralized",)
 #: a hand-designed heuristic that steers along the way around the obstacles (the cluttered
 #: and crowd presets only; ``agents.PathSteerAgent``)
 PLANNER = ("path-steer",)
+#: the crowd's learned side selector: path-steer with a held push to a side read from the
+#: first observation (``agents.sides``, trained by ``python -m train.sides``)
+SIDES = ("sides",)
 CONTROLLERS = (
-    tuple(TRAINED) + SCRIPTED + PLANNER + QP_CONTROLLERS + FILTERED + BARRIER + DECENTRALIZED
+    tuple(TRAINED)
+    + SCRIPTED
+    + PLANNER
+    + QP_CONTROLLERS
+    + FILTERED
+    + BARRIER
+    + DECENTRALIZED
+    + SIDES
 )
 COLUMNS = (
     "controller",
@@ -125,6 +136,9 @@ def resolve_controller(name: str, env_id: str, seed: int):
     if name in DECENTRALIZED:
         agent = load_decentralized(pretrained_path(env_id, name), name=name)
         return agent, dict(agent.env_kwargs), None
+    if name in SIDES:
+        agent = load_sides(pretrained_path(env_id, name), name=name)
+        return agent, dict(agent.env_kwargs), None
     if name in TRAINED:
         agent = load_any(pretrained_path(env_id, TRAINED[name]), name)
     else:
@@ -147,7 +161,10 @@ def load_saved(path: str):
 
 
 def load_any(path, name: str):
-    """The agent saved in folder ``path``: decentralized (``train.marl``) or not."""
+    """The agent saved in folder ``path``: decentralized (``train.marl``), a side selector
+    (``train.sides``) or an SB3 agent."""
+    if is_sides(path):
+        return load_sides(path, name=name)
     return (load_decentralized if is_decentralized(path) else load_agent)(path, name=name)
 
 
