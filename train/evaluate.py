@@ -19,8 +19,9 @@ through the Robotarium's own unicycle barrier certificate; needs ``--dynamics ro
 ``rmp_gym.robotarium.barrier``) and ``ppo-unfiltered`` (the potential base unprojected, with no
 damping at all: an ablation), ``qp-clf`` and ``qp-clf-slack`` (every leaf's CLF constraint on
 the root acceleration, hard or relaxed; ``rmp_gym.qp_clf``; ``--qp-solver`` picks the QP
-backend of these and of the filter), or a path to a saved agent: a run folder (its latest
-checkpoint if it has no ``model.zip``), a checkpoint or any plain SB3 PPO ``.zip`` (its spaces
+backend of these and of the filter), or a path to a saved agent: a side selector's folder
+(``python -m train.sides``, the crowd), a run folder (its latest checkpoint if it has no
+``model.zip``), a checkpoint or any plain SB3 PPO ``.zip`` (its spaces
 checked against the env).  Loading a saved agent runs pickled code: load only agents you
 trust.  Every controller is checked against the env before any runs (an agent trained on
 another env or team size is refused, with the reason); a controller that fails while it runs
@@ -48,8 +49,15 @@ import gymnasium as gym
 import numpy as np
 
 import rmp_gym  # noqa: F401  (registers the environments)
-from agents import is_decentralized, load_agent, load_decentralized, pretrained_path, scripted
-from agents.sides import is_sides, load_sides
+from agents import (
+    is_decentralized,
+    is_sides,
+    load_agent,
+    load_decentralized,
+    load_sides,
+    pretrained_path,
+    scripted,
+)
 from rmp_gym.cbf import attach_cbf_filter
 from rmp_gym.evaluation import rollout, summarize
 from rmp_gym.qp import QP_SOLVERS
@@ -77,18 +85,8 @@ DECENTRALIZED = ("decentralized",)
 #: a hand-designed heuristic that steers along the way around the obstacles (the cluttered
 #: and crowd presets only; ``agents.PathSteerAgent``)
 PLANNER = ("path-steer",)
-#: the crowd's learned side selector: path-steer with a held push to a side read from the
-#: first observation (``agents.sides``, trained by ``python -m train.sides``)
-SIDES = ("sides",)
 CONTROLLERS = (
-    tuple(TRAINED)
-    + SCRIPTED
-    + PLANNER
-    + QP_CONTROLLERS
-    + FILTERED
-    + BARRIER
-    + DECENTRALIZED
-    + SIDES
+    tuple(TRAINED) + SCRIPTED + PLANNER + QP_CONTROLLERS + FILTERED + BARRIER + DECENTRALIZED
 )
 COLUMNS = (
     "controller",
@@ -135,9 +133,6 @@ def resolve_controller(name: str, env_id: str, seed: int):
         return agent, dict(agent.env_kwargs), name
     if name in DECENTRALIZED:
         agent = load_decentralized(pretrained_path(env_id, name), name=name)
-        return agent, dict(agent.env_kwargs), None
-    if name in SIDES:
-        agent = load_sides(pretrained_path(env_id, name), name=name)
         return agent, dict(agent.env_kwargs), None
     if name in TRAINED:
         agent = load_any(pretrained_path(env_id, TRAINED[name]), name)

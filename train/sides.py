@@ -192,16 +192,18 @@ def fit(data: dict, args, rng, log) -> tuple[SideMLP, dict]:
 
 
 def summary(data: dict, mlp: SideMLP) -> dict:
-    """Counts on the training episodes: path-steer's failures, those some pattern rescues,
-    and each fixed rule's and the model's pattern's rescues and broken successes where that
-    pattern was rolled out."""
+    """Counts on the training episodes: path-steer's failures (and the swap layouts' episodes
+    and failures, ``agents.sides.swap_robots``), those some pattern rescues, and each fixed
+    rule's rescues and broken successes where it was rolled out, and the fraction of
+    robots the model pushes."""
     E, N = len(data["obs"]), data["signs"].shape[1]
     ep, signs, succ = data["episode"], data["signs"], data["success"]
     base = succ[:E]
+    swap = swap_robots(data["obs"]).all(axis=1)
     out = {"episodes": E, "path_steer_failures": int((~base).sum())}
+    out["swap_episodes"], out["swap_failures"] = int(swap.sum()), int((~base & swap).sum())
     out["rescuable"] = int(sum(succ[E:][ep[E:] == i].any() for i in np.flatnonzero(~base)))
-    chosen = mlp.sides(data["obs"])
-    rules = {"all left": np.ones((E, N)), "all right": -np.ones((E, N)), "model": chosen}
+    rules = {"all left": np.ones((E, N)), "all right": -np.ones((E, N))}
     for name, pattern in rules.items():
         hit = (signs[E:] == pattern[ep[E:]]).all(axis=1)
         tried = ep[E:][hit]
@@ -211,7 +213,7 @@ def summary(data: dict, mlp: SideMLP) -> dict:
             "rescued": int((result & ~base[tried]).sum()),
             "broken": int((~result & base[tried]).sum()),
         }
-    out["model_pushes"] = float(np.abs(chosen).mean())
+    out["model_pushes"] = float(np.abs(mlp.sides(data["obs"])).mean())
     return out
 
 
