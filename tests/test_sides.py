@@ -20,6 +20,7 @@ from agents.sides import (
     is_sides,
     load_sides,
     robot_features,
+    swap_robots,
 )
 
 KWARGS = dict(PATH_STEER[CROWD], projection=True)
@@ -96,16 +97,21 @@ def test_a_new_episode_in_one_slot_restarts_its_push_alone():
 
 
 def test_the_chosen_sides_maximise_the_success_model():
-    """``SideMLP.sides`` is the pattern in {−1, 0, +1}^8 of largest model logit, checked
-    against all 3^8 patterns, for random models."""
+    """``SideMLP.sides`` is the pattern in {−1, 0, +1}^8 of largest model logit among those
+    that leave the swap robots unpushed, checked against all 3^8 patterns, for random models
+    on a batch that holds swap and derangement episodes."""
     rng = np.random.default_rng(0)
-    env, obs, _ = crowd(4)
+    env, obs, _ = crowd(12)
     env.close()
+    swap = swap_robots(obs)
+    assert swap.all(axis=1).any() and (~swap).all(axis=1).any()
     every = np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=8)))  # (6561, 8)
     for trial in range(20):
         mlp = random_mlp(rng, scale=1.5)
         _, w, c = np.moveaxis(mlp(robot_features(obs)), -1, 0)  # (B, 8) each
         chosen = mlp.sides(obs)
+        assert not chosen[swap].any()
+        w, c = np.where(swap, 0.0, w), np.where(swap, 0.0, c)  # a swap robot's push: no gain
         gains = every @ w.T - np.abs(every) @ c.T  # (6561, B)
         own = (chosen * w - np.abs(chosen) * c).sum(axis=1)
         np.testing.assert_allclose(own, gains.max(axis=0), atol=1e-12, err_msg=str(trial))
