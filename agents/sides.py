@@ -8,7 +8,9 @@ vector 90° to the left of its goal offset at the start, action units) for the f
 no search and no simulation: the side is a small MLP of the robot's own observation block
 (``robot_features``), fitted by ``python -m train.sides`` to which held sides rescued
 training episodes.  The push is an ordinary action: the env's projection keeps the
-certificate, whatever the sides.
+certificate, whatever the sides.  A robot whose goal is the antipode of its start (the
+swap layouts, which path-steer solves) is never pushed (``swap_robots``).  On the held-out
+episodes it does not beat path-steer measurably (docs/crowd.md, "A learned side selector").
 
 The MLP ``(F) → hidden → hidden → 3`` (tanh) gives per robot ``(b_i, w_i, c_i)``: the
 success model ``P(success | s, o) = σ(mean_i b_i + Σ_i (s_i w_i − |s_i| c_i))``, whose best
@@ -30,14 +32,12 @@ CROWD = "rmp_gym/MultiRobotCrowd-v0"
 #: position, velocity, then the k = 4 nearest others' relative positions and velocities
 NUM_NEIGHBOURS = 4
 BLOCK = 6 + 4 * NUM_NEIGHBOURS
-#: entries of ``robot_features``
-NUM_FEATURES = 7 + 4 * NUM_NEIGHBOURS
 
 
 def robot_blocks(obs: np.ndarray) -> np.ndarray:
     """The robots' blocks ``(B, N, 22)`` of crowd observations ``(B, N·22 + 2)``."""
     obs = np.asarray(obs, dtype=float)
-    n = (obs.shape[1] - 2) // BLOCK
+    n = (obs.shape[-1] - 2) // BLOCK
     if obs.ndim != 2 or obs.shape[1] != n * BLOCK + 2 or n < 2:
         raise ValueError(
             f"expected crowd observations (B, N·{BLOCK} + 2) with N ≥ 2, got {obs.shape}"
@@ -181,6 +181,8 @@ class SidesAgent(Agent):
         self.push, self.steps = None, None
 
     def act(self, obs, action_space):
+        """The held push of each slot in its first ``hold`` steps, zero after; a slot whose
+        observation reads t = 0 gets its pattern from ``selector`` and starts counting."""
         obs = np.asarray(obs)
         B = obs.shape[0]
         if self.push is None or len(self.push) != B:

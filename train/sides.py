@@ -12,14 +12,19 @@
 2. **Fit.** The success model ``σ(mean_i b_i + Σ_i (s_i w_i − |s_i| c_i))`` with ``(b, w,
    c)`` a small MLP of each robot's features at t = 0 (``agents.sides.robot_features``),
    logistic loss with weight decay, full batch Adam, on the rollouts of a random 80 % of
-   the episodes; the epoch with the lowest loss on the other 20 % is kept.
+   the derangement episodes (the swap layouts' robots are never pushed); the epoch with the
+   lowest loss on the other 20 % is kept.
 3. **Write.** ``OUT/agent.json`` (the MLP's weights as JSON, hold, magnitude, the command,
    the data's counts and the fit's losses) and ``OUT/data.npz`` (the rollouts).
 
 Deterministic given ``--seed``.  The summary printed (and in ``agent.json``) gives, on the
-training episodes, how many path-steer fails, how many some pattern rescues, and what the
-fixed rules (all left, all right) and the model's own pattern would have scored where they
-were tried.
+training episodes, how many path-steer fails (and how many swap-layout episodes it fails),
+how many some pattern rescues, what the fixed patterns all left and all right rescued and
+broke where they were tried, and the fraction of robots the model pushes.  ``--data`` refits
+from a run's ``data.npz``; ``--margin`` pushes only where ``|w| − c`` exceeds it;
+``--rule left`` (or ``right``) writes the hand-written rule's agent instead (every robot of a
+derangement to that side, no data, no fit).  docs/crowd.md, "A learned side selector", has
+the agent's paired result.
 """
 
 from __future__ import annotations
