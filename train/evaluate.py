@@ -21,8 +21,9 @@ through the Robotarium's own unicycle barrier certificate; needs ``--dynamics ro
 ``rmp_gym.robotarium.barrier``) and ``ppo-unfiltered`` (the potential base unprojected, with no
 damping at all: an ablation), ``qp-clf`` and ``qp-clf-slack`` (every leaf's CLF constraint on
 the root acceleration, hard or relaxed; ``rmp_gym.qp_clf``; ``--qp-solver`` picks the QP
-backend of these and of the filter), or a path to a saved agent: a run folder (its latest
-checkpoint if it has no ``model.zip``), a checkpoint or any plain SB3 PPO ``.zip`` (its spaces
+backend of these and of the filter), or a path to a saved agent: a side selector's folder
+(``python -m train.sides``, the crowd), a run folder (its latest checkpoint if it has no
+``model.zip``), a checkpoint or any plain SB3 PPO ``.zip`` (its spaces
 checked against the env).  Loading a saved agent runs pickled code: load only agents you
 trust.  Every controller is checked against the env before any runs (an agent trained on
 another env or team size is refused, with the reason); a controller that fails while it runs
@@ -50,7 +51,15 @@ import gymnasium as gym
 import numpy as np
 
 import rmp_gym  # noqa: F401  (registers the environments)
-from agents import is_decentralized, load_agent, load_decentralized, pretrained_path, scripted
+from agents import (
+    is_decentralized,
+    is_sides,
+    load_agent,
+    load_decentralized,
+    load_sides,
+    pretrained_path,
+    scripted,
+)
 from agents.route_select import is_route_select, load_route_select
 from rmp_gym.cbf import attach_cbf_filter
 from rmp_gym.evaluation import rollout, summarize
@@ -164,9 +173,11 @@ def load_saved(path: str):
 
 def load_any(path, name: str):
     """The agent saved in folder ``path``: decentralized (``train.marl``), a route selector
-    (``train.route_select``) or an SB3 run."""
+    (``train.route_select``), a side selector (``train.sides``) or an SB3 run."""
     if is_route_select(path):
         return load_route_select(path, name=name)
+    if is_sides(path):
+        return load_sides(path, name=name)
     return (load_decentralized if is_decentralized(path) else load_agent)(path, name=name)
 
 
