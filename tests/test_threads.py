@@ -312,15 +312,17 @@ def test_the_env_layer_in_the_parts_is_the_whole_batchs_bit_for_bit(
         assert small_spans and all(c >= 2 and n == 2 for c, n in small_spans)
 
 
+@pytest.mark.filterwarnings("error")  # no numpy warning from the part's env layer either
+@pytest.mark.parametrize("field, value", [("qd", np.nan), ("q", np.inf)])
 @pytest.mark.parametrize(
     "env_id", ["rmp_gym/GoalReaching2D-v0", "rmp_gym/FormationPreservation-v0"]
 )
 def test_a_step_that_leaves_the_finite_numbers_in_a_part_changes_nothing(
-    env_id, small_spans, monkeypatch
+    env_id, field, value, small_spans, monkeypatch
 ):
     """A part whose step is not finite: ``RuntimeError`` naming every such instance of the
-    batch (indices of the batch, not of the part), and the state, the counters and the next
-    observations are as before."""
+    batch (indices of the batch, not of the part), as on one thread with no warning first,
+    and the state, the counters and the next observations are as before."""
     env = gym.make_vec(env_id, num_envs=6, vectorization_mode="vector_entry_point", num_threads=2)
     env.reset(seed=0)
     core = env.unwrapped.core
@@ -331,7 +333,7 @@ def test_a_step_that_leaves_the_finite_numbers_in_a_part_changes_nothing(
     def poisoned(self, tree, clearance, q, qd, t, acts, V0):
         r = real(self, tree, clearance, q, qd, t, acts, V0)
         if len(q) == 3 and q[0, 0] == before[0][3, 0]:  # the second part: instances 3–5
-            r.qd[[0, 2]] = np.nan
+            getattr(r, field)[[0, 2]] = value
         return r
 
     monkeypatch.setattr(integrator.Simulator, "_step", poisoned)

@@ -593,7 +593,7 @@ class TaskCore(ABC):
                     return self.outcome(q, V, r)  # one part: observed after the commit
                 view = self.part(part)
                 out = view.outcome(q[part], V[part], r)
-                if self.observes_in_parts:
+                if self.observes_in_parts and out["finite"].all():  # else step raises
                     view.q, view.qd, view.t, view.V = out["q"], out["qd"], out["t"], out["V"]
                     out["observation"] = view.observe()
                 _write_rows(joined, out, part, self.batch)  # the rows of this part alone
