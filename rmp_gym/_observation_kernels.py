@@ -7,7 +7,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the parts of a threaded step observe in parallel
 def team_observation(p, v, goal, k, out):
     """The multi-robot observation's robot blocks, bit for bit as ``multi_robot_observation``.
 
