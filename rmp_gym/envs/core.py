@@ -628,7 +628,9 @@ class TaskCore(ABC):
     #: Whether a part of the batch can run the env layer by itself (``outcome`` on ``part``):
     #: true where the per-instance state of the core and its task is ``q, q̇, t, V``, the step
     #: counters and ``task.instance_arrays``; a core with more (per-instance maps, fields)
-    #: leaves it false, and its env layer runs on the whole batch after the simulation.
+    #: leaves it false, and its env layer runs on the whole batch after the simulation.  With
+    #: it true, ``commit`` observes the reset instances, so a core that sets per-instance state
+    #: after ``commit`` (the cluttered core's path fields) must leave it false.
     threaded_env_layer: bool = False
     #: Whether the caller takes the observations right after each ``step`` (``observation``),
     #: so that a step's parts observe their instances on their threads (the vector envs).
