@@ -11,6 +11,8 @@ threads, in parts, and every part is cut into spans of one or two instances; a s
 
 from __future__ import annotations
 
+import time
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -213,6 +215,25 @@ def test_a_failing_part_raises_on_the_calling_thread():
     assert threads.map_parts(step, 3, 2) == [0, 1, 2]
     with pytest.raises(ArithmeticError, match="part 3"):
         threads.map_parts(step, 5, 2)
+
+
+@pytest.mark.parametrize("count", [2, 6])
+def test_the_first_failing_part_in_order_raises_after_every_part_ends(count):
+    """As one after the other would: where parts of this thread's group and of the pool's
+    both fail, the first part's error reaches the caller (not a worker's in its place), and
+    only once every part has ended."""
+    ended = []
+
+    def step(k):
+        if k == 0:
+            raise KeyError("part 0")
+        time.sleep(0.05)  # the pool's parts end after this thread's error
+        ended.append(k)
+        raise ArithmeticError(f"part {k}")
+
+    with pytest.raises(KeyError, match="part 0"):
+        threads.map_parts(step, count, 2)
+    assert ended == [count // 2]  # the pool's group ran to its own error before the raise
 
 
 def test_a_forked_child_steps_on_threads_of_its_own(small_spans):

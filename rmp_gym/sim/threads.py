@@ -17,7 +17,7 @@ the interplay with torch's and BLAS's threads.
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 
 import numpy as np
 
@@ -97,7 +97,8 @@ def _pool(workers: int) -> ThreadPoolExecutor:
 def map_parts(step, count: int, threads: int) -> list:
     """``[step(0), …, step(count − 1)]``: one after the other, or spread over ``threads``
     threads in consecutive groups, the first group on this thread, the others on the pool's
-    (the kernels release the GIL)."""
+    (the kernels release the GIL).  Where parts fail, the first failing one's error is raised,
+    once every part has ended."""
     if threads <= 1:
         return [step(k) for k in range(count)]
     cuts = [g * count // threads for g in range(threads + 1)]
@@ -108,8 +109,8 @@ def map_parts(step, count: int, threads: int) -> list:
     jobs = [_pool(threads - 1).submit(group, g) for g in range(1, threads)]
     try:
         results = group(0)
-    finally:
-        done = [job.result() for job in jobs]
-    for more in done:
-        results.extend(more)
+    finally:  # every part ends before the caller goes on; a failure here is the first
+        wait(jobs)
+    for job in jobs:  # in order: the first failing group's error, as one after the other
+        results.extend(job.result())
     return results
