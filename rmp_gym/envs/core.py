@@ -740,7 +740,10 @@ def _write_rows(into: dict, values: dict, rows: slice, B: int) -> None:
         if isinstance(value, dict):
             _write_rows(into.setdefault(key, {}), value, rows, B)
             continue
-        into.setdefault(key, np.empty((B, *value.shape[1:]), dtype=value.dtype))[rows] = value
+        out = into.get(key)
+        if out is None:  # setdefault is atomic: a part that lost the race writes the winner's
+            out = into.setdefault(key, np.empty((B, *value.shape[1:]), dtype=value.dtype))
+        out[rows] = value
 
 
 def single_info(info: dict, i: int = 0) -> dict:
