@@ -10,6 +10,17 @@ from gymnasium import spaces
 from rmp_gym.rmp import check_nominal
 
 
+def mlp_forward(x: np.ndarray, layers: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """The MLP's logits ``(B, C)`` at inputs ``x`` ``(B, F)``: ``tanh`` hidden layers of
+    ``layers`` (weight ``(out, in)``, bias ``(out,)``), the last one linear."""
+    h = x
+    for i, (w, b) in enumerate(layers):
+        h = h @ w.T + b
+        if i < len(layers) - 1:
+            h = np.tanh(h)
+    return h
+
+
 class Agent(ABC):
     """A batched policy over an rmp_gym environment.
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .base import PATH_STEER, Agent
+from .base import PATH_STEER, Agent, mlp_forward
 
 ENV_ID = "rmp_gym/ClutteredGoalReaching2D-v0"
 #: the env this agent acts in: path-steer's, with the route action and every route field
@@ -97,15 +97,12 @@ def held_actions(choices: np.ndarray, steps) -> np.ndarray:
     return np.stack([choices[:, 0], turn], axis=1).astype(np.float32)
 
 
-def mlp_forward(x: np.ndarray, layers: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-    """The MLP's logits ``(B, C)`` at inputs ``x`` ``(B, F)``: ``tanh`` hidden layers of
-    ``layers`` (weight ``(out, in)``, bias ``(out,)``), the last one linear."""
-    h = x
-    for i, (w, b) in enumerate(layers):
-        h = h @ w.T + b
-        if i < len(layers) - 1:
-            h = np.tanh(h)
-    return h
+def choose(p: np.ndarray, margin: float) -> np.ndarray:
+    """The choice ``(B,)`` for predicted success probabilities ``p`` ``(B, C)``: the most
+    probable, if it beats choice 0's (path-steer) by more than ``margin``, else 0."""
+    best = np.argmax(p, axis=1)
+    gain = p[np.arange(len(p)), best] - p[:, 0]
+    return np.where(gain > margin, best, 0)
 
 
 class RouteSelectAgent(Agent):
@@ -144,10 +141,7 @@ class RouteSelectAgent(Agent):
         """The choice ``(B,)`` (an index into ``choices``) for first observations ``obs``:
         the most probable, if it beats path-steer's probability by more than ``margin``,
         else 0."""
-        p = self.probabilities(obs)
-        best = np.argmax(p, axis=1)
-        gain = p[np.arange(len(p)), best] - p[:, 0]
-        return np.where(gain > self.margin, best, 0)
+        return choose(self.probabilities(obs), self.margin)
 
     def act(self, obs, action_space):
         obs = np.asarray(obs)

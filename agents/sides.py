@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .base import PATH_STEER, Agent
+from .base import PATH_STEER, Agent, mlp_forward
 
 CROWD = "rmp_gym/MultiRobotCrowd-v0"
 #: entries of one robot's block of the crowd's centralized observation: position, goal −
@@ -110,12 +110,7 @@ class SideMLP:
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         """``(..., F)`` → ``(..., 3)``: ``b, w, c`` per robot."""
-        x = (features - self.mean) / self.std
-        for j, (W, b) in enumerate(self.layers):
-            x = x @ W.T + b
-            if j < len(self.layers) - 1:
-                x = np.tanh(x)
-        return x
+        return mlp_forward((features - self.mean) / self.std, self.layers)
 
     def sides(self, obs: np.ndarray) -> np.ndarray:
         """The best pattern ``(B, N)`` in {−1, 0, +1} of the success model for crowd

@@ -352,6 +352,7 @@ def search(replayer: Replayer, episode: Episode, budget: int, batch: int, seed: 
                 return None, used
             n = min(n, budget - used)
             if n == 0:  # a stage with nothing to try (no waypoint in free space): the next
+                outcome = None
                 continue
             outcome = replayer.run(kwargs, episode.options, make(n), n)
             used += n

@@ -151,6 +151,9 @@ def test_the_shipped_agent_loads_and_resolves_by_its_path():
     env, obs, _ = crowd(16)
     sides = agent.selector(obs)
     assert sides.shape == (16, 8) and set(np.unique(sides)) <= {-1.0, 0.0, 1.0}
+    # the stored weights and margin, and no push for a swap robot
+    np.testing.assert_array_equal(sides, SideMLP(**record["mlp"]).sides(obs))
+    assert not sides[swap_robots(obs)].any()
     env.close()
     with pytest.raises(ValueError, match="no side-selector"):
         load_sides(pretrained_path(CROWD, "projected"))

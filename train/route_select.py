@@ -31,7 +31,14 @@ import gymnasium as gym
 import numpy as np
 
 import rmp_gym  # noqa: F401  (registers the environments)
-from agents.route_select import ENV_ID, ENV_KWARGS, RouteSelectAgent, features, held_actions
+from agents.route_select import (
+    ENV_ID,
+    ENV_KWARGS,
+    RouteSelectAgent,
+    choose,
+    features,
+    held_actions,
+)
 from benchmarks.ceiling import certified
 from rmp_gym.sim import lyapunov_rose
 
@@ -133,7 +140,7 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int, seed: int, weight_decay: 
     successes ``y`` ``(N, C)`` (0/1) from normalised features ``x`` ``(N, F)`` by full-batch
     Adam on the mean sigmoid cross-entropy plus ``weight_decay`` times the squared weights;
     returns its layers as numpy ``(weight (out, in), bias (out,))`` pairs
-    (``agents.route_select.mlp_forward``)."""
+    (``agents.base.mlp_forward``)."""
     import torch
 
     torch.manual_seed(seed)
@@ -192,10 +199,8 @@ def cross_validate(obs0, success, hidden: int, seed: int, folds: int) -> dict:
     for k in range(folds):
         agent = make_agent(obs0[part != k], success[part != k], hidden, seed, 0.0)
         p = agent.probabilities(obs0[part == k])
-        best = np.argmax(p, axis=1)
-        gain = p[np.arange(len(p)), best] - p[:, 0]
         for m in MARGINS:
-            chosen[m][part == k] = np.where(gain > m, best, 0)
+            chosen[m][part == k] = choose(p, m)
     return {m: outcome(c, success) for m, c in chosen.items()}
 
 

@@ -207,7 +207,7 @@ def summary(data: dict, mlp: SideMLP) -> dict:
     swap = swap_robots(data["obs"]).all(axis=1)
     out = {"episodes": E, "path_steer_failures": int((~base).sum())}
     out["swap_episodes"], out["swap_failures"] = int(swap.sum()), int((~base & swap).sum())
-    out["rescuable"] = int(sum(succ[E:][ep[E:] == i].any() for i in np.flatnonzero(~base)))
+    out["rescuable"] = int(np.isin(np.flatnonzero(~base), ep[E:][succ[E:]]).sum())
     rules = {"all left": np.ones((E, N)), "all right": -np.ones((E, N))}
     for name, pattern in rules.items():
         hit = (signs[E:] == pattern[ep[E:]]).all(axis=1)
