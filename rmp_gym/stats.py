@@ -186,3 +186,37 @@ def _paired(a, b) -> tuple[np.ndarray, np.ndarray]:
             f"paired samples need two 1-D arrays of one length, got {x.shape}, {y.shape}"
         )
     return x, y
+
+
+def headroom_share(agent, base, ceiling, confidence: float = CONFIDENCE, seed: int = 0) -> dict:
+    """How much of the headroom above ``base`` that ``ceiling`` shows ``agent`` takes, on the
+    same episodes: ``(n,)`` bool successes each (``ceiling``: a certified lower bound per
+    episode, which must include every success of ``base``).
+
+    Returns the net episodes the agent gains over the base (``won − lost``), the headroom
+    (episodes the ceiling solves and the base does not), the share ``net / headroom`` with a
+    percentile bootstrap interval over episodes (episodes resampled with replacement, the
+    ratio recomputed; resamples with no headroom left out), and ``above_ceiling``: episodes
+    the agent solves and the ceiling does not (a sound ceiling has none)."""
+    a, b = _paired(np.asarray(agent, dtype=bool), np.asarray(base, dtype=bool))
+    c, _ = _paired(np.asarray(ceiling, dtype=bool), b)
+    if np.any(b & ~c):
+        raise ValueError(f"the ceiling misses {int((b & ~c).sum())} of the base's successes")
+    gain = a.astype(int) - b.astype(int)
+    room = (c & ~b).astype(int)
+    out = {
+        "won": int((a & ~b).sum()),
+        "lost": int((b & ~a).sum()),
+        "net": int(gain.sum()),
+        "headroom": int(room.sum()),
+        "above_ceiling": int((a & ~c).sum()),
+    }
+    if not room.any():
+        return {**out, "share": None, "share_ci": None}
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(a), size=(RESAMPLES, len(a)))
+    num, den = gain[idx].sum(axis=1), room[idx].sum(axis=1)
+    ratio = num[den > 0] / den[den > 0]
+    tail = 50 * (1 - confidence)
+    lo, hi = np.percentile(ratio, [tail, 100 - tail])
+    return {**out, "share": out["net"] / out["headroom"], "share_ci": (float(lo), float(hi))}

@@ -235,3 +235,26 @@ def test_the_training_command_runs_end_to_end(tmp_path, monkeypatch):
         record.pop("wall_clock_s")
     assert (first["record"].pop("reused_chunks"), second["record"].pop("reused_chunks")) == (0, 2)
     assert first == second
+
+
+def test_headroom_pairs_the_probe_with_the_evaluation():
+    from benchmarks.headroom import share
+
+    def row(name, success):
+        return {"controller": name, "per_episode": {"success": success}}
+
+    ps, rs = [1, 0, 0, 1], [1, 1, 0, 1]
+    evaluation = {"results": [row("route-select", rs), row("path-steer", ps)]}
+    probe = [
+        {"action": "(0, 0, 0)", "per_episode": ps},
+        {"action": "(0.666667, 0, 0)", "per_episode": [0, 1, 1, 0]},
+        {"action": "best per episode", "per_episode": [1, 1, 1, 1]},
+    ]
+    r = share(evaluation, probe, "route-select")
+    assert (r["net"], r["headroom"], r["share"]) == (1, 2, 0.5)
+    probe[0]["per_episode"] = [1, 0, 1, 0]  # other episodes: path-steer's outcomes differ
+    with pytest.raises(ValueError, match="not the same episodes"):
+        share(evaluation, probe, "route-select")
+    probe[0]["per_episode"] = ps
+    with pytest.raises(ValueError, match="no controller 'ppo'"):
+        share(evaluation, probe, "ppo")

@@ -7,7 +7,13 @@ import pytest
 from scipy import stats
 
 from rmp_gym.evaluation import summarize
-from rmp_gym.stats import bootstrap_mean_interval, iqm, iqm_interval, wilson_interval
+from rmp_gym.stats import (
+    bootstrap_mean_interval,
+    headroom_share,
+    iqm,
+    iqm_interval,
+    wilson_interval,
+)
 
 
 @pytest.mark.parametrize(
@@ -84,3 +90,28 @@ def test_summary_rates_and_means_carry_intervals():
     )
     lo, hi = row["mean_time_to_goal_ci"]
     assert lo < row["mean_time_to_goal"] < hi
+
+
+def test_headroom_share_counts_and_covers():
+    # 20 episodes: base solves 10, the ceiling those and 8 more, the agent wins 5 of the 8
+    # and loses 1 of the base's: net 4 of a headroom of 8
+    base = np.r_[np.ones(10), np.zeros(10)].astype(bool)
+    ceiling = np.r_[np.ones(18), np.zeros(2)].astype(bool)
+    agent = base.copy()
+    agent[[10, 11, 12, 13, 14]] = True
+    agent[0] = False
+    r = headroom_share(agent, base, ceiling)
+    assert (r["won"], r["lost"], r["net"], r["headroom"], r["above_ceiling"]) == (5, 1, 4, 8, 0)
+    assert r["share"] == 0.5
+    lo, hi = r["share_ci"]
+    assert lo < 0.5 < hi and hi <= 1.0
+    agent[19] = True  # a success the ceiling does not have
+    assert headroom_share(agent, base, ceiling)["above_ceiling"] == 1
+
+
+def test_headroom_share_refuses_a_ceiling_below_the_base():
+    base, ceiling = np.array([1, 1, 0], bool), np.array([1, 0, 1], bool)
+    with pytest.raises(ValueError, match="misses 1 of the base"):
+        headroom_share(base, base, ceiling)
+    r = headroom_share(base, base, base)  # no headroom: no share
+    assert r["share"] is None and r["headroom"] == 0

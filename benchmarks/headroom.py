@@ -1,0 +1,80 @@
+"""How much of the cluttered preset's measured route headroom a controller takes.
+
+    python -m benchmarks.headroom --eval runs/heldout.json --probe runs/probe.json \
+        --agent route-select
+
+The headroom is counted on one draw of episodes: ``--probe`` is the output of ``python -m
+benchmarks.route_probe --catalogue`` (every held route choice of route-select's catalogue on
+each episode, certified successes only), whose last row, the best choice per episode, is a
+certified lower bound of what any policy can solve there; ``--eval`` is a ``train.evaluate
+--json`` run on the same episodes (the same ``--episodes`` and ``--seed``) with the agent and
+``path-steer`` among its controllers.  Pairing is checked: path-steer's per-episode successes
+must be the same in both files.  It prints the agent's net episodes won over path-steer, the
+headroom (episodes the catalogue's best choice solves and path-steer does not) and the share
+taken, with a bootstrap interval over episodes (``rmp_gym.stats.headroom_share``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from rmp_gym.stats import headroom_share
+
+BASE = "path-steer"
+
+
+def per_episode_success(rows: list[dict], name: str) -> np.ndarray:
+    """The per-episode successes ``(n,)`` bool of the ``train.evaluate`` row of ``name``."""
+    for row in rows:
+        if row["controller"] == name:
+            return np.asarray(row["per_episode"]["success"], dtype=bool)
+    raise ValueError(
+        f"no controller {name!r} in the evaluation (it has {[r['controller'] for r in rows]})"
+    )
+
+
+def share(evaluation: dict, probe: list[dict], agent: str) -> dict:
+    """``rmp_gym.stats.headroom_share`` of ``agent`` over path-steer, the ceiling being the
+    probe's best choice per episode; ``evaluation``: a ``train.evaluate`` JSON, ``probe``: a
+    ``benchmarks.route_probe`` JSON (its first row path-steer, its last the best per
+    episode)."""
+    base = per_episode_success(evaluation["results"], BASE)
+    probe_base = np.asarray(probe[0]["per_episode"], dtype=bool)
+    ceiling = np.asarray(probe[-1]["per_episode"], dtype=bool)
+    if probe[-1]["action"] != "best per episode" or probe[0]["action"] != "(0, 0, 0)":
+        raise ValueError("the probe file is not a route_probe --catalogue output")
+    if probe_base.shape != base.shape or np.any(probe_base != base):
+        raise ValueError(
+            "path-steer's successes differ between the probe and the evaluation: "
+            "not the same episodes"
+        )
+    return headroom_share(per_episode_success(evaluation["results"], agent), base, ceiling)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--eval", required=True, type=Path, help="a train.evaluate --json file")
+    ap.add_argument(
+        "--probe", required=True, type=Path, help="a route_probe --catalogue --json file"
+    )
+    ap.add_argument("--agent", default="route-select", help="the controller to credit")
+    args = ap.parse_args(argv)
+    result = share(
+        json.loads(args.eval.read_text()), json.loads(args.probe.read_text()), args.agent
+    )
+    lo, hi = result["share_ci"] or (None, None)
+    print(json.dumps(result))
+    if result["share"] is not None:
+        print(
+            f"{args.agent} against {BASE}: {result['won']} won, {result['lost']} lost (net "
+            f"{result['net']}) of {result['headroom']} episodes of headroom: share "
+            f"{result['share']:.2f} [{lo:.2f}, {hi:.2f}]"
+        )
+
+
+if __name__ == "__main__":
+    main()
