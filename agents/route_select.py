@@ -115,7 +115,11 @@ class RouteSelectAgent(Agent):
     higher another choice's predicted success probability must be than path-steer's.
     """
 
-    def __init__(self, choices, mean, std, layers, margin: float, name: str = KIND, record=None):
+    #: the saved agent's ``kind``, the env it acts in and that env's keywords
+    kind, env_id, default_kwargs = KIND, ENV_ID, ENV_KWARGS
+    features = staticmethod(features)
+
+    def __init__(self, choices, mean, std, layers, margin: float, name=None, record=None):
         self.choices = np.asarray(choices, dtype=float).reshape(-1, 3)
         if self.choices.shape[0] < 1 or np.any(self.choices[0] != 0.0):
             raise ValueError(f"choice 0 must be path-steer (0, 0, 0), got {self.choices[:1]}")
@@ -126,15 +130,15 @@ class RouteSelectAgent(Agent):
                 f"the MLP scores {self.layers[-1][0].shape[0]} choices, the catalogue has "
                 f"{len(self.choices)}"
             )
-        self.margin, self.name, self.record = float(margin), name, record or {}
-        self.env_kwargs = dict(ENV_KWARGS)
+        self.margin, self.name, self.record = float(margin), name or self.kind, record or {}
+        self.env_kwargs = dict(self.default_kwargs)
         self.choice = np.zeros(0, dtype=int)  # per slot: the held choice
         self.steps = np.zeros(0, dtype=int)  # per slot: control periods since its choice
 
     def probabilities(self, obs: np.ndarray) -> np.ndarray:
         """Predicted certified-success probability ``(B, C)`` of each choice at first
         observations ``(B, obs_dim)``."""
-        x = (features(obs) - self.mean) / self.std
+        x = (self.features(obs) - self.mean) / self.std
         return 1.0 / (1.0 + np.exp(-mlp_forward(x, self.layers)))
 
     def select(self, obs: np.ndarray) -> np.ndarray:
@@ -143,40 +147,72 @@ class RouteSelectAgent(Agent):
         else 0."""
         return choose(self.probabilities(obs), self.margin)
 
+    @staticmethod
+    def phase(obs: np.ndarray) -> np.ndarray:
+        """The observed phase ``(sin(t/4), cos(t/4))`` ``(B, 2)`` of observations ``obs``."""
+        return obs[:, observation_layout(obs.shape[1])["phase"]]
+
+    @staticmethod
+    def actions(obs: np.ndarray, rows: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """The actions ``(B, A)`` of the held choices ``rows`` ``(B, 3)`` after ``steps``
+        ``(B,)`` control periods, at observations ``obs``: ``held_actions``."""
+        return held_actions(rows, steps)
+
+    def begin(self, obs: np.ndarray, fresh: np.ndarray) -> None:
+        """Note what the held actions need from the first observations of the slots
+        ``fresh`` ``(B,)`` bool (``obs`` the whole batch's); nothing for the route
+        action."""
+
     def act(self, obs, action_space):
         obs = np.asarray(obs)
-        lay = observation_layout(obs.shape[1])
-        fresh = np.all(np.abs(obs[:, lay["phase"]] - [0.0, 1.0]) < FRESH_TOL, axis=1)
+        fresh = np.all(np.abs(self.phase(obs) - [0.0, 1.0]) < FRESH_TOL, axis=1)
         if len(self.choice) != len(obs):
             if not fresh.all():
                 raise ValueError(
-                    "route-select must see each episode from its first observation (t = 0): "
+                    f"{self.kind} must see each episode from its first observation (t = 0): "
                     f"a batch of {len(obs)} came with {int((~fresh).sum())} episodes under way"
                 )
             self.choice, self.steps = np.zeros(len(obs), int), np.zeros(len(obs), int)
         if fresh.any():
             self.choice[fresh] = self.select(obs[fresh])
             self.steps[fresh] = 0
-        action = held_actions(self.choices[self.choice], self.steps)
+            self.begin(obs, fresh)
+        action = self.actions(obs, self.choices[self.choice], self.steps)
         self.steps += 1
         return action
 
     def check_env(self, env) -> None:
-        """Refuse (``ValueError``) an env other than the cluttered preset with
-        ``ENV_KWARGS``."""
-        spec = env.spec
-        if spec is None or spec.id != ENV_ID:
-            raise ValueError(f"route-select acts in {ENV_ID} only, not {getattr(spec, 'id', None)}")
-        kwargs = {k: spec.kwargs.get(k) for k in ENV_KWARGS}
-        if kwargs != ENV_KWARGS:
-            raise ValueError(f"route-select needs the env keywords {ENV_KWARGS}, got {kwargs}")
+        """Refuse (``ValueError``) an env other than ``env_id`` with ``default_kwargs``."""
+        spec, want = env.spec, self.default_kwargs
+        if spec is None or spec.id != self.env_id:
+            raise ValueError(
+                f"{self.kind} acts in {self.env_id} only, not {getattr(spec, 'id', None)}"
+            )
+        kwargs = {k: spec.kwargs.get(k) for k in want}
+        if kwargs != want:
+            raise ValueError(f"{self.kind} needs the env keywords {want}, got {kwargs}")
+
+    @classmethod
+    def from_json(cls, data: dict, name: str | None = None):
+        """The agent stored as ``data`` (``to_json``); ``ValueError`` for another kind."""
+        if data.get("kind") != cls.kind:
+            raise ValueError(f"not a {cls.kind} agent (kind {data.get('kind')!r})")
+        return cls(
+            data["choices"],
+            data["mean"],
+            data["std"],
+            data["layers"],
+            data["margin"],
+            name=name,
+            record=data.get("record"),
+        )
 
     def to_json(self) -> dict:
         """The agent as ``agent.json`` stores it."""
         return {
-            "kind": KIND,
-            "env": ENV_ID,
-            "env_kwargs": ENV_KWARGS,
+            "kind": self.kind,
+            "env": self.env_id,
+            "env_kwargs": self.default_kwargs,
             "choices": self.choices.tolist(),
             "mean": self.mean.tolist(),
             "std": self.std.tolist(),
@@ -193,23 +229,21 @@ class RouteSelectAgent(Agent):
         return folder
 
 
+def saved_kind(path) -> str | None:
+    """The ``kind`` of the agent saved in folder ``path`` (``None``: no ``agent.json``)."""
+    record = Path(path) / "agent.json"
+    return json.loads(record.read_text()).get("kind") if record.exists() else None
+
+
 def is_route_select(path) -> bool:
     """Whether the agent folder ``path`` holds a route-select agent."""
-    record = Path(path) / "agent.json"
-    return record.exists() and json.loads(record.read_text()).get("kind") == KIND
+    return saved_kind(path) == KIND
 
 
 def load_route_select(path, name: str | None = None) -> RouteSelectAgent:
     """The route-select agent saved in folder ``path`` (``RouteSelectAgent.save``)."""
     data = json.loads((Path(path) / "agent.json").read_text())
-    if data.get("kind") != KIND:
-        raise ValueError(f"{path}/agent.json is not a {KIND} agent (kind {data.get('kind')!r})")
-    return RouteSelectAgent(
-        data["choices"],
-        data["mean"],
-        data["std"],
-        data["layers"],
-        data["margin"],
-        name=name or KIND,
-        record=data.get("record"),
-    )
+    try:
+        return RouteSelectAgent.from_json(data, name)
+    except ValueError as err:
+        raise ValueError(f"{path}/agent.json: {err}") from None

@@ -61,6 +61,7 @@ from agents import (
     scripted,
 )
 from agents.route_select import is_route_select, load_route_select
+from agents.team_select import is_team_select, load_team_select
 from rmp_gym.cbf import attach_cbf_filter
 from rmp_gym.evaluation import rollout, summarize
 from rmp_gym.qp import QP_SOLVERS
@@ -173,9 +174,12 @@ def load_saved(path: str):
 
 def load_any(path, name: str):
     """The agent saved in folder ``path``: decentralized (``train.marl``), a route selector
-    (``train.route_select``), a side selector (``train.sides``) or an SB3 run."""
+    (``train.route_select``), a team selector (``train.team_select``), a side selector
+    (``train.sides``) or an SB3 run."""
     if is_route_select(path):
         return load_route_select(path, name=name)
+    if is_team_select(path):
+        return load_team_select(path, name=name)
     if is_sides(path):
         return load_sides(path, name=name)
     return (load_decentralized if is_decentralized(path) else load_agent)(path, name=name)

@@ -36,7 +36,6 @@ from agents.route_select import (
     ENV_KWARGS,
     RouteSelectAgent,
     choose,
-    features,
     held_actions,
 )
 from benchmarks.ceiling import certified
@@ -110,16 +109,20 @@ def _rollout(env, choices: np.ndarray, v0: np.ndarray) -> dict:
     return res
 
 
-def training_data(out: Path, episodes: int, chunk: int, seed: int) -> tuple[dict, int]:
-    """The rollouts of ``CATALOGUE`` on ``episodes`` training episodes in chunks of ``chunk``
-    (``rollouts``), each chunk cached in ``out/data_<i>.npz`` and reused if its settings
-    match; concatenated, and how many chunks were reused."""
+def training_data(
+    out: Path, episodes: int, chunk: int, seed: int, catalogue=None, run=None
+) -> tuple[dict, int]:
+    """The rollouts of ``catalogue`` on ``episodes`` training episodes in chunks of ``chunk``
+    (``run(catalogue, n, seed)``; defaults ``CATALOGUE`` and ``rollouts``), each chunk cached
+    in ``out/data_<i>.npz`` and reused if its settings match; concatenated, and how many
+    chunks were reused."""
+    catalogue, run = CATALOGUE if catalogue is None else catalogue, run or rollouts
     parts, reused = [], 0
     for i in range(-(-episodes // chunk)):
         n = min(chunk, episodes - i * chunk)
         ep_seed = seed * SEED_STRIDE + 104_729 * (i + 1)
         path = out / f"data_{i}.npz"
-        settings = np.array([n, ep_seed, *np.ravel(CATALOGUE)], dtype=float)
+        settings = np.array([n, ep_seed, *np.ravel(catalogue)], dtype=float)
         if path.exists():
             cached = dict(np.load(path))
             if np.array_equal(cached.pop("settings"), settings):
@@ -127,7 +130,7 @@ def training_data(out: Path, episodes: int, chunk: int, seed: int) -> tuple[dict
                 reused += 1
                 continue
         t0 = time.time()
-        part = rollouts(CATALOGUE, n, ep_seed)
+        part = run(catalogue, n, ep_seed)
         np.savez(path, settings=settings, **part)
         parts.append(part)
         rate = part["success"].mean(axis=0).round(3).tolist()
@@ -167,13 +170,17 @@ FIT_STEPS = 1500
 MARGINS = tuple(np.round(np.arange(0.0, 0.41, 0.02), 2))
 
 
-def make_agent(obs0, success, hidden, seed, margin, record=None) -> RouteSelectAgent:
-    """The agent fitted to first observations ``obs0`` ``(N, obs_dim)`` and the choices'
-    successes ``(N, C)``, with ``margin``."""
-    f = features(obs0)
+def make_agent(
+    obs0, success, hidden, seed, margin, record=None, cls=RouteSelectAgent, catalogue=None
+):
+    """The agent of class ``cls`` over ``catalogue`` (default ``CATALOGUE``) fitted to first
+    observations ``obs0`` ``(N, obs_dim)`` and the choices' successes ``(N, C)``, with
+    ``margin``."""
+    catalogue = CATALOGUE if catalogue is None else catalogue
+    f = cls.features(obs0)
     mean, std = f.mean(axis=0), f.std(axis=0) + 1e-6
     layers = fit_mlp((f - mean) / std, success.astype(float), hidden, seed)
-    return RouteSelectAgent(CATALOGUE, mean, std, layers, margin, record=record)
+    return cls(catalogue, mean, std, layers, margin, record=record)
 
 
 def outcome(chosen: np.ndarray, success: np.ndarray) -> dict:
@@ -190,15 +197,16 @@ def outcome(chosen: np.ndarray, success: np.ndarray) -> dict:
     }
 
 
-def cross_validate(obs0, success, hidden: int, seed: int, folds: int) -> dict:
+def cross_validate(obs0, success, hidden: int, seed: int, folds: int, **agent) -> dict:
     """Per margin of ``MARGINS``, the rule's outcome on the held-out parts of ``folds``
-    folds of the training episodes (an MLP fitted on the rest each time), summed."""
+    folds of the training episodes (an MLP fitted on the rest each time, ``make_agent`` with
+    the keywords ``agent``), summed."""
     rng = np.random.default_rng(seed)
     part = rng.permutation(len(obs0)) % folds
     chosen = {m: np.zeros(len(obs0), dtype=int) for m in MARGINS}
     for k in range(folds):
-        agent = make_agent(obs0[part != k], success[part != k], hidden, seed, 0.0)
-        p = agent.probabilities(obs0[part == k])
+        fitted = make_agent(obs0[part != k], success[part != k], hidden, seed, 0.0, **agent)
+        p = fitted.probabilities(obs0[part == k])
         for m in MARGINS:
             chosen[m][part == k] = choose(p, m)
     return {m: outcome(c, success) for m, c in chosen.items()}
@@ -226,25 +234,36 @@ def summary(success: np.ndarray) -> dict:
 def train(out, episodes: int, chunk: int, seed: int, hidden: int, folds: int) -> Path:
     """Generate (or reuse) the rollouts, cross-validate the margin, fit on every training
     episode and save the agent to ``out``; returns ``out``."""
-    import torch
-
-    torch.set_num_threads(1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     data, reused = training_data(out, episodes, chunk, seed)
+    command = (
+        f"python -m train.route_select --out {out} --episodes {episodes} "
+        f"--chunk {chunk} --seed {seed} --hidden {hidden} --folds {folds}"
+    )
+    return fit_and_save(out, data, reused, start, hidden, seed, folds, command)
+
+
+def fit_and_save(out: Path, data, reused, start, hidden, seed, folds, command, **agent) -> Path:
+    """Cross-validate the margin on the rollouts ``data`` (``training_data``: ``reused``
+    chunks of it cached; the run began at ``start``, ``time.time()``), fit on every training
+    episode (``make_agent`` with the keywords ``agent``) and save the agent to ``out`` with
+    its record (``command``: the line that made it); returns ``out``."""
+    import torch
+
+    torch.set_num_threads(1)
     obs0, success = data["obs0"], data["success"].astype(bool)
     facts = summary(success)
-    cv = cross_validate(obs0, success, hidden, seed, folds)
+    cv = cross_validate(obs0, success, hidden, seed, folds, **agent)
     margin = best_margin(cv)
     print(json.dumps({"training_episodes": len(obs0), **facts}))
     for m in MARGINS:
         print(f"margin {m:.2f}: {cv[m]}")
     print(f"chosen margin {margin} (cross-validated: {cv[margin]})")
     record = {
-        "trainer": "train.route_select",
-        "command": f"python -m train.route_select --out {out} --episodes {episodes} "
-        f"--chunk {chunk} --seed {seed} --hidden {hidden} --folds {folds}",
+        "trainer": command.split()[2],
+        "command": command,
         "training_episodes": int(len(obs0)),
         "seed": seed,
         "hidden": hidden,
@@ -254,11 +273,11 @@ def train(out, episodes: int, chunk: int, seed: int, hidden: int, folds: int) ->
         "rollouts_rises": int(data["rises"].sum()),
         "rollouts_collisions": int(data["collision"].sum()),
     }
-    agent = make_agent(obs0, success, hidden, seed, margin, record=record)
-    record["fitted"] = outcome(agent.select(obs0), success)
+    fitted = make_agent(obs0, success, hidden, seed, margin, record=record, **agent)
+    record["fitted"] = outcome(fitted.select(obs0), success)
     record["wall_clock_s"] = round(time.time() - start, 1)  # this run's; reused rollouts: none
     record["reused_chunks"] = reused
-    agent.save(out)
+    fitted.save(out)
     print(f"saved {out}/agent.json (on its training episodes: {record['fitted']})")
     return out
 

@@ -1,0 +1,126 @@
+"""The crowd's held team selector (``agents.team_select``, ``train.team_select``): its actions
+are the held choice's (a pull across the velocity, a push for the first steps on the
+derangement robots only), its features do not change when the ring is turned, its rollouts
+keep the certificate, and the training command writes an agent that acts as its training
+rollouts did."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import rmp_gym  # noqa: F401
+from agents.sides import BLOCK, robot_blocks, swap_robots
+from agents.team_select import (
+    TeamSelectAgent,
+    load_team_select,
+    push_directions,
+    team_actions,
+    team_features,
+)
+from train import team_select
+from train.evaluate import evaluate_controller
+from train.team_select import CATALOGUE, ENV_ID, ENV_KWARGS
+
+SMALL = {"num_robots": 5}  # the fewest with 4 neighbours each (agents.sides.BLOCK)
+
+
+def make_vec(n, **kwargs):
+    return gym.make_vec(
+        ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", **ENV_KWARGS, **kwargs
+    )
+
+
+def spread_agent(obs, seed=0) -> TeamSelectAgent:
+    """Random weights normalised on ``obs``, so that different starts pick different
+    choices."""
+    f = team_features(obs)
+    rng = np.random.default_rng(seed)
+    c = len(CATALOGUE)
+    layers = [(rng.normal(size=(8, f.shape[1])), rng.normal(size=8))]
+    layers.append((3 * rng.normal(size=(c, 8)), rng.normal(size=c)))
+    return TeamSelectAgent(CATALOGUE, f.mean(axis=0), f.std(axis=0) + 1e-6, layers, 0.0)
+
+
+def test_the_agent_holds_its_choice_and_its_start_pushes():
+    env = make_vec(24, **SMALL)
+    obs, _ = env.reset(seed=5)
+    agent = spread_agent(obs, seed=4)
+    rows = np.asarray(CATALOGUE)[agent.select(obs)]
+    pushed = (rows[:, 1] != 0) & ~swap_robots(obs).all(axis=1)
+    assert len({tuple(r) for r in rows}) >= 3 and pushed.any()  # pushes on derangements too
+    push = push_directions(obs)
+    for step in range(90):  # past the pushes' 80 steps
+        action = agent.act(obs, env.single_action_space)
+        np.testing.assert_array_equal(action, team_actions(obs, rows, step, push))
+        obs, *_ = env.step(action)
+    env.close()
+
+
+def test_team_actions_pull_across_the_velocity_and_push_only_at_first():
+    rng = np.random.default_rng(0)
+    B, N = 64, 8
+    obs = rng.normal(scale=2.0, size=(B, N * BLOCK + 2)).astype(np.float32)
+    b = robot_blocks(obs)
+    v = b[..., 4:6]
+    pull = team_actions(obs, np.tile([0.3, 0.0, 0.0], (B, 1)), 0, np.zeros((B, N, 2)))
+    pull = pull.reshape(B, N, 2)
+    # |k| = 0.3 keeps the pull inside the box: it is exactly across the velocity
+    np.testing.assert_allclose(np.einsum("bni,bni->bn", pull, v), 0.0, atol=1e-5)
+    push = push_directions(obs)
+    rows = np.tile([0.0, 1.0, 10.0], (B, 1))
+    np.testing.assert_allclose(team_actions(obs, rows, 9, push), push.reshape(B, -1), atol=1e-7)
+    assert not team_actions(obs, rows, 10, push).any()
+    big = team_actions(obs, np.tile([-50.0, 1.0, 10.0], (B, 1)), 0, push)
+    assert np.abs(big).max() <= 1.0  # clipped to the action box
+
+
+def test_swap_robots_are_never_pushed():
+    env = make_vec(64)
+    obs, _ = env.reset(seed=3)
+    env.close()
+    swap = swap_robots(obs)
+    assert swap.any() and (~swap).any()  # both layouts in the draw
+    push = push_directions(obs)
+    assert not push[swap].any()
+    np.testing.assert_allclose(np.linalg.norm(push[~swap], axis=-1), 1.0, atol=1e-6)
+
+
+def test_team_features_do_not_change_when_the_ring_is_turned():
+    env = make_vec(16)
+    obs, _ = env.reset(seed=7)
+    env.close()
+    angle = 0.7
+    R = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    b = robot_blocks(obs).astype(float)
+    pairs = b.reshape(*b.shape[:2], -1, 2) @ R.T  # a block is 2-vectors only
+    turned = np.concatenate([pairs.reshape(len(obs), -1), obs[:, -2:]], axis=1)
+    np.testing.assert_allclose(team_features(turned), team_features(obs), atol=1e-4)
+
+
+def test_the_training_command_writes_an_agent_that_acts_as_its_rollouts(tmp_path, monkeypatch):
+    """A tiny run (three choices, 4 short episodes of 5 robots) writes an agent; evaluated on
+    its training episodes, it succeeds exactly where the rollouts of its chosen choices did,
+    and no rollout raised V or collided."""
+    short = dict(ENV_KWARGS, **SMALL, max_episode_steps=300)
+    monkeypatch.setattr(team_select, "ENV_KWARGS", short)
+    monkeypatch.setattr(team_select, "CATALOGUE", CATALOGUE[:1] + CATALOGUE[3:5])
+    monkeypatch.setattr("train.route_select.FIT_STEPS", 50)
+    args = ["--out", str(tmp_path), "--episodes", "4", "--chunk", "4", "--folds", "2"]
+    team_select.main([*args, "--hidden", "4"])
+    agent = load_team_select(tmp_path)
+    assert agent.choices.shape == (3, 3)
+    assert agent.record["rollouts_rises"] == 0 and agent.record["rollouts_collisions"] == 0
+    data = np.load(tmp_path / "data_0.npz")
+    chosen = agent.select(data["obs0"])
+    expected = data["success"][np.arange(4), chosen].astype(bool)
+    seed = int(data["settings"][1])
+    row = evaluate_controller(str(tmp_path), ENV_ID, 4, seed, dict(SMALL, max_episode_steps=300))
+    np.testing.assert_array_equal(np.asarray(row["per_episode"]["success"], bool), expected)
+
+
+def test_a_saved_agent_of_another_kind_is_refused(tmp_path):
+    (tmp_path / "agent.json").write_text('{"kind": "route-select"}')
+    with pytest.raises(ValueError, match="not a team-select agent"):
+        load_team_select(tmp_path)

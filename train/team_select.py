@@ -1,0 +1,121 @@
+"""Train the crowd preset's held team selector (``agents.team_select``).
+
+    python -m train.team_select --out runs/team_select
+
+The contextual bandit of ``train.route_select`` on the crowd: on ``--episodes`` training
+episodes (seeds clear of the evaluation seeds 1 and 777 000) every choice of ``CATALOGUE``
+(a team choice held from the start, ``agents.team_select``) is rolled out, projection on, and
+its certified success recorded (goal reached with no V rise and no collision;
+``benchmarks.ceiling.certified``).  An MLP over the start's team features predicts each
+choice's success; the margin by which another choice must beat path-steer's prediction is
+chosen by K-fold cross-validation, and the final MLP is fitted on every training episode
+(``train.route_select.fit_and_save``).  OUT receives the rollouts (``data_<i>.npz``, reused by
+a rerun with the same settings) and ``agent.json``.  Deterministic given ``--seed``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import rmp_gym  # noqa: F401  (registers the environments)
+from agents.team_select import TeamSelectAgent, push_directions, team_actions
+from benchmarks.ceiling import certified
+from rmp_gym.evaluation import step_info
+from rmp_gym.sim import lyapunov_rose
+from train.route_select import fit_and_save, training_data
+
+#: the choices ``(k, s, hold)``: 0 is path-steer; 1–3 a pull of −1.5, −2 and −2.5 (path-steer's
+#: own steering weakened); 4–5 every derangement robot pushed left or right for its first 4 s
+#: (the certified ceiling's rescue); 6–7 the same pushes over the pull of −1.5
+CATALOGUE = (
+    (0.0, 0.0, 0),
+    (-1.5, 0.0, 0),
+    (-2.0, 0.0, 0),
+    (-2.5, 0.0, 0),
+    (0.0, 1.0, 80),
+    (0.0, -1.0, 80),
+    (-1.5, 1.0, 80),
+    (-1.5, -1.0, 80),
+)
+ENV_ID = TeamSelectAgent.env_id
+ENV_KWARGS = dict(TeamSelectAgent.default_kwargs)
+
+
+def rollouts(choices, episodes: int, seed: int) -> dict:
+    """Every choice of ``choices`` ``(C, 3)`` on the ``episodes`` episodes of ``seed``,
+    projection on: ``obs0`` ``(N, obs_dim)`` and per episode and choice ``(N, C)``:
+    ``success`` (certified), ``time`` (s; ``inf`` where not), ``rises`` and ``collision``."""
+    choices = np.asarray(choices, dtype=float)
+    env = gym.make_vec(
+        ENV_ID, num_envs=episodes, vectorization_mode="vector_entry_point", **ENV_KWARGS
+    )
+    keys = ("success", "time", "rises", "collision")
+    out = {k: np.zeros((episodes, len(choices))) for k in keys}
+    for c, choice in enumerate(choices):
+        obs, info = env.reset(seed=seed)
+        out["obs0"] = obs.copy()
+        for key, value in _rollout(env, obs, info, np.tile(choice, (episodes, 1))).items():
+            out[key][:, c] = value
+    env.close()
+    out["success"] = certified(out["success"] > 0, out["rises"], out["collision"] > 0)
+    out["time"] = np.where(out["success"], out["time"], np.inf)
+    return out
+
+
+def _rollout(env, obs, info, rows: np.ndarray) -> dict:
+    """One episode per slot of the reset vector env ``env`` (first observation ``obs``, reset
+    ``info``) under the held choices ``rows`` ``(B, 3)``, to each slot's end."""
+    B = len(rows)
+    push = push_directions(obs)
+    prev_v = np.asarray(info["lyapunov"], dtype=float).copy()
+    live = np.ones(B, dtype=bool)
+    res = {k: np.zeros(B) for k in ("success", "time", "rises", "collision")}
+    step = 0
+    while live.any():
+        obs, _, term, trunc, info = env.step(team_actions(obs, rows, step, push))
+        done = np.asarray(term) | np.asarray(trunc)
+        s = step_info(info, done)
+        v = np.asarray(s["lyapunov"], dtype=float)
+        res["rises"][live] += lyapunov_rose(prev_v, v)[live]
+        res["collision"][live] = np.maximum(res["collision"][live], s["collision"][live])
+        hit = live & np.asarray(s["is_success"], dtype=bool)
+        res["success"][hit], res["time"][hit] = 1.0, np.asarray(s["time"])[hit]
+        prev_v = np.where(done, np.asarray(info["lyapunov"], dtype=float), v)
+        live &= ~done
+        step += 1
+    return res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", required=True, help="output folder")
+    ap.add_argument("--episodes", type=int, default=1024, help="training episodes")
+    ap.add_argument("--chunk", type=int, default=256, help="episodes rolled out at once")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--hidden", type=int, default=16, help="the MLP's tanh units (0: linear)")
+    ap.add_argument("--folds", type=int, default=5, help="cross-validation folds")
+    args = ap.parse_args(argv)
+    for name in ("episodes", "chunk"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name} must be at least 1")
+    if args.folds < 2 or args.hidden < 0:
+        ap.error("--folds must be at least 2 and --hidden at least 0")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    data, reused = training_data(out, args.episodes, args.chunk, args.seed, CATALOGUE, rollouts)
+    command = (
+        f"python -m train.team_select --out {out} --episodes {args.episodes} --chunk "
+        f"{args.chunk} --seed {args.seed} --hidden {args.hidden} --folds {args.folds}"
+    )
+    agent = {"cls": TeamSelectAgent, "catalogue": CATALOGUE}
+    fit_and_save(out, data, reused, start, args.hidden, args.seed, args.folds, command, **agent)
+
+
+if __name__ == "__main__":
+    main()
