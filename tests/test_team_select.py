@@ -124,3 +124,14 @@ def test_a_saved_agent_of_another_kind_is_refused(tmp_path):
     (tmp_path / "agent.json").write_text('{"kind": "route-select"}')
     with pytest.raises(ValueError, match="not a team-select agent"):
         load_team_select(tmp_path)
+
+
+def test_a_fixed_rule_holds_its_choice_everywhere(tmp_path):
+    team_select.main(["--out", str(tmp_path), "--fixed", "3"])
+    agent = load_team_select(tmp_path)
+    env = make_vec(12)
+    obs, _ = env.reset(seed=11)
+    env.close()
+    assert (agent.select(obs) == 3).all()
+    with pytest.raises(ValueError, match="choice must lie in"):
+        team_select.fixed_rule(len(CATALOGUE), tmp_path)

@@ -11,6 +11,7 @@ choice's success; the margin by which another choice must beat path-steer's pred
 chosen by K-fold cross-validation, and the final MLP is fitted on every training episode
 (``train.route_select.fit_and_save``).  OUT receives the rollouts (``data_<i>.npz``, reused by
 a rerun with the same settings) and ``agent.json``.  Deterministic given ``--seed``.
+``--fixed J`` writes instead the hand rule that holds choice J in every episode.
 """
 
 from __future__ import annotations
@@ -91,6 +92,30 @@ def _rollout(env, obs, info, rows: np.ndarray) -> dict:
     return res
 
 
+def fixed_rule(choice: int, out) -> Path:
+    """Write to ``out`` the hand rule that holds catalogue choice ``choice`` in every episode
+    (a team-select agent whose MLP ignores the features: zero weights, the highest bias on
+    ``choice``), to compare a learned selector with the best fixed choice; returns ``out``."""
+    if not 0 <= choice < len(CATALOGUE):
+        raise ValueError(f"choice must lie in [0, {len(CATALOGUE)}), got {choice}")
+    n_features = TeamSelectAgent.features(_start(1)).shape[1]
+    bias = np.where(np.arange(len(CATALOGUE)) == choice, 10.0, -10.0)
+    layers = [(np.zeros((len(CATALOGUE), n_features)), bias)]
+    record = {"trainer": "train.team_select", "rule": f"choice {choice}: {CATALOGUE[choice]}"}
+    agent = TeamSelectAgent(
+        CATALOGUE, np.zeros(n_features), np.ones(n_features), layers, 0.0, record=record
+    )
+    return agent.save(out)
+
+
+def _start(n: int) -> np.ndarray:
+    """First observations ``(n, obs_dim)`` of the crowd (seed 0)."""
+    env = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", **ENV_KWARGS)
+    obs, _ = env.reset(seed=0)
+    env.close()
+    return obs
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True, help="output folder")
@@ -99,7 +124,13 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hidden", type=int, default=16, help="the MLP's tanh units (0: linear)")
     ap.add_argument("--folds", type=int, default=5, help="cross-validation folds")
+    ap.add_argument(
+        "--fixed", type=int, help="write the hand rule that always holds this choice instead"
+    )
     args = ap.parse_args(argv)
+    if args.fixed is not None:
+        print(f"saved {fixed_rule(args.fixed, args.out)}/agent.json")
+        return
     for name in ("episodes", "chunk"):
         if getattr(args, name) < 1:
             ap.error(f"--{name} must be at least 1")
