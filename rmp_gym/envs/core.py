@@ -590,10 +590,11 @@ class TaskCore(ABC):
 
             def finish(part, r):
                 if len(range(*part.indices(self.batch))) == self.batch:
-                    return self.outcome(q, V, r)  # one part: observed after the commit
+                    return self.outcome(q, V, r)  # one part: observed with or after the commit
                 view = self.part(part)
                 out = view.outcome(q[part], V[part], r)
-                if self.observes_in_parts and out["finite"].all():  # else step raises
+                made = "observation" in out  # by an outcome that observes (the 2D core's)
+                if self.observes_in_parts and not made and out["finite"].all():  # else raises
                     view.q, view.qd, view.t, view.V = out["q"], out["qd"], out["t"], out["V"]
                     out["observation"] = view.observe()
                 _write_rows(joined, out, part, self.batch)  # the rows of this part alone
@@ -658,8 +659,9 @@ class TaskCore(ABC):
         """What a step ``r`` (``StepResult``) from ``q_prev (B, n)`` with V ``V_prev (B,)``
         gives this core's instances: ``finite`` ``(B,)`` (where the new state is finite:
         ``step`` raises unless everywhere), the new state (``q``, ``qd``, ``t``, ``V``),
-        ``reward``, ``terminated`` and ``info`` (with the Robotarium ``profile``'s entries).
-        Nothing of this core changes."""
+        ``reward``, ``terminated`` and ``info`` (with the Robotarium ``profile``'s entries);
+        a core may add the observations at the new state (``"observation"``, where
+        ``observes_in_parts``).  Nothing of this core changes."""
         if (
             np.isfinite(r.q).all()
             and np.isfinite(r.qd).all()

@@ -4,11 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..rmp import fused
+from ..sim.certificate import LYAPUNOV_TOL
 from ..tasks import GoalReaching2D, GoalReaching2DParams
 from ..tasks.base import distance_to
 from .base import RMPEnv, RMPVectorEnv
-from .core import TaskCore
+from .core import ESCAPE, TaskCore
+from .reward import COST_KEYS
 from .scene import Scene
+
+if fused.K is not None:  # numba is installed
+    from .._env_layer_kernels import goal_reaching_2d_layer
+
+#: The core's hooks that the compiled env layer reproduces: where a subclass replaces one,
+#: its env layer runs numpy (``GoalReaching2DCore.outcome``).
+COMPILED_HOOKS = ("_outcome", "_state_info", "_certificate", "shaping", "team_shaping", "reward")
+COMPILED_HOOKS += ("observe", "time_features")
+_NO_PHASE, _NO_OBSERVATION = np.zeros((0, 2)), np.zeros((0, 9), dtype=np.float32)
 
 #: The robot is a point; frames draw it with this radius (m).
 DRAWN_ROBOT_RADIUS = 0.12
@@ -44,6 +56,74 @@ class GoalReaching2DCore(TaskCore):
         phase = self.time_features(t)
         obs[:, 7], obs[:, 8] = phase[:, 0], phase[:, 1]
         return obs
+
+    def compiled_layer(self) -> bool:
+        """Whether ``outcome`` runs the compiled kernel: numba in use (``fused.ENABLED``),
+        and this core's ``COMPILED_HOOKS`` and its task's class those the kernel reproduces."""
+        cls = type(self)
+        return (
+            fused.ENABLED
+            and type(self.task) is GoalReaching2D
+            and all(getattr(cls, h) is getattr(GoalReaching2DCore, h) for h in COMPILED_HOOKS)
+        )
+
+    def outcome(self, q_prev, V_prev, r, profile=None) -> dict:
+        """``TaskCore.outcome`` in one compiled pass over the instances that holds no Python
+        lock (``rmp_gym._env_layer_kernels``), the same numbers bit for bit; with
+        ``observes_in_parts`` also the observations at the new state (``"observation"``)."""
+        if profile or not self.compiled_layer():
+            return super().outcome(q_prev, V_prev, r, profile)
+        n = len(r.q)
+        t, V = np.array(r.t, dtype=float), r.lyapunov_after
+        goal = r.start.leaves["goal"]
+        flags = np.empty((5, n), dtype=bool)
+        reward, costs = np.empty(n), np.empty((4, n))
+        observe = self.observes_in_parts
+        obs = np.empty((n, 9), dtype=np.float32) if observe else _NO_OBSERVATION
+        p, w = self.params, self.reward_params
+        geometry = (*self.task.center, p.obstacle_radius, p.success_radius, p.success_speed)
+        goal_reaching_2d_layer(
+            q_prev,
+            V_prev,
+            r.q,
+            r.qd,
+            V,
+            self.task.goal[:, 0],
+            r.min_clearance,
+            np.asarray(goal.clf.active),
+            self.time_features(t) if observe else _NO_PHASE,
+            np.array((*geometry, ESCAPE, LYAPUNOV_TOL)),
+            np.array(
+                (w.progress, w.time_cost, w.success_bonus, self.cost_margin)
+                + (float(self.task.projection),)
+            ),
+            *flags,
+            reward,
+            costs,
+            obs,
+        )
+        finite, success, terminated, collision, clf_active = flags
+        info = self._state_info(r.q, r.qd, t, V)
+        info.update(
+            lyapunov_rate=np.array(r.start.vdot, dtype=float),
+            lyapunov_rate_bound=np.array(r.start.bound, dtype=float),
+            clf_active=clf_active,
+            nominal_force=np.array(goal.clf.nominal).reshape(n, 2),
+            projected_force=np.array(goal.f).reshape(n, 2),
+            lyapunov_bound_integral=np.array(r.bound_integral, dtype=float),
+            min_clearance=np.array(r.min_clearance, dtype=float),
+            collision=collision,
+            is_success=success,
+            substeps=np.asarray(r.substeps, dtype=np.int64),
+            depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool),
+        )
+        info.update(zip(COST_KEYS, costs))
+        out = dict(
+            finite=finite, q=r.q, qd=r.qd, t=t, V=V, reward=reward, terminated=terminated, info=info
+        )
+        if observe:
+            out["observation"] = obs
+        return out
 
     def scene(self, i):
         p = self.params
