@@ -229,3 +229,22 @@ def test_rollouts_with_the_kernel_are_the_numpy_rollouts_bit_for_bit(num_threads
     for i, (want, have) in enumerate(zip(reference, got)):
         for j, (x, y) in enumerate(zip(want, have)):
             same_bits(x, y, f"step {i}, item {j}")
+
+
+def test_the_single_env_takes_the_kernels_observation_bit_for_bit(monkeypatch):
+    """The single env's step returns the observation its outcome made (``observation``),
+    the numpy observation of the new state bit for bit."""
+    made = []
+    real = gr2d.goal_reaching_2d_layer
+    monkeypatch.setattr(
+        gr2d, "goal_reaching_2d_layer", lambda *a: made.append(a[-1].shape[0]) or real(*a)
+    )
+    env = gym.make("rmp_gym/GoalReaching2D-v0")
+    env.reset(seed=1)
+    core = env.unwrapped.core
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        obs = env.step(rng.uniform(-1, 1, 2).astype(np.float32))[0]
+        with fused.numpy_path():
+            same_bits(core.observe()[0], obs)
+    assert made == [1] * 20  # every step's kernel wrote one observation row

@@ -55,6 +55,7 @@ class RMPEnv(gym.Env):
         check_render_mode(render_mode, RENDER_MODES)
         check_keywords(self.core_class, kwargs, _env_name(type(self), kwargs), ["render_mode"])
         self.core = self.core_class(1, **kwargs)
+        self.core.observes_in_parts = True  # step observes right after the core's step
         self.observation_space = self.core.observation_space
         self.action_space = self.core.action_space
         setup_rendering(self, render_mode)
@@ -78,7 +79,7 @@ class RMPEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return (
-            self.core.observe()[0],
+            self.core.observation()[0],
             float(reward[0]),
             bool(terminated[0]),
             False,

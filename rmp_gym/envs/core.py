@@ -634,7 +634,7 @@ class TaskCore(ABC):
     #: after ``commit`` (the cluttered core's path fields) must leave it false.
     threaded_env_layer: bool = False
     #: Whether the caller takes the observations right after each ``step`` (``observation``),
-    #: so that a step's parts observe their instances on their threads (the vector envs).
+    #: so that a step's parts observe their instances on their threads (the envs set it).
     observes_in_parts: bool = False
     _observed = None  # the observations a step's parts made (``observation``), or None
     _fresh = None  # (index, start evaluation) of the episodes reset last, till a step
