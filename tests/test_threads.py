@@ -11,6 +11,7 @@ threads, in parts, and every part is cut into spans of one or two instances; a s
 
 from __future__ import annotations
 
+import threading
 import time
 
 import gymnasium as gym
@@ -416,3 +417,26 @@ def test_the_serial_share_measures_both_threads_parts(monkeypatch):
     assert 0 <= share["serial"] < share["one thread"]
     bound = share["one thread"] / (share["serial"] + share["parts (busiest thread)"])
     assert share["bound"] == pytest.approx(bound)
+    held, busiest = share["parts outside the kernels"], share["parts (busiest thread)"]
+    assert 0 < held < 2 * busiest
+    lock = share["one thread"] / (share["serial"] + max(busiest, held))
+    assert share["lock bound"] == pytest.approx(lock)
+
+
+@pytest.mark.skipif(not fused.ENABLED, reason="times the compiled kernels")
+def test_the_kernel_clock_times_the_kernels_on_their_threads_and_puts_them_back():
+    from benchmarks.profile_step import NOGIL_KERNELS, kernel_clock
+
+    before = [getattr(module, name) for module, names in NOGIL_KERNELS for name in names]
+    env = gym.make_vec(
+        "rmp_gym/GoalReaching2D-v0", num_envs=4, vectorization_mode="vector_entry_point"
+    )
+    env.reset(seed=0)
+    with kernel_clock() as inside:
+        start = time.thread_time()
+        env.step(np.zeros((4, 2)))
+        spent = time.thread_time() - start
+    assert list(inside) == [threading.get_ident()]
+    assert 0 < inside[threading.get_ident()] < spent
+    after = [getattr(module, name) for module, names in NOGIL_KERNELS for name in names]
+    assert all(a is b for a, b in zip(before, after))
