@@ -135,3 +135,19 @@ def test_a_fixed_rule_holds_its_choice_everywhere(tmp_path):
     assert (agent.select(obs) == 3).all()
     with pytest.raises(ValueError, match="choice must lie in"):
         team_select.fixed_rule(len(CATALOGUE), tmp_path)
+
+
+def test_the_shipped_agent_is_the_team_select_controller():
+    from agents import pretrained_path
+    from train.evaluate import resolve_controller
+
+    agent = load_team_select(pretrained_path(ENV_ID, "team_select"))
+    np.testing.assert_array_equal(agent.choices, np.asarray(CATALOGUE))
+    assert agent.record["trainer"] == "train.team_select"
+    assert agent.record["training_episodes"] == 1024
+    by_name, kwargs, layer = resolve_controller("team-select", ENV_ID, 0)
+    assert kwargs == dict(ENV_KWARGS, projection=True) and layer is None
+    env = make_vec(32)
+    obs, _ = env.reset(seed=2)
+    env.close()
+    np.testing.assert_array_equal(by_name.select(obs), agent.select(obs))

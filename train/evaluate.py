@@ -12,7 +12,8 @@ controllers), ``random`` (uniform actions over the potential nominal, projected)
 ``path-steer`` (a planner heuristic that steers along the way around the obstacles, in the
 cluttered and crowd presets; ``agents.PathSteerAgent``), ``route-select`` (a learned choice,
 held from each episode's start, of the path field path-steer follows; the cluttered preset
-only; ``agents.route_select``), the unsafe
+only; ``agents.route_select``), ``team-select`` (a learned team choice held from the start
+over path-steer; the crowd preset only; ``agents.team_select``), the unsafe
 baselines ``ppo-residual`` (the same learnable form on the damped gds base, unprojected: what
 a practitioner would train), ``ppo-lagrangian`` (that env trained with PPO-Lagrangian on the
 safe-RL cost), ``cbf-filter`` (the residual agent's acceleration through a CBF-QP over every
@@ -92,11 +93,15 @@ PLANNER = ("path-steer",)
 #: the held route selector over path-steer's route action (the cluttered preset only;
 #: ``agents.route_select``, trained by ``python -m train.route_select``)
 ROUTE_SELECT = ("route-select",)
+#: the held team selector over path-steer (the crowd preset only; ``agents.team_select``,
+#: trained by ``python -m train.team_select``)
+TEAM_SELECT = ("team-select",)
 CONTROLLERS = (
     tuple(TRAINED)
     + SCRIPTED
     + PLANNER
     + ROUTE_SELECT
+    + TEAM_SELECT
     + QP_CONTROLLERS
     + FILTERED
     + BARRIER
@@ -150,6 +155,9 @@ def resolve_controller(name: str, env_id: str, seed: int):
         return agent, dict(agent.env_kwargs), None
     if name in ROUTE_SELECT:
         agent = load_route_select(pretrained_path(env_id, "route_select"), name=name)
+        return agent, dict(agent.env_kwargs, projection=True), None
+    if name in TEAM_SELECT:
+        agent = load_team_select(pretrained_path(env_id, "team_select"), name=name)
         return agent, dict(agent.env_kwargs, projection=True), None
     if name in TRAINED:
         agent = load_any(pretrained_path(env_id, TRAINED[name]), name)
