@@ -282,20 +282,33 @@ def fit_and_save(out: Path, data, reused, start, hidden, seed, folds, command, *
     return out
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def arguments(doc: str, episodes: int) -> argparse.ArgumentParser:
+    """The command line of a held-choice selector's training (this module's and
+    ``train.team_select``'s): described by ``doc``'s first paragraph, ``episodes`` training
+    episodes by default."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--episodes", type=int, default=4096, help="training episodes")
+    ap.add_argument("--episodes", type=int, default=episodes, help="training episodes")
     ap.add_argument("--chunk", type=int, default=256, help="episodes rolled out at once")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hidden", type=int, default=16, help="the MLP's tanh units (0: linear)")
     ap.add_argument("--folds", type=int, default=5, help="cross-validation folds")
+    return ap
+
+
+def parse(ap: argparse.ArgumentParser, argv) -> argparse.Namespace:
+    """``argv`` parsed by ``ap`` (``arguments``), its counts checked (a usage error)."""
     args = ap.parse_args(argv)
     for name in ("episodes", "chunk"):
         if getattr(args, name) < 1:
             ap.error(f"--{name} must be at least 1")
     if args.folds < 2 or args.hidden < 0:
         ap.error("--folds must be at least 2 and --hidden at least 0")
+    return args
+
+
+def main(argv=None):
+    args = parse(arguments(__doc__, 4096), argv)
     train(args.out, args.episodes, args.chunk, args.seed, args.hidden, args.folds)
 
 

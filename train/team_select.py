@@ -16,7 +16,6 @@ a rerun with the same settings) and ``agent.json``.  Deterministic given ``--see
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
@@ -28,7 +27,7 @@ from agents.team_select import TeamSelectAgent, push_directions, team_actions
 from benchmarks.ceiling import certified
 from rmp_gym.evaluation import step_info
 from rmp_gym.sim import lyapunov_rose
-from train.route_select import fit_and_save, training_data
+from train.route_select import arguments, fit_and_save, parse, training_data
 
 #: the choices ``(k, s, hold)``: 0 is path-steer; 1–3 a pull of −1.5, −2 and −2.5 (path-steer's
 #: own steering weakened); 4–5 every derangement robot pushed left or right for its first 4 s
@@ -117,25 +116,14 @@ def _start(n: int) -> np.ndarray:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--episodes", type=int, default=1024, help="training episodes")
-    ap.add_argument("--chunk", type=int, default=256, help="episodes rolled out at once")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--hidden", type=int, default=16, help="the MLP's tanh units (0: linear)")
-    ap.add_argument("--folds", type=int, default=5, help="cross-validation folds")
+    ap = arguments(__doc__, 1024)
     ap.add_argument(
         "--fixed", type=int, help="write the hand rule that always holds this choice instead"
     )
-    args = ap.parse_args(argv)
+    args = parse(ap, argv)
     if args.fixed is not None:
         print(f"saved {fixed_rule(args.fixed, args.out)}/agent.json")
         return
-    for name in ("episodes", "chunk"):
-        if getattr(args, name) < 1:
-            ap.error(f"--{name} must be at least 1")
-    if args.folds < 2 or args.hidden < 0:
-        ap.error("--folds must be at least 2 and --hidden at least 0")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()

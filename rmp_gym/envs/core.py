@@ -686,14 +686,7 @@ class TaskCore(ABC):
         t, V = np.array(r.t, dtype=float), r.lyapunov_after
         info = self._state_info(r.q, r.qd, t, V)
         info.update(self._certificate(r.start))
-        info.update(
-            lyapunov_bound_integral=np.array(r.bound_integral, dtype=float),
-            min_clearance=np.array(r.min_clearance, dtype=float),
-            collision=collision,
-            is_success=success,
-            substeps=np.asarray(r.substeps, dtype=np.int64),
-            depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool),
-        )
+        info.update(self._step_record(r, collision, success))
         info.update(safety_cost(lyapunov_rose(V_prev, V), r.min_clearance, self.cost_margin))
         info.update(profile)
         terminated = success | collision | escaped
@@ -716,6 +709,20 @@ class TaskCore(ABC):
             velocity=qd.reshape(n, *self.position_shape).copy(),
             time=np.array(t, dtype=float),
             lyapunov=np.array(V, dtype=float),
+        )
+
+    @staticmethod
+    def _step_record(r, collision: np.ndarray, success: np.ndarray) -> dict:
+        """The info entries of a step ``r`` (``StepResult``) beyond the state and the
+        certificate: its bound integral, smallest clearance, substeps and depth-limit flags,
+        with the step's ``collision`` and ``success`` ``(B,)`` flags."""
+        return dict(
+            lyapunov_bound_integral=np.array(r.bound_integral, dtype=float),
+            min_clearance=np.array(r.min_clearance, dtype=float),
+            collision=collision,
+            is_success=success,
+            substeps=np.asarray(r.substeps, dtype=np.int64),
+            depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool),
         )
 
     def _certificate(self, ev) -> dict:

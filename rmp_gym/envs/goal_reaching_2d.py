@@ -110,13 +110,8 @@ class GoalReaching2DCore(TaskCore):
             clf_active=clf_active,
             nominal_force=np.array(goal.clf.nominal).reshape(n, 2),
             projected_force=np.array(goal.f).reshape(n, 2),
-            lyapunov_bound_integral=np.array(r.bound_integral, dtype=float),
-            min_clearance=np.array(r.min_clearance, dtype=float),
-            collision=collision,
-            is_success=success,
-            substeps=np.asarray(r.substeps, dtype=np.int64),
-            depth_limit_hit=np.asarray(r.depth_limit_hit, dtype=bool),
         )
+        info.update(self._step_record(r, collision, success))
         info.update(zip(COST_KEYS, costs))
         out = dict(
             finite=finite, q=r.q, qd=r.qd, t=t, V=V, reward=reward, terminated=terminated, info=info
