@@ -166,15 +166,18 @@ class RouteSelectAgent(Agent):
     def act(self, obs, action_space):
         obs = np.asarray(obs)
         fresh = np.all(np.abs(self.phase(obs) - [0.0, 1.0]) < FRESH_TOL, axis=1)
-        if len(self.choice) != len(obs):
-            if not fresh.all():
-                raise ValueError(
-                    f"{self.kind} must see each episode from its first observation (t = 0): "
-                    f"a batch of {len(obs)} came with {int((~fresh).sum())} episodes under way"
-                )
+        resize = len(self.choice) != len(obs)
+        if resize and not fresh.all():
+            raise ValueError(
+                f"{self.kind} must see each episode from its first observation (t = 0): "
+                f"a batch of {len(obs)} came with {int((~fresh).sum())} episodes under way"
+            )
+        # selected (and so checked) before any state changes
+        chosen = self.select(obs[fresh]) if fresh.any() else None
+        if resize:
             self.choice, self.steps = np.zeros(len(obs), int), np.zeros(len(obs), int)
         if fresh.any():
-            self.choice[fresh] = self.select(obs[fresh])
+            self.choice[fresh] = chosen
             self.steps[fresh] = 0
             self.begin(obs, fresh)
         action = self.actions(obs, self.choices[self.choice], self.steps)
@@ -212,7 +215,7 @@ class RouteSelectAgent(Agent):
         return {
             "kind": self.kind,
             "env": self.env_id,
-            "env_kwargs": self.default_kwargs,
+            "env_kwargs": dict(self.default_kwargs),
             "choices": self.choices.tolist(),
             "mean": self.mean.tolist(),
             "std": self.std.tolist(),

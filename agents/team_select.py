@@ -5,9 +5,10 @@ its own rule; this agent adds, over it, one of a small catalogue of team-level c
 ``(k, s, hold)`` held for the whole episode (``team_actions``):
 
 - a *pull* ``clip(k · (u − (u·v̂) v̂))`` on every robot at every step, ``u`` the unit
-  direction of its goal offset, ``v̂`` of its velocity: the part of the straight way to the
-  goal across the robot's motion, which the CLF leaves free (``k < 0`` weakens path-steer's
-  own steering, ``k > 0`` strengthens it);
+  direction of its goal offset, ``v̂`` of its velocity (zero at rest, where the pull is the
+  whole ``k · u``): the part of the straight way to the goal across the robot's motion,
+  which the CLF leaves free (``k < 0`` weakens path-steer's own steering, ``k > 0``
+  strengthens it);
 - a *push* ``s · l_i`` for the first ``hold`` steps on each robot of a derangement
   (``l_i`` the unit left normal of its goal offset at the start; a swap robot is never
   pushed, ``agents.sides.swap_robots``).
@@ -33,8 +34,9 @@ from .route_select import RouteSelectAgent, saved_kind
 from .sides import CROWD, goal_frames, robot_blocks, swap_robots
 
 KIND = "team-select"
-#: the pillars' radius and a robot's (task units): a straight way that passes the centre
-#: closer than their sum meets the pillars
+#: the pillars' reach from the centre (task units): a pillar centre's offset 1.6 plus its
+#: radius 0.8 plus a robot's radius 0.5; a straight way that passes the centre closer meets
+#: the pillars
 PILLAR_REACH = 1.6 + 0.8 + 0.5
 
 
@@ -51,7 +53,7 @@ def team_features(obs: np.ndarray) -> np.ndarray:
     g = p + offset
     d = np.linalg.norm(offset, axis=-1)
     u, _ = goal_frames(b)
-    cross = p[..., 0] * u[..., 1] - p[..., 1] * u[..., 0]  # signed offset of the way (m)
+    cross = p[..., 0] * u[..., 1] - p[..., 1] * u[..., 0]  # signed offset of the way
     along = -np.einsum("bni,bni->bn", p, u)  # where the way passes closest to the centre
     meets = (along > 0) & (along < d) & (np.abs(cross) < PILLAR_REACH)
     turn = np.arctan2(p[..., 0] * g[..., 1] - p[..., 1] * g[..., 0], np.einsum("bni,bni->bn", p, g))
@@ -122,8 +124,9 @@ class TeamSelectAgent(RouteSelectAgent):
 
     def begin(self, obs: np.ndarray, fresh: np.ndarray) -> None:
         """Keep each fresh slot's push directions (``push_directions``)."""
-        if len(self.push) != len(obs):
-            self.push = np.zeros((len(obs), robot_blocks(obs).shape[1], 2))
+        shape = (len(obs), robot_blocks(obs).shape[1], 2)
+        if self.push.shape != shape:
+            self.push = np.zeros(shape)
         self.push[fresh] = push_directions(obs[fresh])
 
     def actions(self, obs, rows, steps):

@@ -42,11 +42,15 @@ def share(evaluation: dict, probe: list[dict], agent: str) -> dict:
     probe's best choice per episode; ``evaluation``: a ``train.evaluate`` JSON, ``probe``: a
     ``benchmarks.route_probe`` JSON (its first row path-steer, its last the best per
     episode)."""
+    if (
+        len(probe) < 2
+        or any("per_episode" not in row for row in (probe[0], probe[-1]))
+        or (probe[0].get("action"), probe[-1].get("action")) != ("(0, 0, 0)", "best per episode")
+    ):
+        raise ValueError("the probe file is not a route_probe --catalogue output")
     base = per_episode_success(evaluation["results"], BASE)
     probe_base = np.asarray(probe[0]["per_episode"], dtype=bool)
     ceiling = np.asarray(probe[-1]["per_episode"], dtype=bool)
-    if probe[-1]["action"] != "best per episode" or probe[0]["action"] != "(0, 0, 0)":
-        raise ValueError("the probe file is not a route_probe --catalogue output")
     if probe_base.shape != base.shape or np.any(probe_base != base):
         raise ValueError(
             "path-steer's successes differ between the probe and the evaluation: "

@@ -258,3 +258,6 @@ def test_headroom_pairs_the_probe_with_the_evaluation():
     probe[0]["per_episode"] = ps
     with pytest.raises(ValueError, match="no controller 'ppo'"):
         share(evaluation, probe, "ppo")
+    for bad in ([], probe[:1], [probe[-1], probe[0]]):  # not a catalogue probe's rows
+        with pytest.raises(ValueError, match="not a route_probe --catalogue output"):
+            share(evaluation, bad, "route-select")

@@ -99,25 +99,52 @@ def test_team_features_do_not_change_when_the_ring_is_turned():
     np.testing.assert_allclose(team_features(turned), team_features(obs), atol=1e-4)
 
 
-def test_the_training_command_writes_an_agent_that_acts_as_its_rollouts(tmp_path, monkeypatch):
-    """A tiny run (three choices, 4 short episodes of 5 robots) writes an agent; evaluated on
-    its training episodes, it succeeds exactly where the rollouts of its chosen choices did,
-    and no rollout raised V or collided."""
-    short = dict(ENV_KWARGS, **SMALL, max_episode_steps=300)
+def test_the_training_command_writes_agents_that_act_as_its_rollouts(tmp_path, monkeypatch):
+    """A tiny run (three choices, 6 episodes of 5 robots, 30 s) writes an agent; the hand
+    rule of each choice, evaluated by ``train.evaluate`` on the training episodes, succeeds
+    exactly where that choice's training rollouts did, and no rollout raised V or
+    collided."""
+    short = dict(ENV_KWARGS, **SMALL, max_episode_steps=600)
     monkeypatch.setattr(team_select, "ENV_KWARGS", short)
     monkeypatch.setattr(team_select, "CATALOGUE", CATALOGUE[:1] + CATALOGUE[3:5])
     monkeypatch.setattr("train.route_select.FIT_STEPS", 50)
-    args = ["--out", str(tmp_path), "--episodes", "4", "--chunk", "4", "--folds", "2"]
+    args = ["--out", str(tmp_path), "--episodes", "6", "--chunk", "6", "--folds", "2"]
     team_select.main([*args, "--hidden", "4"])
     agent = load_team_select(tmp_path)
     assert agent.choices.shape == (3, 3)
     assert agent.record["rollouts_rises"] == 0 and agent.record["rollouts_collisions"] == 0
     data = np.load(tmp_path / "data_0.npz")
-    chosen = agent.select(data["obs0"])
-    expected = data["success"][np.arange(4), chosen].astype(bool)
-    seed = int(data["settings"][1])
-    row = evaluate_controller(str(tmp_path), ENV_ID, 4, seed, dict(SMALL, max_episode_steps=300))
-    np.testing.assert_array_equal(np.asarray(row["per_episode"]["success"], bool), expected)
+    success, seed = data["success"].astype(bool), int(data["settings"][1])
+    assert success.any() and not success.all()  # the check below can tell outcomes apart
+    extra = dict(SMALL, max_episode_steps=600)
+    for j in range(3):  # the pull, the push (on derangements) and path-steer, each held
+        rule = team_select.fixed_rule(j, tmp_path / f"fixed{j}")
+        row = evaluate_controller(str(rule), ENV_ID, 6, seed, extra)
+        got = row["per_episode"]
+        np.testing.assert_array_equal(np.asarray(got["success"], bool), success[:, j])
+        when = np.where(success[:, j], data["time"][:, j], np.nan)  # s, NaN where not solved
+        np.testing.assert_allclose(np.asarray(got["time_to_goal"], float), when, rtol=1e-12)
+    with pytest.raises(SystemExit):
+        team_select.main(["--out", str(tmp_path / "bad"), "--fixed", "3"])
+
+
+def test_a_rejected_batch_leaves_the_agent_as_it_was():
+    env = make_vec(4, **SMALL)
+    obs, _ = env.reset(seed=1)
+    env.close()
+    agent = spread_agent(obs, seed=4)
+    agent.act(obs, None)
+    choice, steps = agent.choice.copy(), agent.steps.copy()
+    bad = np.zeros((3, obs.shape[1] + 5), np.float32)  # another width, at t = 0
+    bad[:, -1] = 1.0
+    with pytest.raises(ValueError, match="crowd observations"):
+        agent.act(bad, None)
+    np.testing.assert_array_equal(agent.choice, choice)
+    np.testing.assert_array_equal(agent.steps, steps)
+    with pytest.raises(ValueError, match="acts in rmp_gym/MultiRobotCrowd-v0 only"):
+        from train.evaluate import resolve_controller
+
+        resolve_controller("team-select", "rmp_gym/ClutteredGoalReaching2D-v0", 0)
 
 
 def test_a_saved_agent_of_another_kind_is_refused(tmp_path):

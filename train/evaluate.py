@@ -61,8 +61,8 @@ from agents import (
     pretrained_path,
     scripted,
 )
-from agents.route_select import is_route_select, load_route_select
-from agents.team_select import is_team_select, load_team_select
+from agents.route_select import RouteSelectAgent, is_route_select, load_route_select
+from agents.team_select import TeamSelectAgent, is_team_select, load_team_select
 from rmp_gym.cbf import attach_cbf_filter
 from rmp_gym.evaluation import rollout, summarize
 from rmp_gym.qp import QP_SOLVERS
@@ -153,12 +153,15 @@ def resolve_controller(name: str, env_id: str, seed: int):
     if name in DECENTRALIZED:
         agent = load_decentralized(pretrained_path(env_id, name), name=name)
         return agent, dict(agent.env_kwargs), None
-    if name in ROUTE_SELECT:
-        agent = load_route_select(pretrained_path(env_id, "route_select"), name=name)
-        return agent, dict(agent.env_kwargs, projection=True), None
-    if name in TEAM_SELECT:
-        agent = load_team_select(pretrained_path(env_id, "team_select"), name=name)
-        return agent, dict(agent.env_kwargs, projection=True), None
+    for names, cls, load in (
+        (ROUTE_SELECT, RouteSelectAgent, load_route_select),
+        (TEAM_SELECT, TeamSelectAgent, load_team_select),
+    ):
+        if name in names:
+            if env_id != cls.env_id:
+                raise ValueError(f"{name} acts in {cls.env_id} only, not {env_id}")
+            agent = load(pretrained_path(env_id, name.replace("-", "_")), name=name)
+            return agent, dict(agent.env_kwargs, projection=True), None
     if name in TRAINED:
         agent = load_any(pretrained_path(env_id, TRAINED[name]), name)
     else:

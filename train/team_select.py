@@ -121,6 +121,8 @@ def main(argv=None):
         "--fixed", type=int, help="write the hand rule that always holds this choice instead"
     )
     args = parse(ap, argv)
+    if args.fixed is not None and not 0 <= args.fixed < len(CATALOGUE):
+        ap.error(f"--fixed must lie in [0, {len(CATALOGUE)}), got {args.fixed}")
     if args.fixed is not None:
         print(f"saved {fixed_rule(args.fixed, args.out)}/agent.json")
         return
