@@ -125,6 +125,11 @@ class RouteSelectAgent(Agent):
             raise ValueError(f"choice 0 must be path-steer (0, 0, 0), got {self.choices[:1]}")
         self.mean, self.std = np.asarray(mean, float), np.asarray(std, float)
         self.layers = [(np.asarray(w, float), np.asarray(b, float)) for w, b in layers]
+        if not self.mean.shape == self.std.shape == (self.layers[0][0].shape[1],):
+            raise ValueError(
+                f"the MLP reads {self.layers[0][0].shape[1]} features, the normalisation has "
+                f"{self.mean.shape} and {self.std.shape}"
+            )
         if self.layers[-1][0].shape[0] != len(self.choices):
             raise ValueError(
                 f"the MLP scores {self.layers[-1][0].shape[0]} choices, the catalogue has "
@@ -200,6 +205,9 @@ class RouteSelectAgent(Agent):
         """The agent stored as ``data`` (``to_json``); ``ValueError`` for another kind."""
         if data.get("kind") != cls.kind:
             raise ValueError(f"not a {cls.kind} agent (kind {data.get('kind')!r})")
+        missing = {"choices", "mean", "std", "layers", "margin"} - set(data)
+        if missing:
+            raise ValueError(f"a {cls.kind} agent without {sorted(missing)}")
         return cls(
             data["choices"],
             data["mean"],

@@ -235,6 +235,10 @@ def test_the_training_command_runs_end_to_end(tmp_path, monkeypatch):
         record.pop("wall_clock_s")
     assert (first["record"].pop("reused_chunks"), second["record"].pop("reused_chunks")) == (0, 2)
     assert first == second
+    # other env keywords: the cached rollouts are not theirs, so they are made again
+    monkeypatch.setattr(route_select, "ENV_KWARGS", dict(short, max_episode_steps=200))
+    with pytest.raises(AssertionError, match="were not reused"):
+        route_select.main([*args, "--hidden", "4"])
 
 
 def test_headroom_pairs_the_probe_with_the_evaluation():

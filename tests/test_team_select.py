@@ -147,10 +147,16 @@ def test_a_rejected_batch_leaves_the_agent_as_it_was():
         resolve_controller("team-select", "rmp_gym/ClutteredGoalReaching2D-v0", 0)
 
 
-def test_a_saved_agent_of_another_kind_is_refused(tmp_path):
+def test_a_saved_agent_of_another_kind_or_shape_is_refused(tmp_path):
     (tmp_path / "agent.json").write_text('{"kind": "route-select"}')
     with pytest.raises(ValueError, match="not a team-select agent"):
         load_team_select(tmp_path)
+    (tmp_path / "agent.json").write_text('{"kind": "team-select", "choices": [[0, 0, 0]]}')
+    with pytest.raises(ValueError, match="without"):
+        load_team_select(tmp_path)
+    layers = [(np.zeros((len(CATALOGUE), 13)), np.zeros(len(CATALOGUE)))]
+    with pytest.raises(ValueError, match="reads 13 features"):
+        TeamSelectAgent(CATALOGUE, np.zeros(12), np.ones(12), layers, 0.0)
 
 
 def test_a_fixed_rule_holds_its_choice_everywhere(tmp_path):

@@ -110,13 +110,15 @@ def _rollout(env, choices: np.ndarray, v0: np.ndarray) -> dict:
 
 
 def training_data(
-    out: Path, episodes: int, chunk: int, seed: int, catalogue=None, run=None
+    out: Path, episodes: int, chunk: int, seed: int, catalogue=None, run=None, env_kwargs=None
 ) -> tuple[dict, int]:
     """The rollouts of ``catalogue`` on ``episodes`` training episodes in chunks of ``chunk``
-    (``run(catalogue, n, seed)``; defaults ``CATALOGUE`` and ``rollouts``), each chunk cached
-    in ``out/data_<i>.npz`` and reused if its settings match; concatenated, and how many
+    (``run(catalogue, n, seed)`` in the env of ``env_kwargs``; defaults ``CATALOGUE``,
+    ``rollouts`` and ``ENV_KWARGS``), each chunk cached in ``out/data_<i>.npz`` and reused
+    if its settings (count, seed, catalogue, env keywords) match; concatenated, and how many
     chunks were reused."""
     catalogue, run = CATALOGUE if catalogue is None else catalogue, run or rollouts
+    env = json.dumps(ENV_KWARGS if env_kwargs is None else env_kwargs, sort_keys=True)
     parts, reused = [], 0
     for i in range(-(-episodes // chunk)):
         n = min(chunk, episodes - i * chunk)
@@ -125,13 +127,14 @@ def training_data(
         settings = np.array([n, ep_seed, *np.ravel(catalogue)], dtype=float)
         if path.exists():
             cached = dict(np.load(path))
-            if np.array_equal(cached.pop("settings"), settings):
+            same = np.array_equal(cached.pop("settings"), settings)
+            if same and str(cached.pop("env", "")) == env:
                 parts.append(cached)
                 reused += 1
                 continue
         t0 = time.time()
         part = run(catalogue, n, ep_seed)
-        np.savez(path, settings=settings, **part)
+        np.savez(path, settings=settings, env=np.array(env), **part)
         parts.append(part)
         rate = part["success"].mean(axis=0).round(3).tolist()
         print(f"chunk {i}: {n} episodes, seed {ep_seed}, {time.time() - t0:.0f} s, {rate}")

@@ -129,7 +129,9 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
-    data, reused = training_data(out, args.episodes, args.chunk, args.seed, CATALOGUE, rollouts)
+    data, reused = training_data(
+        out, args.episodes, args.chunk, args.seed, CATALOGUE, rollouts, ENV_KWARGS
+    )
     command = (
         f"python -m train.team_select --out {out} --episodes {args.episodes} --chunk "
         f"{args.chunk} --seed {args.seed} --hidden {args.hidden} --folds {args.folds}"
