@@ -47,7 +47,8 @@ def team_features(obs: np.ndarray) -> np.ndarray:
     robots' straight ways from the pillars' centre, how many of those ways meet the pillars,
     the mean sine and absolute sine of the angle from start to goal about the centre, the
     share of robots going round counter-clockwise less clockwise, the mean signed offset of
-    the ways, the mean speed and the number of robots in two-robot exchanges."""
+    the ways, the mean speed (0 at the env's own starts) and the number of robots in
+    two-robot exchanges."""
     b = robot_blocks(obs)
     p, offset, v = b[..., 0:2], b[..., 2:4], b[..., 4:6]
     g = p + offset
