@@ -9,9 +9,11 @@ each episode, certified successes only), whose last row, the best choice per epi
 certified lower bound of what any policy can solve there; ``--eval`` is a ``train.evaluate
 --json`` run on the same episodes (the same ``--episodes`` and ``--seed``) with the agent and
 ``path-steer`` among its controllers.  Pairing is checked: path-steer's per-episode successes
-must be the same in both files.  It prints the agent's net episodes won over path-steer, the
-headroom (episodes the catalogue's best choice solves and path-steer does not) and the share
-taken, with a bootstrap interval over episodes (``rmp_gym.stats.headroom_share``).
+must be the same in both files, and so must the episodes' start digests where the probe file
+has them (``route_probe`` writes them; files written before it did lack them).  It prints
+the agent's net episodes won over path-steer, the headroom (episodes the catalogue's best
+choice solves and path-steer does not) and the share taken, with a bootstrap interval over
+episodes (``rmp_gym.stats.headroom_share``).
 """
 
 from __future__ import annotations
@@ -27,14 +29,19 @@ from rmp_gym.stats import headroom_share
 BASE = "path-steer"
 
 
-def per_episode_success(rows: list[dict], name: str) -> np.ndarray:
-    """The per-episode successes ``(n,)`` bool of the ``train.evaluate`` row of ``name``."""
+def per_episode_row(rows: list[dict], name: str) -> dict:
+    """The per-episode record of the ``train.evaluate`` row of ``name``."""
     for row in rows:
         if row["controller"] == name:
-            return np.asarray(row["per_episode"]["success"], dtype=bool)
+            return row["per_episode"]
     raise ValueError(
         f"no controller {name!r} in the evaluation (it has {[r['controller'] for r in rows]})"
     )
+
+
+def per_episode_success(rows: list[dict], name: str) -> np.ndarray:
+    """The per-episode successes ``(n,)`` bool of the ``train.evaluate`` row of ``name``."""
+    return np.asarray(per_episode_row(rows, name)["success"], dtype=bool)
 
 
 def share(evaluation: dict, probe: list[dict], agent: str) -> dict:
@@ -56,6 +63,9 @@ def share(evaluation: dict, probe: list[dict], agent: str) -> dict:
             "path-steer's successes differ between the probe and the evaluation: "
             "not the same episodes"
         )
+    starts = per_episode_row(evaluation["results"], BASE).get("start")
+    if "start" in probe[0] and probe[0]["start"] != starts:
+        raise ValueError("the probe's episodes start elsewhere than the evaluation's")
     return headroom_share(per_episode_success(evaluation["results"], agent), base, ceiling)
 
 

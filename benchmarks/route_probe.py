@@ -43,6 +43,17 @@ def probe_actions(clearances=ROUTE_CLEARANCES) -> list[tuple[float, float]]:
     return sorted(actions, key=lambda a: (a != (0.0, 0.0), a[1] != 0.0))
 
 
+def probe_env(episodes: int):
+    """The vector env of the probes: path-steer's, with the route action."""
+    return gym.make_vec(
+        ENV_ID,
+        num_envs=episodes,
+        vectorization_mode="vector_entry_point",
+        **PATH_STEER[ENV_ID],
+        action_frame="route",
+    )
+
+
 def run_probe(action, episodes: int, seed: int) -> np.ndarray:
     """Per-episode certified success ``(episodes,)`` (no V rise, no collision; said if there
     is any) of route action ``action`` held in every step, or
@@ -50,13 +61,7 @@ def run_probe(action, episodes: int, seed: int) -> np.ndarray:
     turn for the first ``hold`` control periods; ``agents.route_select.held_actions``)."""
     from agents.route_select import held_actions
 
-    env = gym.make_vec(
-        ENV_ID,
-        num_envs=episodes,
-        vectorization_mode="vector_entry_point",
-        **PATH_STEER[ENV_ID],
-        action_frame="route",
-    )
+    env = probe_env(episodes)
     choice = np.tile(np.asarray(action, dtype=float), (episodes, 1))
     if choice.shape[1] == 2:
         choice = np.concatenate([choice, np.full((episodes, 1), np.inf)], axis=1)
@@ -110,6 +115,11 @@ def main(argv=None):
     for action in probes:
         outcomes[action] = run_probe(action, args.episodes, args.seed)
         print(f"{action}: success {outcomes[action].mean():.3f}", flush=True)
+    from train.evaluate import start_digests
+
+    env = probe_env(args.episodes)
+    starts = start_digests(env, args.seed)  # the episodes, as train.evaluate names them
+    env.close()
     base = outcomes[probes[0]]  # path-steer, first in both lists
     best = np.any(list(outcomes.values()), axis=0)
     rows = []
@@ -128,6 +138,7 @@ def main(argv=None):
                 "b_only": test["b_only"],
                 "p_value": test["p_value"],
                 "per_episode": success.astype(int).tolist(),
+                "start": starts,
             }
         )
     print(f"\n{args.episodes} episodes, seed {args.seed}; path-steer is (0, 0)\n")

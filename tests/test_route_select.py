@@ -262,6 +262,12 @@ def test_headroom_pairs_the_probe_with_the_evaluation():
     probe[0]["per_episode"] = ps
     with pytest.raises(ValueError, match="no controller 'ppo'"):
         share(evaluation, probe, "ppo")
+    evaluation["results"][1]["per_episode"]["start"] = ["a", "b", "c", "d"]
+    probe[0]["start"] = ["a", "b", "c", "d"]
+    assert share(evaluation, probe, "route-select")["net"] == 1
+    probe[0]["start"] = ["a", "b", "c", "e"]
+    with pytest.raises(ValueError, match="start elsewhere"):
+        share(evaluation, probe, "route-select")
     for bad in ([], probe[:1], [probe[-1], probe[0]]):  # not a catalogue probe's rows
         with pytest.raises(ValueError, match="not a route_probe --catalogue output"):
             share(evaluation, bad, "route-select")
