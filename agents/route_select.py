@@ -218,6 +218,22 @@ class RouteSelectAgent(Agent):
             record=data.get("record"),
         )
 
+    @classmethod
+    def load(cls, path, name: str | None = None):
+        """The agent of this class saved in folder ``path`` (``save``); ``ValueError``
+        naming the file for another kind or a malformed record."""
+        data = json.loads((Path(path) / "agent.json").read_text())
+        try:
+            return cls.from_json(data, name)
+        except ValueError as err:
+            raise ValueError(f"{path}/agent.json: {err}") from None
+
+    @classmethod
+    def is_saved(cls, path) -> bool:
+        """Whether the agent folder ``path`` holds an agent of this class."""
+        record = Path(path) / "agent.json"
+        return record.exists() and json.loads(record.read_text()).get("kind") == cls.kind
+
     def to_json(self) -> dict:
         """The agent as ``agent.json`` stores it."""
         return {
@@ -240,21 +256,11 @@ class RouteSelectAgent(Agent):
         return folder
 
 
-def saved_kind(path) -> str | None:
-    """The ``kind`` of the agent saved in folder ``path`` (``None``: no ``agent.json``)."""
-    record = Path(path) / "agent.json"
-    return json.loads(record.read_text()).get("kind") if record.exists() else None
-
-
 def is_route_select(path) -> bool:
     """Whether the agent folder ``path`` holds a route-select agent."""
-    return saved_kind(path) == KIND
+    return RouteSelectAgent.is_saved(path)
 
 
 def load_route_select(path, name: str | None = None) -> RouteSelectAgent:
     """The route-select agent saved in folder ``path`` (``RouteSelectAgent.save``)."""
-    data = json.loads((Path(path) / "agent.json").read_text())
-    try:
-        return RouteSelectAgent.from_json(data, name)
-    except ValueError as err:
-        raise ValueError(f"{path}/agent.json: {err}") from None
+    return RouteSelectAgent.load(path, name)

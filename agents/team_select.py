@@ -24,13 +24,10 @@ certificate whatever the choice.
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 
 from .base import PATH_STEER
-from .route_select import RouteSelectAgent, saved_kind
+from .route_select import RouteSelectAgent
 from .sides import CROWD, goal_frames, robot_blocks, swap_robots
 
 KIND = "team-select"
@@ -137,13 +134,9 @@ class TeamSelectAgent(RouteSelectAgent):
 
 def is_team_select(path) -> bool:
     """Whether the agent folder ``path`` holds a team-select agent."""
-    return saved_kind(path) == KIND
+    return TeamSelectAgent.is_saved(path)
 
 
 def load_team_select(path, name: str | None = None) -> TeamSelectAgent:
     """The team-select agent saved in folder ``path`` (``TeamSelectAgent.save``)."""
-    data = json.loads((Path(path) / "agent.json").read_text())
-    try:
-        return TeamSelectAgent.from_json(data, name)
-    except ValueError as err:
-        raise ValueError(f"{path}/agent.json: {err}") from None
+    return TeamSelectAgent.load(path, name)

@@ -25,8 +25,7 @@ import numpy as np
 import rmp_gym  # noqa: F401  (registers the environments)
 from agents.team_select import TeamSelectAgent, push_directions, team_actions
 from benchmarks.ceiling import certified
-from rmp_gym.evaluation import step_info
-from rmp_gym.sim import lyapunov_rose
+from rmp_gym.evaluation import rollout
 from train.route_select import arguments, fit_and_save, parse, training_data
 
 #: the choices ``(k, s, hold)``: 0 is path-steer; 1–3 a pull of −1.5, −2 and −2.5 (path-steer's
@@ -48,47 +47,34 @@ ENV_KWARGS = dict(TeamSelectAgent.default_kwargs)
 
 def rollouts(choices, episodes: int, seed: int) -> dict:
     """Every choice of ``choices`` ``(C, 3)`` on the ``episodes`` episodes of ``seed``,
-    projection on: ``obs0`` ``(N, obs_dim)`` and per episode and choice ``(N, C)``:
-    ``success`` (certified), ``time`` (s; ``inf`` where not), ``rises`` and ``collision``."""
-    choices = np.asarray(choices, dtype=float)
+    projection on, each run by ``rmp_gym.evaluation.rollout`` (the loop of ``train.evaluate``):
+    ``obs0`` ``(N, obs_dim)`` and per episode and choice ``(N, C)``: ``success`` (certified),
+    ``time`` (s; ``inf`` where not), ``rises`` and ``collision``."""
     env = gym.make_vec(
         ENV_ID, num_envs=episodes, vectorization_mode="vector_entry_point", **ENV_KWARGS
     )
-    keys = ("success", "time", "rises", "collision")
-    out = {k: np.zeros((episodes, len(choices))) for k in keys}
-    for c, choice in enumerate(choices):
-        obs, info = env.reset(seed=seed)
-        out["obs0"] = obs.copy()
-        for key, value in _rollout(env, obs, info, np.tile(choice, (episodes, 1))).items():
-            out[key][:, c] = value
+    out = {"obs0": env.reset(seed=seed)[0].copy()}
+    columns = [rollout(env, held_policy(row, episodes), seed) for row in np.asarray(choices)]
     env.close()
-    out["success"] = certified(out["success"] > 0, out["rises"], out["collision"] > 0)
-    out["time"] = np.where(out["success"], out["time"], np.inf)
+    stack = lambda key: np.stack([m[key] for m in columns], axis=1)  # noqa: E731
+    out["rises"], out["collision"] = stack("lyapunov_violations"), stack("collision")
+    out["success"] = certified(stack("success") > 0, out["rises"], out["collision"] > 0)
+    out["time"] = np.where(out["success"], stack("time_to_goal"), np.inf)
     return out
 
 
-def _rollout(env, obs, info, rows: np.ndarray) -> dict:
-    """One episode per slot of the reset vector env ``env`` (first observation ``obs``, reset
-    ``info``) under the held choices ``rows`` ``(B, 3)``, to each slot's end."""
-    B = len(rows)
-    push = push_directions(obs)
-    prev_v = np.asarray(info["lyapunov"], dtype=float).copy()
-    live = np.ones(B, dtype=bool)
-    res = {k: np.zeros(B) for k in ("success", "time", "rises", "collision")}
-    step = 0
-    while live.any():
-        obs, _, term, trunc, info = env.step(team_actions(obs, rows, step, push))
-        done = np.asarray(term) | np.asarray(trunc)
-        s = step_info(info, done)
-        v = np.asarray(s["lyapunov"], dtype=float)
-        res["rises"][live] += lyapunov_rose(prev_v, v)[live]
-        res["collision"][live] = np.maximum(res["collision"][live], s["collision"][live])
-        hit = live & np.asarray(s["is_success"], dtype=bool)
-        res["success"][hit], res["time"][hit] = 1.0, np.asarray(s["time"])[hit]
-        prev_v = np.where(done, np.asarray(info["lyapunov"], dtype=float), v)
-        live &= ~done
-        step += 1
-    return res
+def held_policy(row, episodes: int):
+    """The policy ``obs → action`` that holds choice ``row`` ``(k, s, hold)`` in every slot
+    from the first observation it sees (its push directions are read there)."""
+    rows, steps, push = np.tile(row, (episodes, 1)), iter(range(10**9)), []
+
+    def policy(obs):
+        step = next(steps)
+        if step == 0:
+            push.append(push_directions(obs))
+        return team_actions(obs, rows, step, push[0])
+
+    return policy
 
 
 def fixed_rule(choice: int, out) -> Path:
