@@ -35,6 +35,7 @@ import argparse
 import json
 import re
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -491,10 +492,7 @@ def table(result: dict) -> str:
 
 def tally(values) -> str:
     """``"a: 3, b: 1"``: how often each value occurs, most frequent first."""
-    counts: dict = {}
-    for v in values:
-        counts[v] = counts.get(v, 0) + 1
-    return ", ".join(f"{k}: {n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))
+    return ", ".join(f"{k}: {n}" for k, n in Counter(values).most_common())
 
 
 def held_parts(label: str) -> tuple[str, str, str]:

@@ -287,7 +287,6 @@ def test_a_threaded_steps_start_is_the_whole_batchs_evaluation(env_id, kwargs, m
     whole, joined = results[1].start, results[3].start
     assert type(joined) is not TreeEval and isinstance(joined, TreeEval)  # joined from parts
     expected = dict(_fields(whole))
-    assert dict(_fields(whole)).keys() == expected.keys()
     for path, value in _fields(joined):
         _same(expected.pop(path), value, path)
     assert not expected  # no field missing
@@ -389,6 +388,10 @@ def test_a_reset_reuses_its_checked_evaluation_bit_for_bit(env_id, kwargs):
     for options in (None, {"reset_mask": np.array([True, False, True, True, False])}):
         _, info = env.reset(seed=7, options=options)
         index = np.flatnonzero(info["_lyapunov"])
+        if kwargs.get("dynamics") == "robotarium":
+            assert core._fresh is None  # nothing kept: the look-ahead points are evaluated anew
+        else:  # the reset kept its checked evaluation of exactly these episodes
+            assert core._fresh is not None and np.array_equal(core._fresh[0], index)
         reused = core.reset_info(index)
         core._fresh = None  # computed anew
         _same(reused, core.reset_info(index))

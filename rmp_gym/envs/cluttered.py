@@ -326,9 +326,9 @@ class ClutteredCore(TaskCore):
         q, qd, goal = self.apply_options(options, n, q, qd, goal)
         self.task.check_start(q, qd, layout)
         self.task.check_goal(goal, layout)
-        self.check_state(index, q, qd, goal, options, obstacles=layout)
+        checked = self.check_state(index, q, qd, goal, options, obstacles=layout)
         self.task.set_layout(layout, index)
-        self.commit(index, q, qd, goal)
+        self.commit(index, q, qd, goal, checked=checked)
         for field in {id(f): f for f in (self.path_distance, *self.routes) if f}.values():
             field.set(index, layout, self.task.goal[index][:, 0])
 
