@@ -11,8 +11,9 @@ chance, keeping path-steer (choice 0) unless another is predicted better by more
 from its observations alone: no search and no simulation at run time.
 
 A saved agent is a folder with one ``agent.json`` (``kind: "route-select"``): the env
-keyword arguments, the catalogue, the feature normalisation, the MLP's weights (plain
-numbers, loaded without pickle) and the training record (``python -m train.route_select``).
+keyword arguments, the width of the observations it was fitted on, the catalogue, the
+feature normalisation, the MLP's weights (plain numbers, loaded without pickle) and the
+training record (``python -m train.route_select``).
 """
 
 from __future__ import annotations
@@ -112,14 +113,18 @@ class RouteSelectAgent(Agent):
     choices: ``(C, 3)`` rows ``(a0, a1, hold)`` (the route action; the field is held for the
     whole episode, the turn for ``hold`` control periods; row 0 is path-steer, ``(0, 0, 0)``);
     mean, std: ``(F,)`` feature normalisation; layers: the MLP (``mlp_forward``); margin: how much
-    higher another choice's predicted success probability must be than path-steer's.
+    higher another choice's predicted success probability must be than path-steer's;
+    obs_dim: the width of the observations it was fitted on (another width, e.g. another
+    team size or number of observed obstacles, is refused: it was never trained there).
     """
 
     #: the saved agent's ``kind``, the env it acts in and that env's keywords
     kind, env_id, default_kwargs = KIND, ENV_ID, ENV_KWARGS
     features = staticmethod(features)
 
-    def __init__(self, choices, mean, std, layers, margin: float, name=None, record=None):
+    def __init__(
+        self, choices, mean, std, layers, margin: float, obs_dim: int, name=None, record=None
+    ):
         self.choices = np.asarray(choices, dtype=float).reshape(-1, 3)
         if self.choices.shape[0] < 1 or np.any(self.choices[0] != 0.0):
             raise ValueError(f"choice 0 must be path-steer (0, 0, 0), got {self.choices[:1]}")
@@ -136,6 +141,7 @@ class RouteSelectAgent(Agent):
                 f"{len(self.choices)}"
             )
         self.margin, self.name, self.record = float(margin), name or self.kind, record or {}
+        self.obs_dim = int(obs_dim)
         self.env_kwargs = dict(self.default_kwargs)
         self.choice = np.zeros(0, dtype=int)  # per slot: the held choice
         self.steps = np.zeros(0, dtype=int)  # per slot: control periods since its choice
@@ -170,6 +176,10 @@ class RouteSelectAgent(Agent):
 
     def act(self, obs, action_space):
         obs = np.asarray(obs)
+        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            raise ValueError(
+                f"{self.kind} was fitted on observations (B, {self.obs_dim}), got {obs.shape}"
+            )
         fresh = np.all(np.abs(self.phase(obs) - [0.0, 1.0]) < FRESH_TOL, axis=1)
         resize = len(self.choice) != len(obs)
         if resize and not fresh.all():
@@ -190,7 +200,8 @@ class RouteSelectAgent(Agent):
         return action
 
     def check_env(self, env) -> None:
-        """Refuse (``ValueError``) an env other than ``env_id`` with ``default_kwargs``."""
+        """Refuse (``ValueError``) an env other than ``env_id`` with ``default_kwargs``, or
+        one whose observations are not ``obs_dim`` wide."""
         spec, want = env.spec, self.default_kwargs
         if spec is None or spec.id != self.env_id:
             raise ValueError(
@@ -199,13 +210,19 @@ class RouteSelectAgent(Agent):
         kwargs = {k: spec.kwargs.get(k) for k in want}
         if kwargs != want:
             raise ValueError(f"{self.kind} needs the env keywords {want}, got {kwargs}")
+        width = env.single_observation_space.shape
+        if width != (self.obs_dim,):
+            raise ValueError(
+                f"{self.kind} was fitted on observations of {self.obs_dim} entries, the env's "
+                f"have {width} (another team size or number of observed obstacles?)"
+            )
 
     @classmethod
     def from_json(cls, data: dict, name: str | None = None):
         """The agent stored as ``data`` (``to_json``); ``ValueError`` for another kind."""
         if data.get("kind") != cls.kind:
             raise ValueError(f"not a {cls.kind} agent (kind {data.get('kind')!r})")
-        missing = {"choices", "mean", "std", "layers", "margin"} - set(data)
+        missing = {"choices", "mean", "std", "layers", "margin", "obs_dim"} - set(data)
         if missing:
             raise ValueError(f"a {cls.kind} agent without {sorted(missing)}")
         return cls(
@@ -214,6 +231,7 @@ class RouteSelectAgent(Agent):
             data["std"],
             data["layers"],
             data["margin"],
+            data["obs_dim"],
             name=name,
             record=data.get("record"),
         )
@@ -245,6 +263,7 @@ class RouteSelectAgent(Agent):
             "std": self.std.tolist(),
             "layers": [[w.tolist(), b.tolist()] for w, b in self.layers],
             "margin": self.margin,
+            "obs_dim": self.obs_dim,
             "record": self.record,
         }
 

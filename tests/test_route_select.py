@@ -27,7 +27,7 @@ from rmp_gym.sim import lyapunov_rose
 from train import route_select
 from train.route_select import CATALOGUE
 
-SMALL = {"num_obstacles": 3}  # the preset with fewer discs: cheaper resets, same spaces
+SMALL = {"num_obstacles": 4}  # the preset with fewer discs: cheaper resets, same spaces
 
 
 def make_vec(n, **kwargs):
@@ -46,13 +46,15 @@ def spread_agent(seed=0, margin=0.0) -> RouteSelectAgent:
     """An agent with random weights, normalised on some starts, so that different starts pick
     different choices (the shipped one switches from path-steer rarely)."""
     env = make_vec(32)
-    f = features(env.reset(seed=1000 + seed)[0])
+    obs = env.reset(seed=1000 + seed)[0]
     env.close()
+    f = features(obs)
     rng = np.random.default_rng(seed)
     c = len(CATALOGUE)
     layers = [(rng.normal(size=(8, f.shape[1])), rng.normal(size=8))]
     layers.append((3 * rng.normal(size=(c, 8)), rng.normal(size=c)))
-    return RouteSelectAgent(CATALOGUE, f.mean(axis=0), f.std(axis=0) + 1e-6, layers, margin)
+    mean, std = f.mean(axis=0), f.std(axis=0) + 1e-6
+    return RouteSelectAgent(CATALOGUE, mean, std, layers, margin, obs.shape[1])
 
 
 def shipped():
@@ -139,7 +141,22 @@ def test_the_agent_refuses_an_episode_already_under_way_and_other_envs():
     with pytest.raises(ValueError, match="route-select needs the env keywords"):
         agent.check_env(gym.make_vec(ENV_ID, num_envs=1, vectorization_mode="vector_entry_point"))
     with pytest.raises(ValueError, match="choice 0 must be path-steer"):
-        RouteSelectAgent(CATALOGUE[1:], agent.mean, agent.std, agent.layers, 0.0)
+        RouteSelectAgent(CATALOGUE[1:], agent.mean, agent.std, agent.layers, 0.0, agent.obs_dim)
+    env.close()
+
+
+def test_the_agent_refuses_observations_of_another_width():
+    """Fitted on the 4 nearest obstacles, it refuses an env that observes 2 (a clear error
+    from ``check_env`` and from ``act``, before any state changes)."""
+    agent = spread_agent()
+    env = make_vec(2, num_nearest=2)
+    obs, _ = env.reset(seed=1)
+    assert agent.obs_dim == obs.shape[1] + 6
+    with pytest.raises(ValueError, match=f"fitted on observations of {agent.obs_dim} entries"):
+        agent.check_env(env)
+    with pytest.raises(ValueError, match=rf"fitted on observations \(B, {agent.obs_dim}\)"):
+        agent.act(obs, env.single_action_space)
+    assert len(agent.choice) == 0
     env.close()
 
 

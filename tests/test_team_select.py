@@ -40,7 +40,8 @@ def spread_agent(obs, seed=0) -> TeamSelectAgent:
     c = len(CATALOGUE)
     layers = [(rng.normal(size=(8, f.shape[1])), rng.normal(size=8))]
     layers.append((3 * rng.normal(size=(c, 8)), rng.normal(size=c)))
-    return TeamSelectAgent(CATALOGUE, f.mean(axis=0), f.std(axis=0) + 1e-6, layers, 0.0)
+    mean, std = f.mean(axis=0), f.std(axis=0) + 1e-6
+    return TeamSelectAgent(CATALOGUE, mean, std, layers, 0.0, obs.shape[1])
 
 
 def test_the_agent_holds_its_choice_and_its_start_pushes():
@@ -137,7 +138,7 @@ def test_a_rejected_batch_leaves_the_agent_as_it_was():
     choice, steps = agent.choice.copy(), agent.steps.copy()
     bad = np.zeros((3, obs.shape[1] + 5), np.float32)  # another width, at t = 0
     bad[:, -1] = 1.0
-    with pytest.raises(ValueError, match="crowd observations"):
+    with pytest.raises(ValueError, match=rf"fitted on observations \(B, {obs.shape[1]}\)"):
         agent.act(bad, None)
     np.testing.assert_array_equal(agent.choice, choice)
     np.testing.assert_array_equal(agent.steps, steps)
@@ -156,7 +157,7 @@ def test_a_saved_agent_of_another_kind_or_shape_is_refused(tmp_path):
         load_team_select(tmp_path)
     layers = [(np.zeros((len(CATALOGUE), 13)), np.zeros(len(CATALOGUE)))]
     with pytest.raises(ValueError, match="reads 13 features"):
-        TeamSelectAgent(CATALOGUE, np.zeros(12), np.ones(12), layers, 0.0)
+        TeamSelectAgent(CATALOGUE, np.zeros(12), np.ones(12), layers, 0.0, 178)
 
 
 def test_a_fixed_rule_holds_its_choice_everywhere(tmp_path):
@@ -184,3 +185,7 @@ def test_the_shipped_agent_is_the_team_select_controller():
     obs, _ = env.reset(seed=2)
     env.close()
     np.testing.assert_array_equal(by_name.select(obs), agent.select(obs))
+    small = make_vec(1, **SMALL)  # trained on 8 robots: refused for 5
+    with pytest.raises(ValueError, match="fitted on observations of 178 entries"):
+        agent.check_env(small)
+    small.close()

@@ -183,7 +183,7 @@ def make_agent(
     f = cls.features(obs0)
     mean, std = f.mean(axis=0), f.std(axis=0) + 1e-6
     layers = fit_mlp((f - mean) / std, success.astype(float), hidden, seed)
-    return cls(catalogue, mean, std, layers, margin, record=record)
+    return cls(catalogue, mean, std, layers, margin, obs0.shape[1], record=record)
 
 
 def outcome(chosen: np.ndarray, success: np.ndarray) -> dict:

@@ -83,12 +83,19 @@ def fixed_rule(choice: int, out) -> Path:
     ``choice``), to compare a learned selector with the best fixed choice; returns ``out``."""
     if not 0 <= choice < len(CATALOGUE):
         raise ValueError(f"choice must lie in [0, {len(CATALOGUE)}), got {choice}")
-    n_features = TeamSelectAgent.features(_start(1)).shape[1]
+    start = _start(1)
+    n_features = TeamSelectAgent.features(start).shape[1]
     bias = np.where(np.arange(len(CATALOGUE)) == choice, 10.0, -10.0)
     layers = [(np.zeros((len(CATALOGUE), n_features)), bias)]
     record = {"trainer": "train.team_select", "rule": f"choice {choice}: {CATALOGUE[choice]}"}
     agent = TeamSelectAgent(
-        CATALOGUE, np.zeros(n_features), np.ones(n_features), layers, 0.0, record=record
+        CATALOGUE,
+        np.zeros(n_features),
+        np.ones(n_features),
+        layers,
+        0.0,
+        start.shape[1],
+        record=record,
     )
     return agent.save(out)
 
