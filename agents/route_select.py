@@ -4,16 +4,18 @@ The route action (``action_frame="route"``, docs/cluttered.md "The route action"
 path field that the steering heuristic follows and a turn off it; the zero action is
 ``path-steer``.  This agent looks at the first observation of each episode, scores every
 choice of a small catalogue (``choices``: the path field ``a0`` held for the whole episode,
-the turn ``a1`` for its first ``hold`` control periods) with a small MLP that predicts each
-choice's chance of a certified success, and holds the choice with the best predicted
-chance, keeping path-steer (choice 0) unless another is predicted better by more than
-``margin``.  It acts
-from its observations alone: no search and no simulation at run time.
+the turn ``a1`` for its first ``hold`` control periods) with a small MLP, and holds the
+choice of best score, keeping path-steer (choice 0) unless another scores better by more
+than ``margin``.  The MLP's scores are, by its ``output``, either each choice's predicted
+chance of a certified success (``"success"``: one sigmoid per choice) or the probabilities
+of a softmax policy over the choices fitted to maximise its expected certified success
+(``"policy"``; ``train.route_select``).  It acts from its observations alone: no search and
+no simulation at run time.
 
 A saved agent is a folder with one ``agent.json`` (``kind: "route-select"``): the env
 keyword arguments, the width of the observations it was fitted on, the catalogue, the
-feature normalisation, the MLP's weights (plain numbers, loaded without pickle) and the
-training record (``python -m train.route_select``).
+feature normalisation, the MLP's weights and output (plain numbers, loaded without pickle)
+and the training record (``python -m train.route_select``).
 """
 
 from __future__ import annotations
@@ -36,6 +38,9 @@ FIELDS, LENGTH_CAP = 3, 30.0
 #: 60 s no later control period comes within 3e-3 of it (t/4 is never a multiple of 2π)
 FRESH_TOL = 1e-6
 KIND = "route-select"
+#: what the MLP's outputs are: each choice's chance of success (a sigmoid each) or the
+#: logits of a softmax policy over the choices
+OUTPUTS = ("success", "policy")
 
 
 def observation_layout(obs_dim: int) -> dict:
@@ -99,23 +104,25 @@ def held_actions(choices: np.ndarray, steps) -> np.ndarray:
 
 
 def choose(p: np.ndarray, margin: float) -> np.ndarray:
-    """The choice ``(B,)`` for predicted success probabilities ``p`` ``(B, C)``: the most
-    probable, if it beats choice 0's (path-steer) by more than ``margin``, else 0."""
+    """The choice ``(B,)`` for scores ``p`` ``(B, C)`` (predicted success probabilities, or
+    a policy's probabilities): the highest, if it beats choice 0's (path-steer) by more than
+    ``margin``, else 0."""
     best = np.argmax(p, axis=1)
     gain = p[np.arange(len(p)), best] - p[:, 0]
     return np.where(gain > margin, best, 0)
 
 
 class RouteSelectAgent(Agent):
-    """Hold, from each episode's first observation, the catalogue choice of best predicted
-    certified success (module docstring).
+    """Hold, from each episode's first observation, the catalogue choice of best score
+    (module docstring).
 
     choices: ``(C, 3)`` rows ``(a0, a1, hold)`` (the route action; the field is held for the
     whole episode, the turn for ``hold`` control periods; row 0 is path-steer, ``(0, 0, 0)``);
     mean, std: ``(F,)`` feature normalisation; layers: the MLP (``mlp_forward``); margin: how much
-    higher another choice's predicted success probability must be than path-steer's;
-    obs_dim: the width of the observations it was fitted on (another width, e.g. another
-    team size or number of observed obstacles, is refused: it was never trained there).
+    higher another choice's score must be than path-steer's; obs_dim: the width of the
+    observations it was fitted on (another width, e.g. another team size or number of
+    observed obstacles, is refused: it was never trained there); output: one of ``OUTPUTS``,
+    what the MLP's outputs mean.
     """
 
     #: the saved agent's ``kind``, the env it acts in and that env's keywords
@@ -123,7 +130,16 @@ class RouteSelectAgent(Agent):
     features = staticmethod(features)
 
     def __init__(
-        self, choices, mean, std, layers, margin: float, obs_dim: int, name=None, record=None
+        self,
+        choices,
+        mean,
+        std,
+        layers,
+        margin: float,
+        obs_dim: int,
+        output: str,
+        name=None,
+        record=None,
     ):
         self.choices = np.asarray(choices, dtype=float).reshape(-1, 3)
         if self.choices.shape[0] < 1 or np.any(self.choices[0] != 0.0):
@@ -142,20 +158,28 @@ class RouteSelectAgent(Agent):
             )
         self.margin, self.name, self.record = float(margin), name or self.kind, record or {}
         self.obs_dim = int(obs_dim)
+        if output not in OUTPUTS:
+            raise ValueError(f"output must be one of {OUTPUTS}, got {output!r}")
+        self.output = output
         self.env_kwargs = dict(self.default_kwargs)
         self.choice = np.zeros(0, dtype=int)  # per slot: the held choice
         self.steps = np.zeros(0, dtype=int)  # per slot: control periods since its choice
 
     def probabilities(self, obs: np.ndarray) -> np.ndarray:
-        """Predicted certified-success probability ``(B, C)`` of each choice at first
-        observations ``(B, obs_dim)``."""
+        """The scores ``(B, C)`` of the choices at first observations ``(B, obs_dim)``:
+        each one's predicted certified-success probability (``output="success"``) or the
+        policy's probability of it (``"policy"``)."""
         x = (self.features(obs) - self.mean) / self.std
-        return 1.0 / (1.0 + np.exp(-mlp_forward(x, self.layers)))
+        z = mlp_forward(x, self.layers)
+        if self.output == "success":
+            return 1.0 / (1.0 + np.exp(-z))
+        z = np.exp(z - z.max(axis=1, keepdims=True))
+        return z / z.sum(axis=1, keepdims=True)
 
     def select(self, obs: np.ndarray) -> np.ndarray:
         """The choice ``(B,)`` (an index into ``choices``) for first observations ``obs``:
-        the most probable, if it beats path-steer's probability by more than ``margin``,
-        else 0."""
+        the highest scored, if it beats path-steer's score by more than ``margin``, else
+        0."""
         return choose(self.probabilities(obs), self.margin)
 
     @staticmethod
@@ -222,7 +246,7 @@ class RouteSelectAgent(Agent):
         """The agent stored as ``data`` (``to_json``); ``ValueError`` for another kind."""
         if data.get("kind") != cls.kind:
             raise ValueError(f"not a {cls.kind} agent (kind {data.get('kind')!r})")
-        missing = {"choices", "mean", "std", "layers", "margin", "obs_dim"} - set(data)
+        missing = {"choices", "mean", "std", "layers", "margin", "obs_dim", "output"} - set(data)
         if missing:
             raise ValueError(f"a {cls.kind} agent without {sorted(missing)}")
         return cls(
@@ -232,6 +256,7 @@ class RouteSelectAgent(Agent):
             data["layers"],
             data["margin"],
             data["obs_dim"],
+            data["output"],
             name=name,
             record=data.get("record"),
         )
@@ -264,6 +289,7 @@ class RouteSelectAgent(Agent):
             "layers": [[w.tolist(), b.tolist()] for w, b in self.layers],
             "margin": self.margin,
             "obs_dim": self.obs_dim,
+            "output": self.output,
             "record": self.record,
         }
 

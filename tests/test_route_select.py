@@ -42,7 +42,7 @@ def make_vec(n, **kwargs):
     )
 
 
-def spread_agent(seed=0, margin=0.0) -> RouteSelectAgent:
+def spread_agent(seed=0, margin=0.0, output="success") -> RouteSelectAgent:
     """An agent with random weights, normalised on some starts, so that different starts pick
     different choices (the shipped one switches from path-steer rarely)."""
     env = make_vec(32)
@@ -54,7 +54,7 @@ def spread_agent(seed=0, margin=0.0) -> RouteSelectAgent:
     layers = [(rng.normal(size=(8, f.shape[1])), rng.normal(size=8))]
     layers.append((3 * rng.normal(size=(c, 8)), rng.normal(size=c)))
     mean, std = f.mean(axis=0), f.std(axis=0) + 1e-6
-    return RouteSelectAgent(CATALOGUE, mean, std, layers, margin, obs.shape[1])
+    return RouteSelectAgent(CATALOGUE, mean, std, layers, margin, obs.shape[1], output)
 
 
 def shipped():
@@ -116,11 +116,14 @@ def test_no_later_control_period_looks_like_a_fresh_episode():
     assert gap.min() > 100 * FRESH_TOL
 
 
-def test_margin_keeps_path_steer_unless_another_choice_is_clearly_better():
-    agent = spread_agent()
+@pytest.mark.parametrize("output", ["success", "policy"])
+def test_margin_keeps_path_steer_unless_another_choice_is_clearly_better(output):
+    agent = spread_agent(output=output)
     env = make_vec(16)
     obs, _ = env.reset(seed=3)
     p = agent.probabilities(obs)
+    if output == "policy":  # a softmax over the choices
+        np.testing.assert_allclose(p.sum(axis=1), 1.0, rtol=1e-12)
     gain = p.max(axis=1) - p[:, 0]
     for margin in (0.0, float(np.median(gain)), 1.0):
         agent.margin = margin
@@ -141,7 +144,9 @@ def test_the_agent_refuses_an_episode_already_under_way_and_other_envs():
     with pytest.raises(ValueError, match="route-select needs the env keywords"):
         agent.check_env(gym.make_vec(ENV_ID, num_envs=1, vectorization_mode="vector_entry_point"))
     with pytest.raises(ValueError, match="choice 0 must be path-steer"):
-        RouteSelectAgent(CATALOGUE[1:], agent.mean, agent.std, agent.layers, 0.0, agent.obs_dim)
+        RouteSelectAgent(
+            CATALOGUE[1:], agent.mean, agent.std, agent.layers, 0.0, agent.obs_dim, "success"
+        )
     env.close()
 
 
@@ -228,8 +233,38 @@ def test_outcome_counts_and_the_margin_rule():
     assert route_select.best_margin(cv) == 0.2  # most net won; among equals the largest
 
 
+@pytest.mark.parametrize("output", ["policy", "success"])
+def test_the_fit_learns_which_choice_decides(output, monkeypatch):
+    """Synthetic full feedback: on a fifth of the episodes choice 1 succeeds where the first
+    feature is positive and choice 0 where it is not; on the rest both succeed, or both
+    fail, at random.  The fitted MLP's best choice is right on nearly every deciding episode
+    of a fresh draw (a sign slip in either loss picks the wrong one)."""
+    import torch
+
+    from agents.base import mlp_forward
+
+    def draw(n, seed):
+        rng = np.random.default_rng(seed)
+        x = rng.normal(size=(n, 3))
+        y = np.stack([x[:, 0] <= 0, x[:, 0] > 0], axis=1)
+        tie = rng.random(n) < 0.8
+        y[tie] = (rng.random(int(tie.sum())) < 0.85)[:, None]
+        return x, y, ~tie
+
+    monkeypatch.setattr(route_select, "FIT_STEPS", 300)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        layers = route_select.fit_mlp(*draw(1000, 0)[:2], 8, 0, output)
+    finally:
+        torch.set_num_threads(threads)
+    x, y, decides = draw(2000, 1)
+    best = mlp_forward(x, layers).argmax(axis=1)
+    assert y[np.arange(len(y)), best][decides].mean() > 0.95
+
+
 def test_the_training_command_runs_end_to_end(tmp_path, monkeypatch):
-    """A tiny run (two choices, 6 episodes of the 3-disc preset) writes an agent that loads;
+    """A tiny run (two choices, 6 episodes of the 4-disc preset) writes an agent that loads;
     a second run reuses the cached rollouts and writes the same agent (deterministic)."""
     monkeypatch.setattr(route_select, "CATALOGUE", CATALOGUE[:3])
     short = dict(ENV_KWARGS, **SMALL, max_episode_steps=300)  # 15 s episodes
@@ -256,6 +291,18 @@ def test_the_training_command_runs_end_to_end(tmp_path, monkeypatch):
     monkeypatch.setattr(route_select, "ENV_KWARGS", dict(short, max_episode_steps=200))
     with pytest.raises(AssertionError, match="were not reused"):
         route_select.main([*args, "--hidden", "4"])
+
+
+def test_rollouts_on_several_workers_are_those_of_one(tmp_path):
+    """``--workers 2`` rolls the chunks out on two processes: the same episodes and outcomes
+    as one process, chunk for chunk."""
+    short = dict(ENV_KWARGS, **SMALL, max_episode_steps=100)  # 5 s episodes
+    args = (4, 2, 3, CATALOGUE[:2], None, short)
+    one, _ = route_select.training_data(tmp_path / "one", *args, workers=1)
+    two, _ = route_select.training_data(tmp_path / "two", *args, workers=2)
+    assert one.keys() == two.keys()
+    for key in one:
+        np.testing.assert_array_equal(one[key], two[key], err_msg=key)
 
 
 def test_headroom_pairs_the_probe_with_the_evaluation():

@@ -41,7 +41,7 @@ def spread_agent(obs, seed=0) -> TeamSelectAgent:
     layers = [(rng.normal(size=(8, f.shape[1])), rng.normal(size=8))]
     layers.append((3 * rng.normal(size=(c, 8)), rng.normal(size=c)))
     mean, std = f.mean(axis=0), f.std(axis=0) + 1e-6
-    return TeamSelectAgent(CATALOGUE, mean, std, layers, 0.0, obs.shape[1])
+    return TeamSelectAgent(CATALOGUE, mean, std, layers, 0.0, obs.shape[1], "success")
 
 
 def test_the_agent_holds_its_choice_and_its_start_pushes():
@@ -157,7 +157,7 @@ def test_a_saved_agent_of_another_kind_or_shape_is_refused(tmp_path):
         load_team_select(tmp_path)
     layers = [(np.zeros((len(CATALOGUE), 13)), np.zeros(len(CATALOGUE)))]
     with pytest.raises(ValueError, match="reads 13 features"):
-        TeamSelectAgent(CATALOGUE, np.zeros(12), np.ones(12), layers, 0.0, 178)
+        TeamSelectAgent(CATALOGUE, np.zeros(12), np.ones(12), layers, 0.0, 178, "success")
 
 
 def test_a_fixed_rule_holds_its_choice_everywhere(tmp_path):

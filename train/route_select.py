@@ -9,10 +9,12 @@ recorded: a *certified success* (the goal reached with no V rise past the tolera
 collision; ``benchmarks.ceiling.certified``) and its time.  Every choice meets the same
 episodes, so each episode's row says what every choice would have done (full feedback).  An
 MLP over the first observation's features (``agents.route_select.features``) is fitted to the
-choices' successes (a sigmoid per choice, cross-entropy); the margin by which another choice
-must beat path-steer's predicted success is chosen by K-fold cross-validation on these
-training episodes (the rule's net episodes won against path-steer, summed over the folds'
-held-out parts), and the final MLP is fitted on all of them.
+choices' successes, by ``--output`` (``fit_mlp``): ``policy`` (the default) fits a softmax
+policy over the choices to the most expected certified successes, ``success`` a sigmoid per
+choice to each one's successes (cross-entropy).  The margin by which another choice must
+beat path-steer's score is chosen by K-fold cross-validation on these training episodes (the
+rule's net episodes won against path-steer, summed over the folds' held-out parts), and the
+final MLP is fitted on all of them.
 
 OUT receives ``data.npz`` (the rollouts: reused by a later run with the same settings),
 ``agent.json`` (the agent: ``agents.route_select.load_route_select``) and prints what the
@@ -23,8 +25,12 @@ Deterministic given ``--seed``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import multiprocessing
+import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import gymnasium as gym
@@ -34,12 +40,14 @@ import rmp_gym  # noqa: F401  (registers the environments)
 from agents.route_select import (
     ENV_ID,
     ENV_KWARGS,
+    OUTPUTS,
     RouteSelectAgent,
     choose,
     held_actions,
 )
 from benchmarks.ceiling import certified
 from rmp_gym.sim import lyapunov_rose
+from rmp_gym.sim.threads import ENV_VAR
 
 #: the choices ``(a0, a1, hold)``: route field ``a0`` (−2/3: 0.2 m, 0: 0.3 m, 2/3: 0.5 m) held
 #: for the whole episode, turn ``a1`` (× 60°) for the first ``hold`` control periods; 0 is
@@ -61,14 +69,15 @@ SEED_STRIDE = 1_000_003
 AT_REST, SETTLE = 1e-3, 40
 
 
-def rollouts(choices, episodes: int, seed: int) -> dict:
+def rollouts(choices, episodes: int, seed: int, env_kwargs: dict) -> dict:
     """Every choice of ``choices`` ``(C, 3)`` on the ``episodes`` episodes of ``seed`` (those
-    ``train.evaluate`` meets at that seed and count), projection on: ``obs0`` ``(N, obs_dim)``
-    (the first observation) and per episode and choice ``(N, C)``: ``success`` (certified),
-    ``time`` (s; ``inf`` where not), ``rises`` (V rises) and ``collision``."""
+    ``train.evaluate`` meets at that seed and count) in the env of ``env_kwargs``, projection
+    on: ``obs0`` ``(N, obs_dim)`` (the first observation) and per episode and choice
+    ``(N, C)``: ``success`` (certified), ``time`` (s; ``inf`` where not), ``rises`` (V rises)
+    and ``collision``."""
     choices = np.asarray(choices, dtype=float)
     env = gym.make_vec(
-        ENV_ID, num_envs=episodes, vectorization_mode="vector_entry_point", **ENV_KWARGS
+        ENV_ID, num_envs=episodes, vectorization_mode="vector_entry_point", **env_kwargs
     )
     out = {k: np.zeros((episodes, len(choices))) for k in ("success", "time", "rises", "collision")}
     for c, choice in enumerate(choices):
@@ -110,16 +119,28 @@ def _rollout(env, choices: np.ndarray, v0: np.ndarray) -> dict:
 
 
 def training_data(
-    out: Path, episodes: int, chunk: int, seed: int, catalogue=None, run=None, env_kwargs=None
+    out: Path,
+    episodes: int,
+    chunk: int,
+    seed: int,
+    catalogue=None,
+    run=None,
+    env_kwargs=None,
+    workers: int = 1,
 ) -> tuple[dict, int]:
     """The rollouts of ``catalogue`` on ``episodes`` training episodes in chunks of ``chunk``
-    (``run(catalogue, n, seed)`` in the env of ``env_kwargs``; defaults ``CATALOGUE``,
-    ``rollouts`` and ``ENV_KWARGS``), each chunk cached in ``out/data_<i>.npz`` and reused
-    if its settings (count, seed, catalogue, env keywords) match; concatenated, and how many
-    chunks were reused."""
+    (``run(catalogue, n, seed, env_kwargs)``; defaults ``CATALOGUE``, ``rollouts`` and
+    ``ENV_KWARGS``), each chunk cached in ``out/data_<i>.npz`` and reused if its settings
+    (count, seed, catalogue, env keywords) match; concatenated, and how many chunks were
+    reused.  With ``workers > 1`` the chunks not cached are rolled out on that many
+    processes at once (one kernel thread each); each chunk's episodes and outcomes are the
+    same whatever the count."""
     catalogue, run = CATALOGUE if catalogue is None else catalogue, run or rollouts
-    env = json.dumps(ENV_KWARGS if env_kwargs is None else env_kwargs, sort_keys=True)
-    parts, reused = [], 0
+    env_kwargs = ENV_KWARGS if env_kwargs is None else env_kwargs
+    env = json.dumps(env_kwargs, sort_keys=True)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    parts, todo = {}, []
     for i in range(-(-episodes // chunk)):
         n = min(chunk, episodes - i * chunk)
         ep_seed = seed * SEED_STRIDE + 104_729 * (i + 1)
@@ -129,27 +150,61 @@ def training_data(
             cached = dict(np.load(path))
             same = np.array_equal(cached.pop("settings"), settings)
             if same and str(cached.pop("env", "")) == env:
-                parts.append(cached)
-                reused += 1
+                parts[i] = cached
                 continue
-        t0 = time.time()
-        part = run(catalogue, n, ep_seed)
-        np.savez(path, settings=settings, env=np.array(env), **part)
-        parts.append(part)
-        rate = part["success"].mean(axis=0).round(3).tolist()
-        print(f"chunk {i}: {n} episodes, seed {ep_seed}, {time.time() - t0:.0f} s, {rate}")
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, reused
+        todo.append((i, n, ep_seed, path, settings))
+    t0, pool = time.time(), None
+    if workers > 1 and len(todo) > 1:
+        spawn = multiprocessing.get_context("spawn")  # no inherited threads or locks
+        pool = ProcessPoolExecutor(min(workers, len(todo)), spawn, _one_kernel_thread)
+    with pool or contextlib.nullcontext():
+        jobs = [
+            pool.submit(run, catalogue, n, s, env_kwargs) if pool else None for _, n, s, *_ in todo
+        ]
+        for (i, n, ep_seed, path, settings), job in zip(todo, jobs):
+            part = job.result() if job else run(catalogue, n, ep_seed, env_kwargs)
+            np.savez(path, settings=settings, env=np.array(env), **part)
+            parts[i] = part
+            rate = part["success"].mean(axis=0).round(3).tolist()
+            print(f"chunk {i}: {n} episodes, seed {ep_seed}, {time.time() - t0:.0f} s in, {rate}")
+    joined = [parts[i] for i in sorted(parts)]
+    return {k: np.concatenate([p[k] for p in joined]) for k in joined[0]}, len(parts) - len(todo)
 
 
-def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int, seed: int, weight_decay: float = 1e-3):
-    """An MLP (``hidden`` tanh units; 0: none, a logistic regression per choice) fitted to
-    successes ``y`` ``(N, C)`` (0/1) from normalised features ``x`` ``(N, F)`` by full-batch
-    Adam on the mean sigmoid cross-entropy plus ``weight_decay`` times the squared weights;
-    returns its layers as numpy ``(weight (out, in), bias (out,))`` pairs
-    (``agents.base.mlp_forward``)."""
+def _one_kernel_thread() -> None:
+    """A rollout worker's start: its kernels run on one thread (``RMP_GYM_NUM_THREADS``),
+    so that the workers do not oversubscribe the cores."""
+    os.environ[ENV_VAR] = "1"
+
+
+def fit_mlp(
+    x: np.ndarray,
+    y: np.ndarray,
+    hidden: int,
+    seed: int,
+    output: str = "success",
+    weight_decay: float = 1e-3,
+):
+    """An MLP (``hidden`` tanh units; 0: none, a linear map) fitted to successes ``y``
+    ``(N, C)`` (bool) from normalised features ``x`` ``(N, F)`` by full-batch Adam, on a
+    loss plus ``weight_decay`` times the squared weights; returns its layers as numpy
+    ``(weight (out, in), bias (out,))`` pairs (``agents.base.mlp_forward``).  The loss, by
+    ``output`` (``agents.route_select.OUTPUTS``):
+
+    - ``"success"``: the mean sigmoid cross-entropy of each choice's success (the outputs
+      are logits of each choice's chance of success);
+    - ``"policy"``: minus the expected success of the softmax policy of the outputs,
+      ``mean_i Σ_j softmax(z_i)_j y_ij``, over the episodes whose choices' outcomes differ
+      (on the others every policy scores the same; all of them if none differ).  It spends
+      the fit on what the choice decides, not on how likely the episode is to succeed at
+      all.
+    """
     import torch
 
     torch.manual_seed(seed)
+    differ = y.any(axis=1) & ~y.all(axis=1)
+    if output == "policy" and differ.any():
+        x, y = x[differ], y[differ]
     sizes = [x.shape[1], *([hidden] if hidden else []), y.shape[1]]
     linear = [torch.nn.Linear(a, b, dtype=torch.float64) for a, b in zip(sizes, sizes[1:])]
     xt, yt = torch.as_tensor(x, dtype=torch.float64), torch.as_tensor(y, dtype=torch.float64)
@@ -159,7 +214,10 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int, seed: int, weight_decay: 
         h = xt
         for i, m in enumerate(linear):
             h = m(h) if i == len(linear) - 1 else torch.tanh(m(h))
-        loss = torch.nn.functional.binary_cross_entropy_with_logits(h, yt)
+        if output == "success":
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(h, yt)
+        else:
+            loss = -(torch.softmax(h, dim=1) * yt).sum(dim=1).mean()
         loss = loss + weight_decay * sum((m.weight**2).sum() for m in linear)
         opt.zero_grad()
         loss.backward()
@@ -174,16 +232,24 @@ MARGINS = tuple(np.round(np.arange(0.0, 0.41, 0.02), 2))
 
 
 def make_agent(
-    obs0, success, hidden, seed, margin, record=None, cls=RouteSelectAgent, catalogue=None
+    obs0,
+    success,
+    hidden,
+    seed,
+    margin,
+    record=None,
+    cls=RouteSelectAgent,
+    catalogue=None,
+    output="success",
 ):
     """The agent of class ``cls`` over ``catalogue`` (default ``CATALOGUE``) fitted to first
-    observations ``obs0`` ``(N, obs_dim)`` and the choices' successes ``(N, C)``, with
-    ``margin``."""
+    observations ``obs0`` ``(N, obs_dim)`` and the choices' successes ``(N, C)`` with the
+    loss of ``output`` (``fit_mlp``), with ``margin``."""
     catalogue = CATALOGUE if catalogue is None else catalogue
     f = cls.features(obs0)
     mean, std = f.mean(axis=0), f.std(axis=0) + 1e-6
-    layers = fit_mlp((f - mean) / std, success.astype(float), hidden, seed)
-    return cls(catalogue, mean, std, layers, margin, obs0.shape[1], record=record)
+    layers = fit_mlp((f - mean) / std, success.astype(bool), hidden, seed, output)
+    return cls(catalogue, mean, std, layers, margin, obs0.shape[1], output, record=record)
 
 
 def outcome(chosen: np.ndarray, success: np.ndarray) -> dict:
@@ -234,18 +300,20 @@ def summary(success: np.ndarray) -> dict:
     }
 
 
-def train(out, episodes: int, chunk: int, seed: int, hidden: int, folds: int) -> Path:
-    """Generate (or reuse) the rollouts, cross-validate the margin, fit on every training
-    episode and save the agent to ``out``; returns ``out``."""
+def train(
+    out, episodes: int, chunk: int, seed: int, hidden: int, folds: int, output: str, workers: int
+) -> Path:
+    """Generate (or reuse) the rollouts on ``workers`` processes, cross-validate the margin,
+    fit on every training episode with the loss of ``output`` (``fit_mlp``) and save the
+    agent to ``out``; returns ``out``."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     start = time.time()
-    data, reused = training_data(out, episodes, chunk, seed)
+    data, reused = training_data(out, episodes, chunk, seed, workers=workers)
     command = (
-        f"python -m train.route_select --out {out} --episodes {episodes} "
-        f"--chunk {chunk} --seed {seed} --hidden {hidden} --folds {folds}"
+        f"python -m train.route_select --out {out} --episodes {episodes} --chunk {chunk} "
+        f"--seed {seed} --hidden {hidden} --folds {folds} --output {output}"
     )
-    return fit_and_save(out, data, reused, start, hidden, seed, folds, command)
+    return fit_and_save(out, data, reused, start, hidden, seed, folds, command, output=output)
 
 
 def fit_and_save(out: Path, data, reused, start, hidden, seed, folds, command, **agent) -> Path:
@@ -270,6 +338,7 @@ def fit_and_save(out: Path, data, reused, start, hidden, seed, folds, command, *
         "training_episodes": int(len(obs0)),
         "seed": seed,
         "hidden": hidden,
+        "output": agent.get("output", "success"),
         "catalogue": facts,
         "cross_validated": {str(m): cv[m] for m in MARGINS},
         "margin": margin,
@@ -285,10 +354,10 @@ def fit_and_save(out: Path, data, reused, start, hidden, seed, folds, command, *
     return out
 
 
-def arguments(doc: str, episodes: int) -> argparse.ArgumentParser:
+def arguments(doc: str, episodes: int, output: str) -> argparse.ArgumentParser:
     """The command line of a held-choice selector's training (this module's and
     ``train.team_select``'s): described by ``doc``'s first paragraph, ``episodes`` training
-    episodes by default."""
+    episodes and the loss of ``output`` (``fit_mlp``) by default."""
     ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--episodes", type=int, default=episodes, help="training episodes")
@@ -296,13 +365,21 @@ def arguments(doc: str, episodes: int) -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hidden", type=int, default=16, help="the MLP's tanh units (0: linear)")
     ap.add_argument("--folds", type=int, default=5, help="cross-validation folds")
+    ap.add_argument(
+        "--output",
+        choices=OUTPUTS,
+        default=output,
+        help="the MLP's outputs: a softmax policy fitted to the most expected successes, or "
+        "each choice's chance of success (fit_mlp)",
+    )
+    ap.add_argument("--workers", type=int, default=1, help="processes rolling chunks out at once")
     return ap
 
 
 def parse(ap: argparse.ArgumentParser, argv) -> argparse.Namespace:
     """``argv`` parsed by ``ap`` (``arguments``), its counts checked (a usage error)."""
     args = ap.parse_args(argv)
-    for name in ("episodes", "chunk"):
+    for name in ("episodes", "chunk", "workers"):
         if getattr(args, name) < 1:
             ap.error(f"--{name} must be at least 1")
     if args.folds < 2 or args.hidden < 0:
@@ -311,8 +388,17 @@ def parse(ap: argparse.ArgumentParser, argv) -> argparse.Namespace:
 
 
 def main(argv=None):
-    args = parse(arguments(__doc__, 4096), argv)
-    train(args.out, args.episodes, args.chunk, args.seed, args.hidden, args.folds)
+    args = parse(arguments(__doc__, 8192, "policy"), argv)
+    train(
+        args.out,
+        args.episodes,
+        args.chunk,
+        args.seed,
+        args.hidden,
+        args.folds,
+        args.output,
+        args.workers,
+    )
 
 
 if __name__ == "__main__":

@@ -45,13 +45,14 @@ ENV_ID = TeamSelectAgent.env_id
 ENV_KWARGS = dict(TeamSelectAgent.default_kwargs)
 
 
-def rollouts(choices, episodes: int, seed: int) -> dict:
-    """Every choice of ``choices`` ``(C, 3)`` on the ``episodes`` episodes of ``seed``,
-    projection on, each run by ``rmp_gym.evaluation.rollout`` (the loop of ``train.evaluate``):
-    ``obs0`` ``(N, obs_dim)`` and per episode and choice ``(N, C)``: ``success`` (certified),
-    ``time`` (s; ``inf`` where not), ``rises`` and ``collision``."""
+def rollouts(choices, episodes: int, seed: int, env_kwargs: dict) -> dict:
+    """Every choice of ``choices`` ``(C, 3)`` on the ``episodes`` episodes of ``seed`` in the
+    env of ``env_kwargs``, projection on, each run by ``rmp_gym.evaluation.rollout`` (the
+    loop of ``train.evaluate``): ``obs0`` ``(N, obs_dim)`` and per episode and choice
+    ``(N, C)``: ``success`` (certified), ``time`` (s; ``inf`` where not), ``rises`` and
+    ``collision``."""
     env = gym.make_vec(
-        ENV_ID, num_envs=episodes, vectorization_mode="vector_entry_point", **ENV_KWARGS
+        ENV_ID, num_envs=episodes, vectorization_mode="vector_entry_point", **env_kwargs
     )
     out = {"obs0": env.reset(seed=seed)[0].copy()}
     columns = [rollout(env, held_policy(row, episodes), seed) for row in np.asarray(choices)]
@@ -95,6 +96,7 @@ def fixed_rule(choice: int, out) -> Path:
         layers,
         0.0,
         start.shape[1],
+        "success",
         record=record,
     )
     return agent.save(out)
@@ -109,7 +111,7 @@ def _start(n: int) -> np.ndarray:
 
 
 def main(argv=None):
-    ap = arguments(__doc__, 1024)
+    ap = arguments(__doc__, 1024, "success")
     ap.add_argument(
         "--fixed", type=int, help="write the hand rule that always holds this choice instead"
     )
@@ -123,13 +125,21 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     data, reused = training_data(
-        out, args.episodes, args.chunk, args.seed, CATALOGUE, rollouts, ENV_KWARGS
+        out,
+        args.episodes,
+        args.chunk,
+        args.seed,
+        CATALOGUE,
+        rollouts,
+        ENV_KWARGS,
+        args.workers,
     )
     command = (
         f"python -m train.team_select --out {out} --episodes {args.episodes} --chunk "
-        f"{args.chunk} --seed {args.seed} --hidden {args.hidden} --folds {args.folds}"
+        f"{args.chunk} --seed {args.seed} --hidden {args.hidden} --folds {args.folds} "
+        f"--output {args.output}"
     )
-    agent = {"cls": TeamSelectAgent, "catalogue": CATALOGUE}
+    agent = {"cls": TeamSelectAgent, "catalogue": CATALOGUE, "output": args.output}
     fit_and_save(out, data, reused, start, args.hidden, args.seed, args.folds, command, **agent)
 
 
