@@ -192,6 +192,7 @@ def test_the_shipped_agent_loads_and_is_the_route_select_controller(tmp_path):
     agent = shipped()
     np.testing.assert_array_equal(agent.choices, np.asarray(CATALOGUE))
     assert agent.record["trainer"] == "train.route_select"
+    assert agent.output == agent.record["output"] == "policy"  # the loss the docs describe
     by_name, kwargs, layer = resolve_controller("route-select", ENV_ID, 0)
     assert kwargs == dict(ENV_KWARGS, projection=True) and layer is None
     env = make_vec(16)

@@ -388,7 +388,7 @@ def parse(ap: argparse.ArgumentParser, argv) -> argparse.Namespace:
 
 
 def main(argv=None):
-    args = parse(arguments(__doc__, 8192, "policy"), argv)
+    args = parse(arguments(__doc__, 16384, "policy"), argv)
     train(
         args.out,
         args.episodes,
