@@ -336,3 +336,29 @@ def test_headroom_pairs_the_probe_with_the_evaluation():
     for bad in ([], probe[:1], [probe[-1], probe[0]]):  # not a catalogue probe's rows
         with pytest.raises(ValueError, match="not a route_probe --catalogue output"):
             share(evaluation, bad, "route-select")
+
+
+def test_headroom_pools_several_draws(tmp_path, capsys):
+    """``--eval A B --probe PA PB``: each draw reported, then their episodes joined (net
+    episodes and headroom add up); a probe file short of the evaluations is a usage error."""
+    from benchmarks import headroom
+
+    def row(name, success):
+        return {"controller": name, "per_episode": {"success": success}}
+
+    def draw(name, ps, rs, best):
+        ev, pr = tmp_path / f"{name}.json", tmp_path / f"{name}_probe.json"
+        ev.write_text(json.dumps({"results": [row("route-select", rs), row("path-steer", ps)]}))
+        rows = [{"action": "(0, 0, 0)", "per_episode": ps}]
+        pr.write_text(json.dumps(rows + [{"action": "best per episode", "per_episode": best}]))
+        return str(ev), str(pr)
+
+    a = draw("a", [1, 0, 0, 1], [1, 1, 0, 1], [1, 1, 1, 1])  # net 1 of 2
+    b = draw("b", [0, 0, 1], [1, 1, 0], [1, 1, 1])  # net 1 of 2
+    headroom.main(["--eval", a[0], b[0], "--probe", a[1], b[1]])
+    lines = capsys.readouterr().out.splitlines()
+    pooled = json.loads(lines[-2])
+    assert (pooled["won"], pooled["lost"], pooled["headroom"]) == (3, 1, 4)
+    assert lines[-1].startswith("pooled over 2 draws") and pooled["share"] == 0.5
+    with pytest.raises(SystemExit):
+        headroom.main(["--eval", a[0], b[0], "--probe", a[1]])
