@@ -16,10 +16,11 @@ beat path-steer's score is chosen by K-fold cross-validation on these training e
 rule's net episodes won against path-steer, summed over the folds' held-out parts), and the
 final MLP is fitted on all of them.
 
-OUT receives ``data.npz`` (the rollouts: reused by a later run with the same settings),
+OUT receives the rollouts (``data_<i>.npz``, one per chunk of ``--chunk`` episodes, reused by
+a later run with the same settings; ``--workers`` processes roll the chunks out at once),
 ``agent.json`` (the agent: ``agents.route_select.load_route_select``) and prints what the
 catalogue's oracle, the best fixed choice and the learned rule reach on the training episodes.
-Deterministic given ``--seed``.
+Deterministic given ``--seed``, whatever ``--workers``.
 """
 
 from __future__ import annotations
