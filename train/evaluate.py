@@ -153,14 +153,11 @@ def resolve_controller(name: str, env_id: str, seed: int):
     if name in DECENTRALIZED:
         agent = load_decentralized(pretrained_path(env_id, name), name=name)
         return agent, dict(agent.env_kwargs), None
-    for names, cls, load in (
-        (ROUTE_SELECT, RouteSelectAgent, load_route_select),
-        (TEAM_SELECT, TeamSelectAgent, load_team_select),
-    ):
+    for names, cls in ((ROUTE_SELECT, RouteSelectAgent), (TEAM_SELECT, TeamSelectAgent)):
         if name in names:
             if env_id != cls.env_id:
                 raise ValueError(f"{name} acts in {cls.env_id} only, not {env_id}")
-            agent = load(pretrained_path(env_id, name.replace("-", "_")), name=name)
+            agent = cls.load(pretrained_path(env_id, name.replace("-", "_")), name=name)
             return agent, dict(agent.env_kwargs, projection=True), None
     if name in TRAINED:
         agent = load_any(pretrained_path(env_id, TRAINED[name]), name)

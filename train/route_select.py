@@ -289,11 +289,13 @@ def best_margin(cv: dict) -> float:
 
 
 def summary(success: np.ndarray) -> dict:
-    """Each choice's success rate, the best fixed choice's and the catalogue's oracle's (the
-    best choice per episode, knowing the outcomes) on the rollouts ``(N, C)``."""
+    """Each choice's success rate, the best fixed choice's, the catalogue's oracle's (the
+    best choice per episode, knowing the outcomes) and the share of episodes on which every
+    choice agrees (all succeed or all fail: nothing to choose) on the rollouts ``(N, C)``."""
     rates = success.mean(axis=0)
     oracle = success.any(axis=1)
     return {
+        "choices_agree": float(np.mean(success.all(axis=1) | ~oracle)),
         "per_choice": rates.round(4).tolist(),
         "best_fixed": int(np.argmax(rates)),
         "oracle": float(oracle.mean()),
@@ -339,7 +341,6 @@ def fit_and_save(out: Path, data, reused, start, hidden, seed, folds, command, *
         "training_episodes": int(len(obs0)),
         "seed": seed,
         "hidden": hidden,
-        "output": agent.get("output", "success"),
         "catalogue": facts,
         "cross_validated": {str(m): cv[m] for m in MARGINS},
         "margin": margin,
@@ -347,6 +348,7 @@ def fit_and_save(out: Path, data, reused, start, hidden, seed, folds, command, *
         "rollouts_collisions": int(data["collision"].sum()),
     }
     fitted = make_agent(obs0, success, hidden, seed, margin, record=record, **agent)
+    record["output"] = fitted.output
     record["fitted"] = outcome(fitted.select(obs0), success)
     record["wall_clock_s"] = round(time.time() - start, 1)  # this run's; reused rollouts: none
     record["reused_chunks"] = reused

@@ -122,7 +122,6 @@ def main(argv=None):
         print(f"saved {fixed_rule(args.fixed, args.out)}/agent.json")
         return
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     data, reused = training_data(
         out,
