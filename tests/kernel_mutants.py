@@ -55,8 +55,8 @@ def _bug():
 EDITS = [
     # every mutated kernel reads the bug code once per call
     (
-        "    B = x.shape[0]\n    d = M.shape[2]\n",
-        "    bug = _bug()\n    B = x.shape[0]\n    d = M.shape[2]\n",
+        'dimension d (inlined where d is a constant)."""\n    B = x.shape[0]\n',
+        'dimension d (inlined where d is a constant)."""\n    bug = _bug()\n    B = x.shape[0]\n',
     ),
     (
         "    B = x.shape[0]\n    P = pi.shape[0]\n    f, M, xi",

@@ -503,3 +503,34 @@ def test_circles_moved_in_place_are_read_by_the_kernels():
     q, qd = free_states(rng, tree, 3)
     compare(tree, q, qd, 0.0, None)
     assert not np.allclose(tree.evaluate(q, qd).a, before)
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    B=st.sampled_from([1, 4]),
+    nominal=st.sampled_from(["potential", "gds"]),
+    per_instance=st.booleans(),
+)
+def test_3d_trees_agree_with_numpy(seed, B, nominal, per_instance):
+    """Blocks and points of dimension 3: the kernels' general branch (planar ones are
+    compiled with the dimension known), for the evaluation, V and the substep."""
+    rng = np.random.default_rng(seed)
+    goal = rng.uniform(-4, 4, (B, 3) if per_instance else 3)
+    center = rng.uniform(-0.5, 0.5, 3)
+    root = Node()
+    leaf = GoalAttractor(GoalAttractorParams(w_u=rng.uniform(2, 10)), name="goal", dim=3)
+    root.add(Offset(goal), ClfLeaf(leaf, nominal=nominal))
+    root.add(Offset(np.zeros(3)), Damper(DamperParams(w=0.5), name="damper", dim=3))
+    obstacle = CollisionAvoidance(CollisionAvoidanceParams(epsilon=0.2), name="obstacle")
+    root.add(CircleDistance(center, 1.0, dim=3), obstacle)
+    tree = RMPTree(root, 3)
+    q = rng.uniform(1.3, 4, (B, 3)) * rng.choice([-1, 1], (B, 3))
+    qd = rng.uniform(-3, 3, (B, 3))
+    actions = {"goal": rng.uniform(-1, 1, (B, 1, 3))}
+    compare(tree, q, qd, rng.uniform(0, 20, B), actions)
+
+    def clearance(x):
+        return np.linalg.norm(x - center, axis=1) - 1.0
+
+    compare_steps(tree, clearance, q, qd, rng.uniform(0, 20, B), actions)

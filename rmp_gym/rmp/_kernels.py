@@ -25,6 +25,12 @@ batch into cache-sized spans of consecutive instances (no instance's arithmetic 
 the cut), and the kernels release the GIL, so that the simulator can step parts of a batch
 on several threads (``rmp_gym.sim.threads``); ``pair_clearance`` is the robot teams'
 clearance at those configurations.
+
+The edge kernels and the potentials are written for blocks and points of any dimension d;
+for d = 2 (every shipped task) each compiles its loop with d known (``_block_edge`` and the
+like, inlined with the constant), which unrolls the loops over the coordinates and gives the
+same arithmetic as the general loop, bit for bit; the small scalar helpers are inlined too.
+tests/test_compiled.py runs both branches (planar and 3D trees) against the numpy code.
 """
 
 from __future__ import annotations
@@ -44,7 +50,7 @@ COLLISION_QUADRATIC, COLLISION_EXPONENTIAL, PRESERVATION = 0, 1, 2
 POINT, CENTRE, PLANE = 0, 1, 2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _goal_scalars(z, zd, p):
     """The scalars of GoalAttractor.geometry for one block ``z, ż (d,)``: ``(w, c, g, ż·ż,
     ∇w·ż)`` with ``∇Φ = c z``, ``∇w = g z``; ``p = (w_u, w_l, σ, α, η, gain)``."""
@@ -79,8 +85,17 @@ def block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot
     ``M (B, K, d, d)``, ``żᵀGż, λ, slack, α`` into ``blk (4, B, K)`` and ``V̇, bound`` into
     ``tot (2, B)``.
     """
-    B = x.shape[0]
     d = M.shape[2]
+    if d == 2:  # planar blocks, the shipped tasks': compiled with d known (loops unrolled)
+        _block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot, 2)
+    else:
+        _block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot, d)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot, d):
+    """``block_edge`` with blocks of dimension d (inlined where d is a constant)."""
+    B = x.shape[0]
     K = idx.shape[0] // d
     f, xi, gphi, damping, nominal = vec[0], vec[1], vec[2], vec[3], vec[4]
     energy, lam, slack, alpha = blk[0], blk[1], blk[2], blk[3]
@@ -175,7 +190,7 @@ def block_edge(x, xd, idx, goal, t, act, kind, p, flags, F, MM, vec, M, blk, tot
                     MM[b, ci, idx[k * d + j]] += M[b, k, i, j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _collision(s, sd, kind, p):
     """CollisionAvoidance.geometry at ``(s, ṡ)``: ``(M, ξ, ∇Φ, energy, damping)``;
     ``p = (ε, α_b, η, σ_gate)``."""
@@ -196,7 +211,7 @@ def _collision(s, sd, kind, p):
     return w * (u + 0.5 * sd * du), (0.5 * sd2) * u * dw, (alpha_b * w) * dw, g * sd2, damping
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _scalar_leaf(s, sd, kind, p):
     """The scalar leaf's ``(M, ξ, ∇Φ, energy, damping)`` at ``(s, ṡ)`` (see
     ``distance_edge``)."""
@@ -224,6 +239,21 @@ def distance_edge(
     Writes the leaf's ``f, M, ξ, ∇Φ, energy, Bṡ`` into ``out (6, B, P)`` and ``V̇`` into
     ``vdot (B,)``.
     """
+    if dim == 2:  # planar points, the shipped tasks': compiled with dim known
+        _distance_edge(
+            x, xd, pi, pj, geo, centers, normals, offset, scales, 2, kind, p, F, MM, out, vdot
+        )
+    else:
+        _distance_edge(
+            x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p, F, MM, out, vdot
+        )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _distance_edge(
+    x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p, F, MM, out, vdot
+):
+    """``distance_edge`` with points of dimension dim (inlined where dim is a constant)."""
     B = x.shape[0]
     P = pi.shape[0]
     f, M, xi, gphi, energy, damping = out[0], out[1], out[2], out[3], out[4], out[5]
@@ -315,7 +345,7 @@ def _own_blocks(MM, own, load):
                     MM[d * k + c, d * k + e] = own[k, c, e]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _goal_potential(z, p, table, far):
     """GoalAttractor.potential of one block: the closed-form ``log cosh`` part and the
     Gaussian part interpolated by ``table`` (``gauss_table``) up to ``r = 10σ``, ``far``
@@ -368,7 +398,7 @@ def gauss_table(sigma, alpha, panels, gl_x, gl_w):
     return table
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _interpolate(table, length, r):
     """The interpolant of ``table`` (panels of ``[0, length]``) at ``0 ≤ r ≤ length``
     (Clenshaw's recurrence on r's panel)."""
@@ -409,6 +439,14 @@ def _panel(lo, width, sigma, alpha, gl_x, gl_w):
 def block_potential(x, xd, idx, goal, d, kind, p, table, far):
     """``V = Σ_k ½ ż_kᵀ G ż_k + Φ_k`` of a block edge (as ``block_edge``; the goal's
     ``table, far`` as ``_goal_potential``), shape ``(B,)``."""
+    if d == 2:  # planar blocks: compiled with d known, as block_edge
+        return _block_potential(x, xd, idx, goal, 2, kind, p, table, far)
+    return _block_potential(x, xd, idx, goal, d, kind, p, table, far)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _block_potential(x, xd, idx, goal, d, kind, p, table, far):
+    """``block_potential`` (inlined where d is a constant)."""
     B = x.shape[0]
     K = idx.shape[0] // d
     V = np.zeros(B)
@@ -435,7 +473,7 @@ def block_potential(x, xd, idx, goal, d, kind, p, table, far):
     return V
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _scalar_potential(s, sd, kind, p):
     """The scalar leaf's ``½ g ṡ² + Φ`` at ``(s, ṡ)`` (see ``distance_edge``)."""
     if kind == PRESERVATION:
@@ -454,6 +492,14 @@ def _scalar_potential(s, sd, kind, p):
 @njit(cache=True, error_model="numpy", nogil=True)
 def distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p):
     """``V = Σ_p ½ g ṡ² + Φ`` of a distance edge (as ``distance_edge``), shape ``(B,)``."""
+    if dim == 2:  # planar points: compiled with dim known, as distance_edge
+        return _distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, 2, kind, p)
+    return _distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p):
+    """``distance_potential`` (inlined where dim is a constant)."""
     B = x.shape[0]
     P = pi.shape[0]
     V = np.zeros(B)
