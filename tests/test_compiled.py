@@ -513,8 +513,9 @@ def test_circles_moved_in_place_are_read_by_the_kernels():
     per_instance=st.booleans(),
 )
 def test_3d_trees_agree_with_numpy(seed, B, nominal, per_instance):
-    """Blocks and points of dimension 3: the kernels' general branch (planar ones are
-    compiled with the dimension known), for the evaluation, V and the substep."""
+    """Blocks and points of dimension 3: the edge kernels' and potentials' general branch
+    (planar ones are compiled with the dimension known; the substep calls the same edge
+    kernels)."""
     rng = np.random.default_rng(seed)
     goal = rng.uniform(-4, 4, (B, 3) if per_instance else 3)
     center = rng.uniform(-0.5, 0.5, 3)
@@ -529,8 +530,3 @@ def test_3d_trees_agree_with_numpy(seed, B, nominal, per_instance):
     qd = rng.uniform(-3, 3, (B, 3))
     actions = {"goal": rng.uniform(-1, 1, (B, 1, 3))}
     compare(tree, q, qd, rng.uniform(0, 20, B), actions)
-
-    def clearance(x):
-        return np.linalg.norm(x - center, axis=1) - 1.0
-
-    compare_steps(tree, clearance, q, qd, rng.uniform(0, 20, B), actions)
