@@ -35,13 +35,12 @@ import time
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import rmp_gym  # noqa: E402, F401  (registers the environments)
-from benchmarks.profile_step import legacy_layer, serial_share  # noqa: E402
+from benchmarks.profile_step import legacy_layer, make, serial_share  # noqa: E402
 from rmp_gym.sim import Simulator, threads  # noqa: E402
 from rmp_gym.tasks import MultiRobotParams  # noqa: E402
 from rmp_gym.tasks.base import pairwise_distances  # noqa: E402
@@ -58,16 +57,6 @@ TEAMS = [
 #: Targets (issue 24), as ratios measured in one run.
 TARGET_SCALING = 1.7  # 2 threads over 1, on 2 free cores
 TARGET_TEAM = 2.0  # per-instance team step, after over before, one thread
-
-
-def make(env_id: str, kwargs: dict, B: int, num_threads: int):
-    return gym.make_vec(
-        env_id,
-        num_envs=B,
-        vectorization_mode="vector_entry_point",
-        num_threads=num_threads,
-        **kwargs,
-    )
 
 
 def legacy(env) -> None:
@@ -133,7 +122,7 @@ def scaling_table(rounds: int) -> tuple[str, bool]:
     ]
     ok = True
     for label, env_id, kwargs, B in SCALING:
-        envs = {n: make(env_id, kwargs, B, n) for n in (1, 2)}
+        envs = {n: make(env_id, B, n, kwargs) for n in (1, 2)}
         steps = 4 if B >= 4096 else 2
         rate, equal = race(envs, rounds, steps)
         for env in envs.values():
@@ -161,7 +150,7 @@ def team_table(rounds: int) -> tuple[str, bool]:
     ]
     ok = True
     for label, kwargs, B in TEAMS:
-        envs = {"before": make(TEAM, kwargs, B, 1), "now": make(TEAM, kwargs, B, 1)}
+        envs = {"before": make(TEAM, B, 1, kwargs), "now": make(TEAM, B, 1, kwargs)}
         legacy(envs["before"])
         rate, equal = race(envs, rounds, 2)
         ok &= equal
@@ -182,7 +171,7 @@ def reset_table(rounds: int, restarts: int = 5, repeats: int = 10) -> str:
         "|---|---:|---:|---:|---:|",
     ]
     for label, env_id, kwargs, B in SCALING:
-        envs = {"before": make(env_id, kwargs, B, 1), "now": make(env_id, kwargs, B, 1)}
+        envs = {"before": make(env_id, B, 1, kwargs), "now": make(env_id, B, 1, kwargs)}
         legacy_layer(envs["before"])
         index = np.linspace(0, B - 1, restarts).astype(np.int64)
         times = {k: [] for k in envs}

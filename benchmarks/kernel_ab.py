@@ -25,12 +25,11 @@ import tempfile
 import time
 import types
 
-import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import rmp_gym  # noqa: E402, F401  (registers the environments)
+from benchmarks.profile_step import make  # noqa: E402
 from rmp_gym.rmp import _kernels  # noqa: E402
 from rmp_gym.rmp.tree import _PIVOT_TOL  # noqa: E402
 from rmp_gym.sim import integrator, threads  # noqa: E402
@@ -66,9 +65,7 @@ def base_kernels(rev: str) -> types.ModuleType:
 def inputs(env_id: str, batch: int, kwargs: dict, seed: int = 0) -> tuple:
     """``(q, qd, t, program)`` of the vector env after five random steps (the goal leaf's
     action random too)."""
-    env = gym.make_vec(
-        env_id, num_envs=batch, vectorization_mode="vector_entry_point", num_threads=1, **kwargs
-    )
+    env = make(env_id, batch, 1, kwargs)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     for _ in range(5):
