@@ -259,7 +259,11 @@ def _distance_edge(
     f, M, xi, gphi, energy, damping = out[0], out[1], out[2], out[3], out[4], out[5]
     delta = np.empty(dim)
     v = np.empty(dim)
-    nrm = np.empty(dim)
+    # per distance of an instance: the unit direction, the pulled-back force and metric
+    # scalars and the rate term, computed for every distance first (iterations that do not
+    # depend on each other, which the processor overlaps), then added into the root in the
+    # order of the distances, the same additions in the same order as in one loop
+    nrm, hs, ms, rates = np.empty((P, dim)), np.empty(P), np.empty(P), np.empty(P)
     cb_rows, sb_rows = centers.shape[0], scales.shape[0]
     pair = geo == POINT
     # pairs: the points' own (diagonal) blocks of the metric, in and out of a small buffer
@@ -268,18 +272,15 @@ def _distance_edge(
     for b in range(B):
         cb = b if cb_rows > 1 else 0
         sb = b if sb_rows > 1 else 0
-        vdot[b] = 0.0
-        if pair:
-            _own_blocks(MM[b], own, True)
         for q in range(P):
             i, j = pi[q], pj[q]
             R = scales[sb, q]
             if geo == PLANE:
                 s, vn = offset[q], 0.0
                 for c in range(dim):
-                    nrm[c] = normals[q, c]
-                    s += nrm[c] * x[b, dim * i + c]
-                    vn += nrm[c] * xd[b, dim * i + c]
+                    nrm[q, c] = normals[q, c]
+                    s += nrm[q, c] * x[b, dim * i + c]
+                    vn += nrm[q, c] * xd[b, dim * i + c]
                 s, jd = s / R, 0.0
             else:
                 r2 = 0.0
@@ -294,8 +295,8 @@ def _distance_edge(
                 r = math.sqrt(r2)
                 vn, vv = 0.0, 0.0
                 for c in range(dim):
-                    nrm[c] = delta[c] / r
-                    vn += v[c] * nrm[c]
+                    nrm[q, c] = delta[c] / r
+                    vn += v[c] * nrm[q, c]
                     vv += v[c] * v[c]
                 jd = vv - vn * vn
                 s = r - offset[q] if pair else r
@@ -309,18 +310,26 @@ def _distance_edge(
             fq = -gq - dq - xq
             f[b, q], M[b, q] = fq, m
             xi[b, q], gphi[b, q], energy[b, q], damping[b, q] = xq, gq, en, dq
-            vdot[b] -= sd * dq
+            rates[q] = sd * dq
             h = fq - m * jd
             if R != 1.0:
                 h, m = h / R, m / (R * R)
+            hs[q], ms[q] = h, m
+        vdot[b] = 0.0
+        if pair:
+            _own_blocks(MM[b], own, True)
+        for q in range(P):
+            i, j = pi[q], pj[q]
+            vdot[b] -= rates[q]
+            h, m = hs[q], ms[q]
             for c in range(dim):
                 ri = dim * i + c
-                F[b, ri] += h * nrm[c]
+                F[b, ri] += h * nrm[q, c]
                 if pair:
-                    F[b, dim * j + c] -= h * nrm[c]
-                mc = m * nrm[c]
+                    F[b, dim * j + c] -= h * nrm[q, c]
+                mc = m * nrm[q, c]
                 for e in range(dim):
-                    wce = mc * nrm[e]
+                    wce = mc * nrm[q, e]
                     if pair:
                         own[i, c, e] += wce
                         own[j, c, e] += wce
