@@ -103,7 +103,11 @@ _MUTANT = None
 def mutant_source() -> str:
     """The kernels' source with every edit of ``EDITS`` applied (``AssertionError`` if a
     shipped text is not found exactly once)."""
+    # compiled without numba's cache, and without inlining: each kernel compiles once instead
+    # of once per constant it is inlined with (the planar copies compute what the general
+    # loop does, bit for bit, and the mutants' speed does not matter)
     source = inspect.getsource(_kernels).replace("cache=True", "cache=False")
+    source = source.replace(', inline="always"', "")
     for shipped, planted in EDITS:
         count = source.count(shipped)
         assert count == 1, f"the kernels changed: {shipped!r} occurs {count} times"
