@@ -11,7 +11,7 @@ the clearance's sample points), are timed in alternating rounds (base first, the
 tree first, …; medians of the rounds), and their results compared bit for bit.  The ratio
 base / working tree is the speed-up of the kernels alone: the env layer and the simulator's
 Python are not in it.  The base must take the same arguments (the kernels since commit
-1b10544, which cut a batch into spans).  Compiling the base's copy takes about a minute.
+107831a, which cut a batch into spans).  Compiling the base's copy takes about a minute.
 """
 
 from __future__ import annotations
