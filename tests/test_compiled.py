@@ -261,6 +261,33 @@ def test_resolve_flags_the_same_instances_as_numpy(n):
         resolve(f, M)
 
 
+@pytest.mark.parametrize("n", [3, 20])
+def test_resolve_gives_each_instance_the_same_bits_whatever_its_lanes(n):
+    """The kernel factorises ``LANES`` instances side by side: an instance's solution and
+    flag are the same bit for bit alone, at any place in a batch, and beside failures."""
+    from rmp_gym.rmp import _kernels
+
+    B = 2 * _kernels.LANES + 7  # two full lane blocks and a partial one
+    rng = np.random.default_rng(n)
+    M = random_metrics(rng, B, n)
+    f = rng.standard_normal((B, n))
+    bad = [0, _kernels.LANES - 1, _kernels.LANES, B - 1]  # at the blocks' edges
+    M[bad[0]] = -M[bad[0]]
+    M[bad[1], 1, 1] = np.nan
+    M[bad[2]] = random_metrics(rng, 1, n, rank=n - 1)[0]
+    f[bad[3], 2] = np.inf
+    a, ok, failed = _kernels.resolve(f, M, tree_module._PIVOT_TOL)
+    assert failed == len(bad) and np.flatnonzero(~ok).tolist() == bad
+    order = rng.permutation(B)
+    a_shuffled, ok_shuffled, _ = _kernels.resolve(f[order], M[order], tree_module._PIVOT_TOL)
+    np.testing.assert_array_equal(ok_shuffled, ok[order])
+    np.testing.assert_array_equal(a_shuffled[ok_shuffled], a[order][ok[order]])
+    for b in (1, _kernels.LANES + 1, B - 2):
+        alone, ok_alone, _ = _kernels.resolve(f[b : b + 1], M[b : b + 1], tree_module._PIVOT_TOL)
+        assert ok_alone[0]
+        np.testing.assert_array_equal(alone[0], a[b])
+
+
 def test_trees_the_kernels_do_not_cover_run_numpy():
     inner = Node()
     inner.add(Offset(np.zeros(2)), GoalAttractor(name="goal"))
