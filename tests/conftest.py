@@ -1,8 +1,22 @@
-"""Shared fixtures."""
+"""Shared fixtures, and how the suite is split between workers."""
 
 from __future__ import annotations
 
 import pytest
+
+#: The docs test's page runs: independent (each page in its own scratch folder) and together
+#: the longest file of the suite, so each is a worker's unit of its own.
+_PAGE_TEST = "test_every_block_of_the_page_runs_as_written"
+
+
+def pytest_collection_modifyitems(items):
+    """The units of ``pytest -n 2 --dist loadgroup`` (README): a test file, whose module
+    fixtures are then built once, or one page of the docs test."""
+    for item in items:
+        group = item.path.name
+        if item.originalname == _PAGE_TEST:
+            group += "-" + item.callspec.id
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture

@@ -288,6 +288,43 @@ def test_resolve_gives_each_instance_the_same_bits_whatever_its_lanes(n):
         np.testing.assert_array_equal(alone[0], a[b])
 
 
+@pytest.mark.parametrize("which", ["team", "cluttered"])
+def test_a_tree_gives_each_instance_the_same_bits_wherever_it_sits(which):
+    """Resolve factorises ``LANES`` instances side by side: over more than two lane blocks
+    (with per-instance goals and circles in the cluttered tree), an instance's acceleration,
+    rate bound and leaf forces are the same bit for bit in a shuffled batch and alone, and
+    agree with the numpy code."""
+    from rmp_gym.rmp import _kernels
+
+    B = 2 * _kernels.LANES + 7
+    rng = np.random.default_rng(11)
+    if which == "team":
+        N = 6
+        tree = team_tree(rng, N, True, "quadratic", 0.6)
+        th = 2 * np.pi * np.arange(N) / N
+        ring = 10.0 * np.stack([np.cos(th), np.sin(th)], 1).reshape(-1)
+        q, qd = ring + 0.2 * rng.standard_normal((B, 2 * N)), rng.standard_normal((B, 2 * N))
+        actions = {"goal": rng.uniform(-1, 1, (B, N, 2))}
+    else:  # per-instance circles and goals: each lane reads its own rows
+        tree = cluttered_tree(rng, B, True)
+        q, qd = free_states(rng, tree, B)
+        actions = {"goal": rng.uniform(-1, 1, (B, 2))}
+    t = rng.uniform(0, 5, B)
+    compare(tree, q, qd, t, actions)
+    ev = tree.evaluate(q, qd, t, actions)
+    order = rng.permutation(B)
+    moved = tree.take(order).evaluate(
+        q[order], qd[order], t[order], {"goal": actions["goal"][order]}
+    )
+    for b in (0, _kernels.LANES, B - 1):
+        alone = tree.take([b]).evaluate(q[[b]], qd[[b]], t[[b]], {"goal": actions["goal"][[b]]})
+        np.testing.assert_array_equal(alone.a[0], ev.a[b])
+    np.testing.assert_array_equal(moved.a, ev.a[order])
+    np.testing.assert_array_equal(moved.bound, ev.bound[order])
+    for name, leaf in ev.leaves.items():
+        np.testing.assert_array_equal(moved.leaves[name].f, leaf.f[order], err_msg=name)
+
+
 def test_trees_the_kernels_do_not_cover_run_numpy():
     inner = Node()
     inner.add(Offset(np.zeros(2)), GoalAttractor(name="goal"))

@@ -31,6 +31,8 @@ for d = 2 (every shipped task) each compiles its loop with d known (``_block_edg
 like, inlined with the constant), which unrolls the loops over the coordinates and gives the
 same arithmetic as the general loop, bit for bit; the small scalar helpers are inlined too.
 tests/test_compiled.py runs both branches (planar and 3D trees) against the numpy code.
+``resolve`` factorises ``LANES`` metrics side by side, its innermost loops over them (vector
+instructions), each with the arithmetic it would have alone.
 """
 
 from __future__ import annotations
@@ -48,6 +50,11 @@ POTENTIAL, SPIRAL, SINUSOIDAL, GDS = 0, 1, 2, 3
 COLLISION_QUADRATIC, COLLISION_EXPONENTIAL, PRESERVATION = 0, 1, 2
 # geometries of a distance of distance_edge: to a point, to a circle's centre, to a plane
 POINT, CENTRE, PLANE = 0, 1, 2
+
+#: Instances factorised side by side by ``resolve``'s Cholesky code (its lanes): the
+#: innermost loops run over them, which the compiler turns into vector instructions; no
+#: instance's arithmetic depends on the lanes it shares.
+LANES = 32
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -540,11 +547,6 @@ def _distance_potential(x, xd, pi, pj, geo, centers, normals, offset, scales, di
             s = (r - offset[q]) / R if pair else r / R - 1.0
             V[b] += _scalar_potential(s, vn / R, kind, p)
     return V
-
-
-#: Instances factorised side by side by ``resolve``'s Cholesky code (its lanes): the
-#: innermost loops run over them, which the compiler turns into vector instructions.
-LANES = 32
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
