@@ -63,6 +63,10 @@ EDITS = [
         "    bug = _bug()\n    B = x.shape[0]\n    P = pi.shape[0]\n    f, M, xi",
     ),
     (
+        "    P = pi.shape[0]\n    W = PAIR_LANES\n",
+        "    bug = _bug()\n    P = pi.shape[0]\n    W = PAIR_LANES\n",
+    ),
+    (
         "    B, n = F.shape\n    a = np.empty((B, n))\n    ok =",
         "    bug = _bug()\n    B, n = F.shape\n    a = np.empty((B, n))\n    ok =",
     ),
@@ -74,6 +78,7 @@ EDITS = [
     ),
     # 3: the distance maps' curvature J̇ẋ dropped from the pullback
     ("h = fq - m * jd", "h = fq - (0.0 if bug == 3 else m) * jd"),
+    ("h = fs - m * jd", "h = fs - (0.0 if bug == 3 else m) * jd"),
     # 4: ξ dropped from żᵀ(∇Φ + ξ) (the constraint and the reported V̇); 5: the constraint only
     ("cz, denom, zfd = 0.0, 0.0, 0.0", "cz, denom, zfd, czxi = 0.0, 0.0, 0.0, 0.0"),
     (
@@ -84,6 +89,7 @@ EDITS = [
     ("bk = -cz - a_k", "bk = -(cz - czxi if bug == 5 else cz) - a_k"),
     # 6: ξ dropped from the GDS leaves' force −∇Φ − Bż − ξ
     ("fq = -gq - dq - xq", "fq = -gq - dq - (0.0 if bug == 6 else xq)"),
+    ("fs = -gs - ds - xs", "fs = -gs - ds - (0.0 if bug == 6 else xs)"),
     (
         "f[b, k, i] = -gphi[b, k, i] - damping[b, k, i] - xi[b, k, i]",
         "f[b, k, i] = -gphi[b, k, i] - damping[b, k, i] - (0.0 if bug == 6 else xi[b, k, i])",

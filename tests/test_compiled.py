@@ -594,3 +594,30 @@ def test_3d_trees_agree_with_numpy(seed, B, nominal, per_instance):
     qd = rng.uniform(-3, 3, (B, 3))
     actions = {"goal": rng.uniform(-1, 1, (B, 1, 3))}
     compare(tree, q, qd, rng.uniform(0, 20, B), actions)
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    B=st.sampled_from([1, 11]),
+    gate=st.sampled_from(["quadratic", "exponential"]),
+)
+def test_3d_teams_agree_with_numpy(seed, B, gate):
+    """Pairs of points of dimension 3: the pair kernel's general branch (planar pairs are
+    compiled with the dimension and the leaf kind known), over more than one block of
+    lanes."""
+    rng = np.random.default_rng(seed)
+    N = 4
+    pairs = np.array([(i, j) for i in range(N) for j in range(i + 1, N)])
+    root = Node()
+    leaf = GoalAttractor(name="goal", dim=3)
+    root.add(Offset(rng.uniform(-6, 6, 3 * N)), ClfLeaf(leaf, nominal="potential"))
+    params = CollisionAvoidanceParams(epsilon=1e-8, gate=gate)
+    team = PairwiseDistance(N, pairs, offset=0.6, scale=0.6, dim=3)
+    root.add(team, CollisionAvoidance(params, name="pairs"))
+    tree = RMPTree(root, 3 * N)
+    corners = 6.0 * np.eye(N, 3).reshape(-1)  # points 6 apart on the axes and at 0
+    q = corners + 0.3 * rng.standard_normal((B, 3 * N))
+    qd = rng.standard_normal((B, 3 * N))
+    actions = {"goal": rng.uniform(-1, 1, (B, N, 3))}
+    compare(tree, q, qd, rng.uniform(0, 20, B), actions)

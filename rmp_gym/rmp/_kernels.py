@@ -31,8 +31,9 @@ for d = 2 (every shipped task) each compiles its loop with d known (``_block_edg
 like, inlined with the constant), which unrolls the loops over the coordinates and gives the
 same arithmetic as the general loop, bit for bit; the small scalar helpers are inlined too.
 tests/test_compiled.py runs both branches (planar and 3D trees) against the numpy code.
-``resolve`` factorises ``LANES`` metrics side by side, its innermost loops over them (vector
-instructions), each with the arithmetic it would have alone.
+``resolve`` factorises ``LANES`` metrics side by side, and the distances between points of
+``PAIR_LANES`` instances are computed side by side, their innermost loops over the instances
+(vector instructions), each instance with the arithmetic it would have alone.
 """
 
 from __future__ import annotations
@@ -51,10 +52,12 @@ COLLISION_QUADRATIC, COLLISION_EXPONENTIAL, PRESERVATION = 0, 1, 2
 # geometries of a distance of distance_edge: to a point, to a circle's centre, to a plane
 POINT, CENTRE, PLANE = 0, 1, 2
 
-#: Instances factorised side by side by ``resolve``'s Cholesky code (its lanes): the
-#: innermost loops run over them, which the compiler turns into vector instructions; no
-#: instance's arithmetic depends on the lanes it shares.
-LANES = 32
+#: Instances computed side by side (their lanes) by ``resolve``'s Cholesky factorisation
+#: (``LANES``) and by the distance edges between points (``PAIR_LANES``): the innermost loops
+#: run over them, which the compiler turns into vector instructions; no instance's arithmetic
+#: depends on the lanes it shares.  The pairs' lanes are fewer: their scattered additions
+#: into the lanes' metrics stay in the first-level cache.
+LANES, PAIR_LANES = 32, 8
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -246,7 +249,16 @@ def distance_edge(
     Writes the leaf's ``f, M, ξ, ∇Φ, energy, Bṡ`` into ``out (6, B, P)`` and ``V̇`` into
     ``vdot (B,)``.
     """
-    if dim == 2:  # planar points, the shipped tasks': compiled with dim known
+    if geo == POINT and dim == 2:  # the teams' pairs: compiled with dim and kind known
+        if kind == COLLISION_QUADRATIC:
+            _pair_edge(x, xd, pi, pj, offset, scales, 2, COLLISION_QUADRATIC, p, F, MM, out, vdot)
+        elif kind == PRESERVATION:
+            _pair_edge(x, xd, pi, pj, offset, scales, 2, PRESERVATION, p, F, MM, out, vdot)
+        else:
+            _pair_edge(x, xd, pi, pj, offset, scales, 2, kind, p, F, MM, out, vdot)
+    elif geo == POINT:
+        _pair_edge(x, xd, pi, pj, offset, scales, dim, kind, p, F, MM, out, vdot)
+    elif dim == 2:  # planar points, the shipped tasks': compiled with dim known
         _distance_edge(
             x, xd, pi, pj, geo, centers, normals, offset, scales, 2, kind, p, F, MM, out, vdot
         )
@@ -260,7 +272,8 @@ def distance_edge(
 def _distance_edge(
     x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p, F, MM, out, vdot
 ):
-    """``distance_edge`` with points of dimension dim (inlined where dim is a constant)."""
+    """``distance_edge`` to circles (``CENTRE``) or planes (``PLANE``) with points of
+    dimension dim (inlined where dim is a constant)."""
     B = x.shape[0]
     P = pi.shape[0]
     f, M, xi, gphi, energy, damping = out[0], out[1], out[2], out[3], out[4], out[5]
@@ -272,10 +285,6 @@ def _distance_edge(
     # order of the distances, the same additions in the same order as in one loop
     nrm, hs, ms, rates = np.empty((P, dim)), np.empty(P), np.empty(P), np.empty(P)
     cb_rows, sb_rows = centers.shape[0], scales.shape[0]
-    pair = geo == POINT
-    # pairs: the points' own (diagonal) blocks of the metric, in and out of a small buffer
-    # that stays in the cache (the same additions in the same order as in the metric)
-    own = np.empty((x.shape[1] // dim if pair else 0, dim, dim))
     for b in range(B):
         cb = b if cb_rows > 1 else 0
         sb = b if sb_rows > 1 else 0
@@ -292,12 +301,8 @@ def _distance_edge(
             else:
                 r2 = 0.0
                 for c in range(dim):
-                    if pair:
-                        delta[c] = x[b, dim * i + c] - x[b, dim * j + c]
-                        v[c] = xd[b, dim * i + c] - xd[b, dim * j + c]
-                    else:
-                        delta[c] = x[b, dim * i + c] - centers[cb, j, c]
-                        v[c] = xd[b, dim * i + c]
+                    delta[c] = x[b, dim * i + c] - centers[cb, j, c]
+                    v[c] = xd[b, dim * i + c]
                     r2 += delta[c] * delta[c]
                 r = math.sqrt(r2)
                 vn, vv = 0.0, 0.0
@@ -306,12 +311,12 @@ def _distance_edge(
                     vn += v[c] * nrm[q, c]
                     vv += v[c] * v[c]
                 jd = vv - vn * vn
-                s = r - offset[q] if pair else r
+                s = r
                 if R != 1.0:  # x / 1 is x: the divisions only where they change something
                     jd, s = jd / (r * R), s / R
                 else:
                     jd = jd / r
-                s = s if pair else s - 1.0
+                s = s - 1.0
             sd = vn / R if R != 1.0 else vn
             m, xq, gq, en, dq = _scalar_leaf(s, sd, kind, p)
             fq = -gq - dq - xq
@@ -323,42 +328,91 @@ def _distance_edge(
                 h, m = h / R, m / (R * R)
             hs[q], ms[q] = h, m
         vdot[b] = 0.0
-        if pair:
-            _own_blocks(MM[b], own, True)
         for q in range(P):
-            i, j = pi[q], pj[q]
+            i = pi[q]
             vdot[b] -= rates[q]
             h, m = hs[q], ms[q]
             for c in range(dim):
                 ri = dim * i + c
                 F[b, ri] += h * nrm[q, c]
-                if pair:
-                    F[b, dim * j + c] -= h * nrm[q, c]
                 mc = m * nrm[q, c]
                 for e in range(dim):
-                    wce = mc * nrm[q, e]
-                    if pair:
-                        own[i, c, e] += wce
-                        own[j, c, e] += wce
-                        MM[b, ri, dim * j + e] -= wce
-                        MM[b, dim * j + c, dim * i + e] -= wce
-                    else:
-                        MM[b, ri, dim * i + e] += wce
-        if pair:
-            _own_blocks(MM[b], own, False)
+                    MM[b, ri, dim * i + e] += mc * nrm[q, e]
 
 
-@njit(cache=True, error_model="numpy")
-def _own_blocks(MM, own, load):
-    """Copy the diagonal blocks of ``MM (n, n)`` into ``own (n/d, d, d)`` (``load``), or back."""
-    d = own.shape[1]
-    for k in range(own.shape[0]):
-        for c in range(d):
-            for e in range(d):
-                if load:
-                    own[k, c, e] = MM[d * k + c, d * k + e]
+@njit(cache=True, error_model="numpy", inline="always")
+def _pair_edge(x, xd, pi, pj, offset, scales, dim, kind, p, F, MM, out, vdot):
+    """``distance_edge`` between points (``POINT``), ``PAIR_LANES`` instances at a time
+    (inlined where dim and kind are constants).
+
+    Per distance, first every lane's unit direction, leaf and pulled-back force and metric
+    scalars, the innermost loop over the lanes, on the lanes' copy of the state (vector
+    instructions), then the lanes' pullbacks added into the root.  Each root entry of an
+    instance receives its additions in the order of the distances, as in one loop over them:
+    each instance's arithmetic is the same whichever lanes it shares.
+    """
+    B, n = x.shape
+    P = pi.shape[0]
+    W = PAIR_LANES
+    X, XD, R = np.empty((n, W)), np.empty((n, W)), np.empty(W)
+    leaf = np.empty((6, W))
+    nrm, hs, ms, rates = np.empty((dim, W)), np.empty(W), np.empty(W), np.empty(W)
+    per_instance = scales.shape[0] > 1
+    for lo in range(0, B, W):
+        w = min(W, B - lo)
+        for l in range(w):
+            vdot[lo + l] = 0.0
+            for k in range(n):
+                X[k, l], XD[k, l] = x[lo + l, k], xd[lo + l, k]
+        for q in range(P):
+            i, j = dim * pi[q], dim * pj[q]
+            for l in range(w):
+                R[l] = scales[lo + l if per_instance else 0, q]
+            for l in range(w):
+                r2 = 0.0
+                for c in range(dim):
+                    dc = X[i + c, l] - X[j + c, l]
+                    r2 += dc * dc
+                r = math.sqrt(r2)
+                vn, vv = 0.0, 0.0
+                for c in range(dim):
+                    nc = (X[i + c, l] - X[j + c, l]) / r
+                    vc = XD[i + c, l] - XD[j + c, l]
+                    nrm[c, l] = nc
+                    vn += vc * nc
+                    vv += vc * vc
+                jd, s, Rl = vv - vn * vn, r - offset[q], R[l]
+                if Rl != 1.0:
+                    jd, s = jd / (r * Rl), s / Rl
                 else:
-                    MM[d * k + c, d * k + e] = own[k, c, e]
+                    jd = jd / r
+                sd = vn / Rl if Rl != 1.0 else vn
+                m, xs, gs, es, ds = _scalar_leaf(s, sd, kind, p)
+                fs = -gs - ds - xs
+                leaf[0, l], leaf[1, l], leaf[2, l] = fs, m, xs
+                leaf[3, l], leaf[4, l], leaf[5, l] = gs, es, ds
+                rates[l] = sd * ds
+                h = fs - m * jd
+                if Rl != 1.0:
+                    h, m = h / Rl, m / (Rl * Rl)
+                hs[l], ms[l] = h, m
+            for l in range(w):
+                b = lo + l
+                for k in range(6):
+                    out[k, b, q] = leaf[k, l]
+                vdot[b] -= rates[l]
+                h, m = hs[l], ms[l]
+                for c in range(dim):
+                    ri, rj = i + c, j + c
+                    F[b, ri] += h * nrm[c, l]
+                    F[b, rj] -= h * nrm[c, l]
+                    mc = m * nrm[c, l]
+                    for e in range(dim):
+                        wce = mc * nrm[e, l]
+                        MM[b, ri, i + e] += wce
+                        MM[b, rj, j + e] += wce
+                        MM[b, ri, j + e] -= wce
+                        MM[b, rj, i + e] -= wce
 
 
 @njit(cache=True, error_model="numpy", inline="always")
