@@ -286,6 +286,8 @@ def test_resolve_gives_each_instance_the_same_bits_whatever_its_lanes(n):
         alone, ok_alone, _ = _kernels.resolve(f[b : b + 1], M[b : b + 1], tree_module._PIVOT_TOL)
         assert ok_alone[0]
         np.testing.assert_array_equal(alone[0], a[b])
+    none, _, failed = _kernels.resolve(f[:0], M[:0], tree_module._PIVOT_TOL)
+    assert none.shape == (0, n) and failed == 0
 
 
 @pytest.mark.parametrize("which", ["team", "cluttered"])

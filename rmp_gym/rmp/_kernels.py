@@ -625,9 +625,10 @@ def resolve(F, MM, tol):
             a[b, 1] = a1
             a[b, 0] = F[b, 0] / m00 - l10 * a1
     else:
-        L, y = np.empty((n, n, LANES)), np.empty((n, LANES))
-        for lo in range(0, B, LANES):
-            w = min(LANES, B - lo)
+        W = max(1, min(LANES, B))  # a small batch's buffers as small as it
+        L, y = np.empty((n, n, W)), np.empty((n, W))
+        for lo in range(0, B, W):
+            w = min(W, B - lo)
             _factor_lanes(MM, lo, w, tol, L, ok)
             _substitute_lanes(L, F, lo, w, y, a)
     failed = 0
@@ -642,8 +643,8 @@ def resolve(F, MM, tol):
 
 @njit(cache=True, error_model="numpy")
 def _factor_lanes(MM, lo, w, tol, L, ok):
-    """The lower Cholesky factors of the ``w ≤ LANES`` metrics ``MM[lo : lo + w] (w, n, n)``
-    into ``L (n, n, LANES)`` (entry ``L[i, j, l]`` of instance ``lo + l``); ``ok[lo + l]``
+    """The lower Cholesky factors of the ``w ≤ W`` metrics ``MM[lo : lo + w] (w, n, n)``
+    into ``L (n, n, W)`` (entry ``L[i, j, l]`` of instance ``lo + l``); ``ok[lo + l]``
     False where the metric is not finite or a pivot is not above ``tol`` of its diagonal
     entry (or not positive).
 
@@ -652,7 +653,7 @@ def _factor_lanes(MM, lo, w, tol, L, ok):
     an instance's arithmetic is the same whichever lanes it shares, and so is its factor.
     """
     n = MM.shape[1]
-    inv = np.empty(LANES)
+    inv = np.empty(L.shape[2])
     for l in range(w):
         good = True
         for i in range(n):
@@ -681,8 +682,8 @@ def _factor_lanes(MM, lo, w, tol, L, ok):
 
 @njit(cache=True, error_model="numpy")
 def _substitute_lanes(L, F, lo, w, y, a):
-    """``a[lo + l]`` with ``L Lᵀ a = F[lo + l]`` for the ``w`` factors of ``L (n, n,
-    LANES)`` (see ``_factor_lanes``), by forward then back substitution in ``y (n, LANES)``.
+    """``a[lo + l]`` with ``L Lᵀ a = F[lo + l]`` for the ``w`` factors of ``L (n, n, W)``
+    (see ``_factor_lanes``), by forward then back substitution in ``y (n, W)``.
 
     The forward pass goes by columns (once ``y[j]`` is known, ``L[i, j] y[j]`` leaves every
     later entry): each entry sees the subtractions in the order j = 0, 1, …, as by rows.
@@ -713,9 +714,10 @@ def cholesky_solve(L, F):
     """``a`` with ``L Lᵀ a = f`` per instance: ``L (B, n, n)`` lower, ``F (B, n)``."""
     B, n = F.shape
     a = np.empty((B, n))
-    T, y = np.empty((n, n, LANES)), np.empty((n, LANES))
-    for lo in range(0, B, LANES):
-        w = min(LANES, B - lo)
+    W = max(1, min(LANES, B))
+    T, y = np.empty((n, n, W)), np.empty((n, W))
+    for lo in range(0, B, W):
+        w = min(W, B - lo)
         for l in range(w):
             for i in range(n):
                 for j in range(i + 1):
