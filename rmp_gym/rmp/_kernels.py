@@ -609,9 +609,11 @@ def resolve(F, MM, tol):
 
     n = 2: the closed-form LDLᵀ of ``tree._lenient_resolve``; otherwise a Cholesky
     factorisation of the lower triangle with its tests (finite entries, pivots above ``tol``
-    of their diagonal entries), then substitution (``_cholesky_lanes``); then the test of a
-    finite solution.  Returns ``a (B, n)``, ``ok (B,)`` and the number of instances that
-    failed.
+    of their diagonal entries), then substitution: ``LANES`` instances side by side
+    (``_factor_lanes``, ``_substitute_lanes``) in a batch of at least ``LANES / 2``, else one
+    by one (``_cholesky``, ``_substitute``), every instance's arithmetic the same both ways;
+    then the test of a finite solution.  Returns ``a (B, n)``, ``ok (B,)`` and the number of
+    instances that failed.
     """
     B, n = F.shape
     a = np.empty((B, n))
@@ -624,13 +626,18 @@ def resolve(F, MM, tol):
             a1 = (F[b, 1] - l10 * F[b, 0]) / (m11 - l10 * m10)
             a[b, 1] = a1
             a[b, 0] = F[b, 0] / m00 - l10 * a1
-    else:
-        W = max(1, min(LANES, B))  # a small batch's buffers as small as it
-        L, y = np.empty((n, n, W)), np.empty((n, W))
-        for lo in range(0, B, W):
-            w = min(W, B - lo)
+    elif B >= LANES // 2:  # side by side (below, a lane loop's set-up costs more than it saves)
+        L, y = np.empty((n, n, LANES)), np.empty((n, LANES))
+        for lo in range(0, B, LANES):
+            w = min(LANES, B - lo)
             _factor_lanes(MM, lo, w, tol, L, ok)
             _substitute_lanes(L, F, lo, w, y, a)
+    else:  # one after the other, the same arithmetic
+        L = np.empty((n, n))
+        for b in range(B):
+            ok[b] = _cholesky(MM[b], L, tol)
+            if ok[b]:
+                _substitute(L, F[b], a[b])
     failed = 0
     for b in range(B):
         good = ok[b]
@@ -643,8 +650,8 @@ def resolve(F, MM, tol):
 
 @njit(cache=True, error_model="numpy")
 def _factor_lanes(MM, lo, w, tol, L, ok):
-    """The lower Cholesky factors of the ``w ≤ W`` metrics ``MM[lo : lo + w] (w, n, n)``
-    into ``L (n, n, W)`` (entry ``L[i, j, l]`` of instance ``lo + l``); ``ok[lo + l]``
+    """The lower Cholesky factors of the ``w ≤ LANES`` metrics ``MM[lo : lo + w] (w, n, n)``
+    into ``L (n, n, LANES)`` (entry ``L[i, j, l]`` of instance ``lo + l``); ``ok[lo + l]``
     False where the metric is not finite or a pivot is not above ``tol`` of its diagonal
     entry (or not positive).
 
@@ -653,7 +660,7 @@ def _factor_lanes(MM, lo, w, tol, L, ok):
     an instance's arithmetic is the same whichever lanes it shares, and so is its factor.
     """
     n = MM.shape[1]
-    inv = np.empty(L.shape[2])
+    inv = np.empty(LANES)
     for l in range(w):
         good = True
         for i in range(n):
@@ -682,8 +689,8 @@ def _factor_lanes(MM, lo, w, tol, L, ok):
 
 @njit(cache=True, error_model="numpy")
 def _substitute_lanes(L, F, lo, w, y, a):
-    """``a[lo + l]`` with ``L Lᵀ a = F[lo + l]`` for the ``w`` factors of ``L (n, n, W)``
-    (see ``_factor_lanes``), by forward then back substitution in ``y (n, W)``.
+    """``a[lo + l]`` with ``L Lᵀ a = F[lo + l]`` for the ``w`` factors of ``L (n, n,
+    LANES)`` (see ``_factor_lanes``), by forward then back substitution in ``y (n, LANES)``.
 
     The forward pass goes by columns (once ``y[j]`` is known, ``L[i, j] y[j]`` leaves every
     later entry): each entry sees the subtractions in the order j = 0, 1, …, as by rows.
@@ -709,20 +716,77 @@ def _substitute_lanes(L, F, lo, w, y, a):
             a[lo + l, i] = y[i, l]
 
 
+@njit(cache=True, error_model="numpy")
+def _cholesky(M, L, tol):
+    """Lower Cholesky factor of ``M (n, n)`` into ``L``; False where M is not finite or a
+    pivot is not above ``tol`` of its diagonal entry (or not positive).
+
+    Column by column, each entry ``L[i, j] = (M[i, j] − Σ_k L[i, k] L[j, k]) / L[j, j]`` a
+    sum in the order k = 0, 1, …; four rows of a column are summed side by side (four
+    independent chains of dependent subtractions instead of one), which changes no entry's
+    arithmetic.
+    """
+    n = M.shape[0]
+    for j in range(n):
+        for k in range(n):
+            if not math.isfinite(M[j, k]):
+                return False
+    for j in range(n):
+        s = M[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not (s > 0.0 and s > tol * M[j, j]):
+            return False
+        ljj = math.sqrt(s)
+        L[j, j] = ljj
+        inv = 1.0 / ljj  # one division per column (a product per entry)
+        i = j + 1
+        while i + 3 < n:
+            t0, t1, t2, t3 = M[i, j], M[i + 1, j], M[i + 2, j], M[i + 3, j]
+            for k in range(j):
+                ljk = L[j, k]
+                t0 -= L[i, k] * ljk
+                t1 -= L[i + 1, k] * ljk
+                t2 -= L[i + 2, k] * ljk
+                t3 -= L[i + 3, k] * ljk
+            L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = t0 * inv, t1 * inv, t2 * inv, t3 * inv
+            i += 4
+        for r in range(i, n):
+            t = M[r, j]
+            for k in range(j):
+                t -= L[r, k] * L[j, k]
+            L[r, j] = t * inv
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _substitute(L, f, a):
+    """``a`` with ``L Lᵀ a = f`` (forward, then back substitution).  The forward pass goes
+    by columns (once ``a[j]`` is known, ``L[i, j] a[j]`` leaves every later entry, independent
+    updates): each entry sees the same subtractions in the same order (j = 0, 1, …) as by
+    rows."""
+    n = f.shape[0]
+    for i in range(n):
+        a[i] = f[i]
+    for j in range(n):
+        aj = a[j] / L[j, j]
+        a[j] = aj
+        for i in range(j + 1, n):
+            a[i] -= L[i, j] * aj
+    for i in range(n - 1, -1, -1):
+        t = a[i]
+        for j in range(i + 1, n):
+            t -= L[j, i] * a[j]
+        a[i] = t / L[i, i]
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def cholesky_solve(L, F):
     """``a`` with ``L Lᵀ a = f`` per instance: ``L (B, n, n)`` lower, ``F (B, n)``."""
     B, n = F.shape
     a = np.empty((B, n))
-    W = max(1, min(LANES, B))
-    T, y = np.empty((n, n, W)), np.empty((n, W))
-    for lo in range(0, B, W):
-        w = min(W, B - lo)
-        for l in range(w):
-            for i in range(n):
-                for j in range(i + 1):
-                    T[i, j, l] = L[lo + l, i, j]
-        _substitute_lanes(T, F, lo, w, y, a)
+    for b in range(B):
+        _substitute(L[b], F[b], a[b])
     return a
 
 

@@ -71,6 +71,10 @@ def _singular(M: np.ndarray, bad: int, detail: str) -> SingularMetricError:
 # LAPACK's per-matrix LU solve for many small systems (3× for 256 metrics of 20×20); for a
 # single instance or a large metric LAPACK wins.
 _SUBSTITUTION_MIN_BATCH, _SUBSTITUTION_MAX_DIM = 16, 64
+# The compiled resolve (Cholesky factorisations side by side, ``_kernels.LANES`` at a time)
+# beats LAPACK's batched factorisation and the substitution up to here (1.3-1.5x for 64 and
+# 256 metrics of 100×100); beyond, LAPACK factorises.
+_KERNEL_RESOLVE_MAX_DIM = 128
 
 
 def _cholesky_solve(L: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -117,9 +121,9 @@ def _numpy_resolve(f: np.ndarray, M: np.ndarray, strict: bool = True) -> np.ndar
 
 def _compiled_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
     """``resolve`` by the compiled kernels: the same tests and results as the numpy code (a
-    kernel's Cholesky factorisation up to ``_SUBSTITUTION_MAX_DIM``, LAPACK's beyond)."""
+    kernel's Cholesky factorisation up to ``_KERNEL_RESOLVE_MAX_DIM``, LAPACK's beyond)."""
     f, M = np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(M, dtype=float)
-    if f.shape[1] <= _SUBSTITUTION_MAX_DIM:
+    if f.shape[1] <= _KERNEL_RESOLVE_MAX_DIM:
         a, ok, failed = fused.K.resolve(f, M, _PIVOT_TOL)
         if not failed:
             return a
@@ -131,7 +135,7 @@ def _compiled_resolve(f: np.ndarray, M: np.ndarray, strict: bool) -> np.ndarray:
 
 
 def _large_resolve(f: np.ndarray, M: np.ndarray):
-    """``(a, ok)`` for metrics beyond ``_SUBSTITUTION_MAX_DIM`` on the compiled path: LAPACK's
+    """``(a, ok)`` for metrics beyond ``_KERNEL_RESOLVE_MAX_DIM`` on the compiled path: LAPACK's
     batched Cholesky factorisation, then the kernel's substitution with its factor (one
     factorisation, no LU solve)."""
     with np.errstate(all="ignore"):
