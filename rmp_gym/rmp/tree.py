@@ -71,9 +71,9 @@ def _singular(M: np.ndarray, bad: int, detail: str) -> SingularMetricError:
 # LAPACK's per-matrix LU solve for many small systems (3× for 256 metrics of 20×20); for a
 # single instance or a large metric LAPACK wins.
 _SUBSTITUTION_MIN_BATCH, _SUBSTITUTION_MAX_DIM = 16, 64
-# The compiled resolve (Cholesky factorisations side by side, ``_kernels.LANES`` at a time)
-# beats LAPACK's batched factorisation and the substitution up to here (1.3-1.5x for 64 and
-# 256 metrics of 100×100); beyond, LAPACK factorises.
+# The compiled resolve (Cholesky factorisations side by side, ``_kernels.LANES`` at a time,
+# or one by one in a small batch) beat LAPACK's batched factorisation and the substitution
+# for 1, 64 and 256 metrics of 100×100 in a one-off comparison; beyond here LAPACK factorises.
 _KERNEL_RESOLVE_MAX_DIM = 128
 
 
