@@ -263,8 +263,9 @@ def test_resolve_flags_the_same_instances_as_numpy(n):
 
 @pytest.mark.parametrize("n", [3, 20])
 def test_resolve_gives_each_instance_the_same_bits_whatever_its_lanes(n):
-    """The kernel factorises ``LANES`` instances side by side: an instance's solution and
-    flag are the same bit for bit alone, at any place in a batch, and beside failures."""
+    """The kernel factorises ``LANES`` instances side by side (one by one in a small batch):
+    an instance's solution and flag are the same bit for bit alone, at any place in a batch,
+    and beside failures."""
     from rmp_gym.rmp import _kernels
 
     B = 2 * _kernels.LANES + 7  # two full lane blocks and a partial one
@@ -292,10 +293,10 @@ def test_resolve_gives_each_instance_the_same_bits_whatever_its_lanes(n):
 
 @pytest.mark.parametrize("which", ["team", "cluttered"])
 def test_a_tree_gives_each_instance_the_same_bits_wherever_it_sits(which):
-    """Resolve factorises ``LANES`` instances side by side: over more than two lane blocks
-    (with per-instance goals and circles in the cluttered tree), an instance's acceleration,
-    rate bound and leaf forces are the same bit for bit in a shuffled batch and alone, and
-    agree with the numpy code."""
+    """Resolve and the pairs compute ``LANES`` and ``PAIR_LANES`` instances side by side:
+    over several lane blocks (with per-instance goals and circles in the cluttered tree), an
+    instance's acceleration, rate bound and leaf forces are the same bit for bit in a
+    shuffled batch and alone, and agree with the numpy code."""
     from rmp_gym.rmp import _kernels
 
     B = 2 * _kernels.LANES + 7
