@@ -4,16 +4,17 @@ steps of the same env.
 
 The earlier commit is checked out into a temporary git worktree (``git worktree add``); each
 worker (``benchmarks/commit_worker.py``) imports ``rmp_gym`` from its own checkout, builds
-``gymnasium.make_vec(TEAM, num_envs=B, vectorization_mode="vector_entry_point")`` with
-``MultiRobotParams(**params)``, resets it with seed 0 and, per round, times the same actions
+``gymnasium.make_vec("rmp_gym/MultiRobotGoalReaching-v0", num_envs=B,
+vectorization_mode="vector_entry_point")`` with ``MultiRobotParams(**params)``, resets it
+with seed 0 and, per round, times the same actions
 (uniform in the action box, seed 1, drawn before the timing).  Rounds alternate which worker
 runs first; the table gives the medians of the rounds' µs per instance-step, their ratio
 (base / now: the speed-up) and whether the two checkouts' states (q, q̇ in float64) and
 observations after every round are equal bit for bit.  Both workers run with one thread for
 rmp_gym, numba and BLAS (``RMP_GYM_NUM_THREADS=1`` and the like), so the ratio is the
-per-instance gain on one core:
-issue 24's goal for the teams is 2× against the commit before its work (190bcdc).  Each
-checkout compiles its own kernels on first use (a minute or two; numba's cache is per file).
+per-instance gain on one core; issue 24's goal for the teams is 2× against the commit before
+its work (190bcdc).  Each checkout compiles its own kernels on first use (a minute or two;
+numba's cache is per file).
 
     .venv/bin/python -m benchmarks.commit_ab --base 190bcdc
     .venv/bin/python -m benchmarks.commit_ab --base HEAD --quick
