@@ -101,11 +101,19 @@ def worktree(rev: str):
             )
 
 
-def compare(base: Path, params: dict, batch: int, rounds: int, steps: int, **options):
+def compare(
+    base: Path,
+    params: dict,
+    batch: int,
+    rounds: int,
+    steps: int,
+    *,
+    now: Path = ROOT,
+    numpy_path: bool = False,
+):
     """``(base µs, now µs, equal)``: medians per instance-step of the workers' rounds on the
-    checkouts ``base`` and ``now`` (option; default: this one) and whether their states and
-    observations agreed bit for bit after every round; option ``numpy_path``: both run numpy."""
-    now, numpy_path = options.get("now", ROOT), options.get("numpy_path", False)
+    checkouts ``base`` and ``now`` and whether their states and observations agreed bit for bit
+    after every round; ``numpy_path``: both run the numpy code (nothing to compile)."""
     workers = [Worker(base, params, batch, numpy_path), Worker(now, params, batch, numpy_path)]
     try:
         for w in workers:  # warm-up: compilation, first allocations
