@@ -34,7 +34,7 @@ from rmp_gym.rmp import _kernels  # noqa: E402
 from rmp_gym.rmp.tree import _PIVOT_TOL  # noqa: E402
 from rmp_gym.sim import integrator, threads  # noqa: E402
 
-#: (id, batch, keywords): the compiled envs (teams of more than 32 robots run numpy).
+#: (id, batch, keywords): the compiled envs (teams of more than 64 robots run numpy).
 CASES = [
     ("rmp_gym/GoalReaching2D-v0", 4096, {}),
     ("rmp_gym/MultiRobotGoalReaching-v0", 1024, {"num_robots": 10}),

@@ -144,7 +144,7 @@ def test_2d_trees_agree_with_numpy(
     compare(tree, q, qd, t, actions)
 
 
-def team_tree(rng, N, clf, gate, R):
+def team_tree(rng, N, clf, gate, R, eta=0.0):
     pairs = np.array([(i, j) for i in range(N) for j in range(i + 1, N)])
     goals = rng.uniform(-10, 10, 2 * N)
     leaf = GoalAttractor(name="goal")
@@ -152,7 +152,7 @@ def team_tree(rng, N, clf, gate, R):
         leaf = ClfLeaf(leaf, nominal=rng.choice(NOMINALS))
     root = Node()
     root.add(Offset(goals), leaf)
-    params = CollisionAvoidanceParams(epsilon=1e-8, gate=gate)
+    params = CollisionAvoidanceParams(epsilon=1e-8, gate=gate, eta=eta)
     root.add(
         PairwiseDistance(N, pairs, offset=R, scale=R), CollisionAvoidance(params, name="pairs")
     )
@@ -291,6 +291,24 @@ def test_resolve_gives_each_instance_the_same_bits_whatever_its_lanes(n):
     assert none.shape == (0, n) and failed == 0
 
 
+def lane_case(which: str, B: int):
+    """``(tree, q, qd, t, actions)``: a team of 6 (pairs, damped) or a cluttered tree with
+    per-instance goals and circles (each lane reads its own rows), B instances."""
+    rng = np.random.default_rng(11)
+    if which == "team":
+        N = 6
+        tree = team_tree(rng, N, True, "quadratic", 0.6, eta=0.5)
+        th = 2 * np.pi * np.arange(N) / N
+        ring = 10.0 * np.stack([np.cos(th), np.sin(th)], 1).reshape(-1)
+        q, qd = ring + 0.2 * rng.standard_normal((B, 2 * N)), rng.standard_normal((B, 2 * N))
+        actions = {"goal": rng.uniform(-1, 1, (B, N, 2))}
+    else:
+        tree = cluttered_tree(rng, B, True)
+        q, qd = free_states(rng, tree, B)
+        actions = {"goal": rng.uniform(-1, 1, (B, 2))}
+    return tree, q, qd, rng.uniform(0, 5, B), actions
+
+
 @pytest.mark.parametrize("which", ["team", "cluttered"])
 def test_a_tree_gives_each_instance_the_same_bits_wherever_it_sits(which):
     """Resolve and the pairs compute ``LANES`` and ``PAIR_LANES`` instances side by side:
@@ -300,19 +318,8 @@ def test_a_tree_gives_each_instance_the_same_bits_wherever_it_sits(which):
     from rmp_gym.rmp import _kernels
 
     B = 2 * _kernels.LANES + 7
-    rng = np.random.default_rng(11)
-    if which == "team":
-        N = 6
-        tree = team_tree(rng, N, True, "quadratic", 0.6)
-        th = 2 * np.pi * np.arange(N) / N
-        ring = 10.0 * np.stack([np.cos(th), np.sin(th)], 1).reshape(-1)
-        q, qd = ring + 0.2 * rng.standard_normal((B, 2 * N)), rng.standard_normal((B, 2 * N))
-        actions = {"goal": rng.uniform(-1, 1, (B, N, 2))}
-    else:  # per-instance circles and goals: each lane reads its own rows
-        tree = cluttered_tree(rng, B, True)
-        q, qd = free_states(rng, tree, B)
-        actions = {"goal": rng.uniform(-1, 1, (B, 2))}
-    t = rng.uniform(0, 5, B)
+    tree, q, qd, t, actions = lane_case(which, B)
+    rng = np.random.default_rng(12)
     compare(tree, q, qd, t, actions)
     ev = tree.evaluate(q, qd, t, actions)
     order = rng.permutation(B)
@@ -326,6 +333,24 @@ def test_a_tree_gives_each_instance_the_same_bits_wherever_it_sits(which):
     np.testing.assert_array_equal(moved.bound, ev.bound[order])
     for name, leaf in ev.leaves.items():
         np.testing.assert_array_equal(moved.leaves[name].f, leaf.f[order], err_msg=name)
+
+
+@pytest.mark.parametrize("which", ["team", "cluttered"])
+def test_the_whole_tree_stage_is_the_edges_evaluation_bit_for_bit(which):
+    """The whole-tree stage (``tree_stage``, which asks the distance edges for no leaf
+    outputs) and ``RMPTree.evaluate`` (which keeps them) add the same pullbacks: the same
+    acceleration and rate bound bit for bit, in one span and in several."""
+    from rmp_gym.rmp import _kernels
+
+    B = 2 * _kernels.LANES + 7
+    tree, q, qd, t, actions = lane_case(which, B)
+    ev = tree.evaluate(q, qd, t, actions)
+    for spans in (1, 5):
+        a, bound = _kernels.tree_stage(
+            q, qd, t, *tree.program(actions, B), tree_module._PIVOT_TOL, spans
+        )
+        np.testing.assert_array_equal(a, ev.a)
+        np.testing.assert_array_equal(bound, ev.bound)
 
 
 def test_trees_the_kernels_do_not_cover_run_numpy():
@@ -435,12 +460,15 @@ def test_the_compiled_substep_is_the_numpy_substep_2d(seed, B, nominal, projecti
 
 
 @settings(max_examples=8, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), N=st.sampled_from([3, 10]), B=st.sampled_from([1, 4]))
+@given(seed=st.integers(0, 2**32 - 1), N=st.sampled_from([3, 10, 40]), B=st.sampled_from([1, 7]))
 def test_the_compiled_substep_is_the_numpy_substep_for_teams(seed, N, B):
+    """Teams up to 40 robots: a root of 80 coordinates, whose kernels cut a batch of 7 into
+    spans of fewer instances, and whose numpy resolve is LAPACK's."""
     rng = np.random.default_rng(seed)
     tree = team_tree(rng, N, True, "quadratic", 1.0)
     th = 2 * np.pi * np.arange(N) / N
-    q = (6.0 * np.stack([np.cos(th), np.sin(th)], 1)).reshape(-1)
+    radius = max(6.0, 2.5 / (2 * np.sin(np.pi / N)))
+    q = (radius * np.stack([np.cos(th), np.sin(th)], 1)).reshape(-1)
     q = q + 0.2 * rng.standard_normal((B, 2 * N))
     qd = 2.0 * rng.standard_normal((B, 2 * N))
     compare_steps(tree, None, q, qd, 0.0, {"goal": rng.uniform(-1, 1, (B, N, 2))})

@@ -246,8 +246,8 @@ def distance_edge(
     kind: ``COLLISION_QUADRATIC``, ``COLLISION_EXPONENTIAL`` (``p = ε, α_b, η, σ_gate``) or
     ``PRESERVATION`` (``p = gain, η, w``).
 
-    Writes the leaf's ``f, M, ξ, ∇Φ, energy, Bṡ`` into ``out (6, B, P)`` and ``V̇`` into
-    ``vdot (B,)``.
+    Writes the leaf's ``f, M, ξ, ∇Φ, energy, Bṡ`` into ``out (6, B, P)`` (``out (6, 0, P)``:
+    not wanted, as in the whole-tree stages) and ``V̇`` into ``vdot (B,)``.
     """
     if geo == POINT and dim == 2:  # the teams' pairs: compiled with dim and kind known
         if kind == COLLISION_QUADRATIC:
@@ -285,6 +285,7 @@ def _distance_edge(
     # order of the distances, the same additions in the same order as in one loop
     nrm, hs, ms, rates = np.empty((P, dim)), np.empty(P), np.empty(P), np.empty(P)
     cb_rows, sb_rows = centers.shape[0], scales.shape[0]
+    keep = out.shape[1] > 0
     for b in range(B):
         cb = b if cb_rows > 1 else 0
         sb = b if sb_rows > 1 else 0
@@ -320,8 +321,9 @@ def _distance_edge(
             sd = vn / R if R != 1.0 else vn
             m, xq, gq, en, dq = _scalar_leaf(s, sd, kind, p)
             fq = -gq - dq - xq
-            f[b, q], M[b, q] = fq, m
-            xi[b, q], gphi[b, q], energy[b, q], damping[b, q] = xq, gq, en, dq
+            if keep:
+                f[b, q], M[b, q] = fq, m
+                xi[b, q], gphi[b, q], energy[b, q], damping[b, q] = xq, gq, en, dq
             rates[q] = sd * dq
             h = fq - m * jd
             if R != 1.0:
@@ -358,6 +360,7 @@ def _pair_edge(x, xd, pi, pj, offset, scales, dim, kind, p, F, MM, out, vdot):
     leaf = np.empty((6, W))
     nrm, hs, ms, rates = np.empty((dim, W)), np.empty(W), np.empty(W), np.empty(W)
     per_instance = scales.shape[0] > 1
+    keep = out.shape[1] > 0
     for lo in range(0, B, W):
         w = min(W, B - lo)
         for l in range(w):
@@ -398,8 +401,9 @@ def _pair_edge(x, xd, pi, pj, offset, scales, dim, kind, p, F, MM, out, vdot):
                 hs[l], ms[l] = h, m
             for l in range(w):
                 b = lo + l
-                for k in range(6):
-                    out[k, b, q] = leaf[k, l]
+                if keep:
+                    for k in range(6):
+                        out[k, b, q] = leaf[k, l]
                 vdot[b] -= rates[l]
                 h, m = hs[l], ms[l]
                 for c in range(dim):
@@ -839,7 +843,7 @@ def _stage(x, xd, t, blocks, distances, tol, lo):
     for edge in distances:
         pi, pj, geo, centers, normals, offset, scales, dim, kind, p = edge
         centers, scales = _rows(centers, lo, hi), _rows(scales, lo, hi)
-        out, vdot = np.empty((6, m, pi.shape[0])), np.empty(m)
+        out, vdot = np.empty((6, 0, pi.shape[0])), np.empty(m)  # the leaves' outputs unwanted
         distance_edge(
             x, xd, pi, pj, geo, centers, normals, offset, scales, dim, kind, p, F, MM, out, vdot
         )
@@ -871,7 +875,8 @@ def _stage_span(x, xd, t, blocks, distances, tol, s, spans, a, bound):
 def tree_stage(x, xd, t, blocks, distances, tol, spans):
     """The root acceleration ``a (B, n)`` and the certified rate ``bound (B,)`` of a whole
     compiled tree at ``x, xd (B, n)``, time ``t (1 or B,)`` s, as ``RMPTree.evaluate`` with
-    ``strict=False`` (NaN where resolve is undefined), for ``n ≤ 64``.
+    ``strict=False`` (NaN where resolve is undefined), for ``n ≤ 128``
+    (``tree._KERNEL_RESOLVE_MAX_DIM``).
 
     ``blocks``: per block edge ``(idx, goal, act, kind, p, flags, d, table, far)`` (see
     ``block_edge``; ``table, far``: the goal potential's, see ``block_potential``);

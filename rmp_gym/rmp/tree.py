@@ -329,9 +329,10 @@ class RMPTree:
     def program(self, actions: dict, B: int) -> tuple | None:
         """The tree with its current goals and ``actions`` (leaf name → array) as the
         whole-tree kernels take it (``fused.program``), for a batch of ``B``; ``None`` where
-        the numpy code evaluates the tree or the root has more than ``_SUBSTITUTION_MAX_DIM``
-        coordinates (there a kernel's cache-sized span holds too few instances to pay)."""
-        if self._fused is None or self.dim > _SUBSTITUTION_MAX_DIM:
+        the numpy code evaluates the tree or the root has more than
+        ``_KERNEL_RESOLVE_MAX_DIM`` coordinates (the whole-tree kernels resolve with the
+        kernel's factorisation)."""
+        if self._fused is None or self.dim > _KERNEL_RESOLVE_MAX_DIM:
             return None
         names = [child.name for _, child in self.root.edges]
         return fused.program(self._fused, actions, names, B)
