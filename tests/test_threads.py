@@ -4,9 +4,9 @@ env, and the thread count's sources (``num_threads``, ``RMP_GYM_NUM_THREADS``, t
 and their errors.
 
 The batches here are small (seconds), so the tests lower the threshold of threaded work
-(``MIN_THREADED_WORK``) and the kernels' spans (``SPAN_WORK``) until every batch runs on the
-threads, in parts, and every part is cut into spans of one or two instances; a spy on
-``map_parts`` holds that it did.
+(``MIN_THREADED_WORK``) and the kernels' spans (``SPAN_WORK``, ``MIN_SPAN``) until every
+batch runs on the threads, in parts, and every part is cut into spans of one or two
+instances; a spy on ``map_parts`` holds that it did.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ def small_spans(monkeypatch):
     ``(parts, threads)``."""
     monkeypatch.setattr(threads, "MIN_THREADED_WORK", 0)
     monkeypatch.setattr(threads, "SPAN_WORK", 8)
+    monkeypatch.setattr(threads, "MIN_SPAN", 1)
     calls = []
     real = integrator.map_parts
 
@@ -126,6 +127,7 @@ def test_a_simulator_step_is_the_same_for_every_split_and_thread_count(monkeypat
     task.set_goals(goals)
     action = {"goal": rng.uniform(-1, 1, (9, 1, 2))}
     monkeypatch.setattr(threads, "MIN_THREADED_WORK", 0)
+    monkeypatch.setattr(threads, "MIN_SPAN", 1)
     results = []
     for work in (4 * 9, 4 * 4, 4 * 2, 4):  # spans of 9, 4, 2 and 1 instances
         monkeypatch.setattr(threads, "SPAN_WORK", work)
@@ -186,6 +188,9 @@ def test_parts_cover_the_batch_and_small_batches_stay_on_one_thread():
     for B in (1, 2, 7, 64, 1000, 4096):
         for n in (2, 20, 100):
             assert 1 <= threads.spans(B, n) <= B
+            assert threads.spans(B, n) <= -(
+                -B // threads.MIN_SPAN
+            )  # none shorter than MIN_SPAN would need
             for chunk in (1, 64, 5000):
                 for k in (1, 2, 3, 16):
                     cuts, used = threads.parts(B, n, chunk, k)

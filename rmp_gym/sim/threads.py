@@ -28,8 +28,10 @@ ENV_VAR = "RMP_GYM_NUM_THREADS"
 #: batches).
 MIN_THREADED_WORK = 2048
 #: Instances per span are at most this over n² (a span's root metrics, n² numbers each, then
-#: stay in the cache while its edges add into them and resolve factorises them).
-SPAN_WORK = 2**15
+#: stay in the cache while its edges add into them and resolve factorises them), but at least
+#: ``MIN_SPAN``, the instances the kernels compute side by side (``_kernels.LANES``): a span
+#: of fewer would leave resolve one instance at a time and the pairs' lanes part empty.
+SPAN_WORK, MIN_SPAN = 2**15, 32
 
 
 def check_threads(value, what: str = "num_threads") -> int:
@@ -67,8 +69,8 @@ def resolve_threads(num_threads) -> int:
 
 def spans(B: int, n: int) -> int:
     """The spans a kernel cuts a batch of B instances of an n-dimensional root into (each at
-    most ``SPAN_WORK / n²`` instances)."""
-    return -(-B // max(1, SPAN_WORK // (n * n)))
+    most ``max(MIN_SPAN, SPAN_WORK / n²)`` instances)."""
+    return -(-B // max(MIN_SPAN, SPAN_WORK // (n * n)))
 
 
 def parts(B: int, n: int, chunk: int, threads: int) -> tuple[list[slice], int]:
