@@ -462,8 +462,8 @@ def test_the_compiled_substep_is_the_numpy_substep_2d(seed, B, nominal, projecti
 @settings(max_examples=8, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), N=st.sampled_from([3, 10, 40]), B=st.sampled_from([1, 7]))
 def test_the_compiled_substep_is_the_numpy_substep_for_teams(seed, N, B):
-    """Teams up to 40 robots: a root of 80 coordinates, whose kernels cut a batch of 7 into
-    spans of fewer instances, and whose numpy resolve is LAPACK's."""
+    """Teams up to 40 robots: a root of 80 coordinates (above 64, where the numpy resolve
+    is LAPACK's and the whole-tree kernels once stopped)."""
     rng = np.random.default_rng(seed)
     tree = team_tree(rng, N, True, "quadratic", 1.0)
     th = 2 * np.pi * np.arange(N) / N

@@ -187,10 +187,8 @@ def test_the_environment_variable_sets_the_default_and_the_keyword_wins(monkeypa
 def test_parts_cover_the_batch_and_small_batches_stay_on_one_thread():
     for B in (1, 2, 7, 64, 1000, 4096):
         for n in (2, 20, 100):
-            assert 1 <= threads.spans(B, n) <= B
-            assert threads.spans(B, n) <= -(
-                -B // threads.MIN_SPAN
-            )  # none shorter than MIN_SPAN would need
+            at_most = -(-B // threads.MIN_SPAN)  # as many as spans of MIN_SPAN instances
+            assert 1 <= threads.spans(B, n) <= at_most <= B
             for chunk in (1, 64, 5000):
                 for k in (1, 2, 3, 16):
                     cuts, used = threads.parts(B, n, chunk, k)
