@@ -9,9 +9,12 @@ import pytest
 _PAGE_TEST = "test_every_block_of_the_page_runs_as_written"
 
 
-def pytest_collection_modifyitems(items):
+def pytest_collection_modifyitems(config, items):
     """The units of ``pytest -n 2 --dist loadgroup`` (README): a test file, whose module
-    fixtures are then built once, or one page of the docs test."""
+    fixtures are then built once, or one page of the docs test (nothing without xdist, as in
+    the numpy-only environment of .ci/run, which does not know the mark)."""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
     for item in items:
         group = item.path.name
         if item.originalname == _PAGE_TEST:

@@ -21,6 +21,8 @@ from concurrent.futures import ThreadPoolExecutor, wait
 
 import numpy as np
 
+from ..rmp import fused
+
 #: The environment variable of the default thread count.
 ENV_VAR = "RMP_GYM_NUM_THREADS"
 #: A batch runs on threads only where it has at least this much work (instances × n²): below
@@ -31,7 +33,8 @@ MIN_THREADED_WORK = 2048
 #: stay in the cache while its edges add into them and resolve factorises them), but at least
 #: ``MIN_SPAN``, the instances the kernels compute side by side (``_kernels.LANES``): a span
 #: of fewer would leave resolve one instance at a time and the pairs' lanes part empty.
-SPAN_WORK, MIN_SPAN = 2**15, 32
+SPAN_WORK = 2**15
+MIN_SPAN = fused.K.LANES if fused.K is not None else 1  # no kernels (no numba): no lanes
 
 
 def check_threads(value, what: str = "num_threads") -> int:
